@@ -1,0 +1,203 @@
+//! Exact derivatives of control-affine models by forward-mode automatic differentiation.
+//!
+//! This module is the only place where num-dual's dual number types are named: every
+//! method takes and returns plain `f64` vectors and matrices.
+//!
+//! Lie brackets follow the convention **[X, Y] = (DₓY)·X − (DₓX)·Y**, the one under
+//! which eq. (9) of the paper holds.
+
+use crate::system::ControlAffine;
+use nalgebra::{Const, SMatrix, SVector, U1};
+use num_dual::{Derivative, Dual2SVec64, DualSVec64, hessian};
+
+/// Everything the adjoint and action computations need of a model at one state x:
+/// g, h, Dₓg and every Dₓhᵢ, obtained in a single forward-mode pass.
+///
+/// Quantities that depend on the default control v (f₁ = g + h·v, its Jacobian, the
+/// bracket [f₁, hⱼ]) are assembled from these by the methods below without
+/// re-evaluating the model.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PointDerivatives<const NX: usize, const NU: usize> {
+    /// The drift g(x).
+    pub drift: SVector<f64, NX>,
+    /// The input fields h(x), one column per input.
+    pub fields: SMatrix<f64, NX, NU>,
+    /// Dₓg(x).
+    pub drift_jacobian: SMatrix<f64, NX, NX>,
+    /// Dₓhᵢ(x) for every input i.
+    pub field_jacobians: [SMatrix<f64, NX, NX>; NU],
+}
+
+impl<const NX: usize, const NU: usize> PointDerivatives<NX, NU> {
+    /// f(x, v) = g + h·v.
+    pub fn dynamics(&self, v: &SVector<f64, NU>) -> SVector<f64, NX> {
+        self.drift + self.fields * v
+    }
+
+    /// Dₓf(x, v) = Dₓg + Σᵢ vᵢ·Dₓhᵢ.
+    pub fn dynamics_jacobian(&self, v: &SVector<f64, NU>) -> SMatrix<f64, NX, NX> {
+        let mut a = self.drift_jacobian;
+        for (vi, dhi) in v.iter().zip(&self.field_jacobians) {
+            a += dhi * *vi;
+        }
+        a
+    }
+
+    /// hᵢ, the field of input `i`.
+    pub fn field(&self, i: usize) -> SVector<f64, NX> {
+        self.fields.column(i).into_owned()
+    }
+
+    /// [g, hᵢ] = (Dₓhᵢ)·g − (Dₓg)·hᵢ.
+    pub fn lie_bracket_drift(&self, i: usize) -> SVector<f64, NX> {
+        let hi = self.field(i);
+        self.field_jacobians[i] * self.drift - self.drift_jacobian * hi
+    }
+
+    /// [hᵢ, hⱼ] = (Dₓhⱼ)·hᵢ − (Dₓhᵢ)·hⱼ.
+    pub fn lie_bracket_fields(&self, i: usize, j: usize) -> SVector<f64, NX> {
+        self.field_jacobians[j] * self.field(i) - self.field_jacobians[i] * self.field(j)
+    }
+
+    /// [f₁, hⱼ] = [g, hⱼ] + Σᵢ vᵢ·[hᵢ, hⱼ] for f₁ = g + h·v.
+    pub fn lie_bracket_dynamics(&self, v: &SVector<f64, NU>, j: usize) -> SVector<f64, NX> {
+        let mut b = self.lie_bracket_drift(j);
+        for (i, vi) in v.iter().enumerate() {
+            if *vi != 0.0 {
+                b += self.lie_bracket_fields(i, j) * *vi;
+            }
+        }
+        b
+    }
+}
+
+/// Exact derivatives of any [`ControlAffine`] model, implemented for all of them.
+///
+/// All derivatives come from num-dual (forward mode), none from finite differences.
+///
+/// # Example
+/// ```
+/// use needle_core::{ControlAffine, Derivatives, Scalar};
+/// use nalgebra::{SMatrix, SVector};
+///
+/// /// A unicycle: ẋ = cos θ·u₁, ẏ = sin θ·u₁, θ̇ = u₂.
+/// struct Unicycle;
+/// impl ControlAffine<3, 2> for Unicycle {
+///     const STATE_NAMES: [&'static str; 3] = ["x", "y", "theta"];
+///     const INPUT_NAMES: [&'static str; 2] = ["speed", "turn"];
+///     fn drift<S: Scalar>(&self, _x: &SVector<S, 3>) -> SVector<S, 3> {
+///         SVector::from_element(S::from(0.0))
+///     }
+///     fn fields<S: Scalar>(&self, x: &SVector<S, 3>) -> SMatrix<S, 3, 2> {
+///         let (o, l) = (S::from(0.0), S::from(1.0));
+///         SMatrix::from_columns(&[
+///             SVector::from([x[2].cos(), x[2].sin(), o]),
+///             SVector::from([o, o, l]),
+///         ])
+///     }
+/// }
+///
+/// let x = SVector::from([0.0, 0.0, 0.0]);
+/// // [h_speed, h_turn] = (D h_turn) h_speed − (D h_speed) h_turn = −(−sin θ, cos θ, 0)
+/// let bracket = Unicycle.lie_bracket_fields(0, 1, &x);
+/// assert_eq!(bracket, SVector::from([0.0, -1.0, 0.0]));
+/// ```
+pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
+    /// g, h, Dₓg and every Dₓhᵢ at `x`, in one forward-mode pass.
+    fn point_derivatives(&self, x: &SVector<f64, NX>) -> PointDerivatives<NX, NU> {
+        let seeded: SVector<DualSVec64<NX>, NX> = SVector::from_fn(|k, _| {
+            DualSVec64::new(
+                x[k],
+                Derivative::derivative_generic(Const::<NX>, U1, k),
+            )
+        });
+        let g = self.drift(&seeded);
+        let h = self.fields(&seeded);
+        let unpack_row = |d: &DualSVec64<NX>| -> [f64; NX] {
+            let mut row = [0.0; NX];
+            if let Some(eps) = &d.eps.0 {
+                row.copy_from_slice(eps.as_slice());
+            }
+            row
+        };
+        let mut drift_jacobian = SMatrix::<f64, NX, NX>::zeros();
+        for (k, gk) in g.iter().enumerate() {
+            drift_jacobian.row_mut(k).copy_from_slice(&unpack_row(gk));
+        }
+        let mut field_jacobians = [SMatrix::<f64, NX, NX>::zeros(); NU];
+        for (i, jac) in field_jacobians.iter_mut().enumerate() {
+            for k in 0..NX {
+                jac.row_mut(k).copy_from_slice(&unpack_row(&h[(k, i)]));
+            }
+        }
+        PointDerivatives {
+            drift: g.map(|d| d.re),
+            fields: h.map(|d| d.re),
+            drift_jacobian,
+            field_jacobians,
+        }
+    }
+
+    /// Dₓg(x).
+    fn drift_jacobian(&self, x: &SVector<f64, NX>) -> SMatrix<f64, NX, NX> {
+        self.point_derivatives(x).drift_jacobian
+    }
+
+    /// Dₓhᵢ(x), the Jacobian of the field of input `i`.
+    ///
+    /// # Panics
+    /// If `i ≥ NU`.
+    fn field_jacobian(&self, i: usize, x: &SVector<f64, NX>) -> SMatrix<f64, NX, NX> {
+        self.point_derivatives(x).field_jacobians[i]
+    }
+
+    /// Dₓf(x, u) for f = g + h·u.
+    fn dynamics_jacobian(
+        &self,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+    ) -> SMatrix<f64, NX, NX> {
+        self.point_derivatives(x).dynamics_jacobian(u)
+    }
+
+    /// Σᵢ ρᵢ·D²ₓfⁱ(x, u): the Hessian in x of the scalar ρ·f(x, u) with ρ and u held
+    /// fixed, computed in one num-dual `hessian` call.
+    fn weighted_hessian(
+        &self,
+        rho: &SVector<f64, NX>,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+    ) -> SMatrix<f64, NX, NX> {
+        let (_, _, hess) = hessian(
+            |xd: SVector<Dual2SVec64<NX>, NX>| {
+                let ud = u.map(Dual2SVec64::<NX>::from);
+                let f = self.dynamics(&xd, &ud);
+                let mut s = Dual2SVec64::<NX>::from(0.0);
+                for k in 0..NX {
+                    s += f[k] * rho[k];
+                }
+                s
+            },
+            x,
+        );
+        hess
+    }
+
+    /// [g, hᵢ](x) = (Dₓhᵢ)·g − (Dₓg)·hᵢ.
+    ///
+    /// # Panics
+    /// If `i ≥ NU`.
+    fn lie_bracket_drift(&self, i: usize, x: &SVector<f64, NX>) -> SVector<f64, NX> {
+        self.point_derivatives(x).lie_bracket_drift(i)
+    }
+
+    /// [hᵢ, hⱼ](x) = (Dₓhⱼ)·hᵢ − (Dₓhᵢ)·hⱼ.
+    ///
+    /// # Panics
+    /// If `i ≥ NU` or `j ≥ NU`.
+    fn lie_bracket_fields(&self, i: usize, j: usize, x: &SVector<f64, NX>) -> SVector<f64, NX> {
+        self.point_derivatives(x).lie_bracket_fields(i, j)
+    }
+}
+
+impl<T: ControlAffine<NX, NU>, const NX: usize, const NU: usize> Derivatives<NX, NU> for T {}

@@ -1,0 +1,80 @@
+//! Control-affine systems ẋ = g(x) + h(x)·u, written once and evaluated over any scalar.
+
+use nalgebra::{SMatrix, SVector};
+use num_dual::DualNum;
+
+/// A scalar that models are evaluated with: `f64` itself or any num-dual dual number
+/// over `f64`.
+///
+/// It is `DualNum<Primitive = f64> + Copy` under a short name, so that a model's
+/// generic methods read `fn drift<S: Scalar>(..)`. Every type that satisfies the bound
+/// implements it.
+pub trait Scalar: DualNum<Primitive = f64> + Copy {}
+
+impl<S: DualNum<Primitive = f64> + Copy> Scalar for S {}
+
+/// A time-invariant control-affine system with `NX` states and `NU` inputs:
+///
+/// ẋ = f(x, u) = g(x) + h(x)·u = g(x) + Σᵢ hᵢ(x)·uᵢ.
+///
+/// `g` is the drift and the columns hᵢ of the `NX × NU` matrix `h` are the input
+/// fields. Both are written once, generically over [`Scalar`], so that the
+/// [`Derivatives`](crate::Derivatives) extension gets exact Jacobians, Hessians and Lie
+/// brackets from num-dual. Usually implemented with `#[derive(ControlAffine)]`.
+///
+/// # Example
+/// ```
+/// use needle_core::{ControlAffine, Scalar};
+/// use nalgebra::{SMatrix, SVector};
+///
+/// /// ẋ = −a·x + u, written by hand.
+/// struct Decay { a: f64 }
+///
+/// impl ControlAffine<1, 1> for Decay {
+///     const STATE_NAMES: [&'static str; 1] = ["x"];
+///     const INPUT_NAMES: [&'static str; 1] = ["u"];
+///     fn drift<S: Scalar>(&self, x: &SVector<S, 1>) -> SVector<S, 1> {
+///         SVector::from([x[0] * (-self.a)])
+///     }
+///     fn fields<S: Scalar>(&self, _x: &SVector<S, 1>) -> SMatrix<S, 1, 1> {
+///         SMatrix::from_element(S::from(1.0))
+///     }
+/// }
+///
+/// let f = Decay { a: 2.0 }.dynamics(&SVector::from([3.0]), &SVector::from([1.0]));
+/// assert_eq!(f[0], -5.0); // −2·3 + 1
+/// ```
+pub trait ControlAffine<const NX: usize, const NU: usize> {
+    /// Names of the state coordinates, in order.
+    const STATE_NAMES: [&'static str; NX];
+    /// Names of the inputs, in order.
+    const INPUT_NAMES: [&'static str; NU];
+
+    /// The drift g(x).
+    fn drift<S: Scalar>(&self, x: &SVector<S, NX>) -> SVector<S, NX>;
+
+    /// The input fields h(x): column `i` is the field hᵢ of input `i`.
+    fn fields<S: Scalar>(&self, x: &SVector<S, NX>) -> SMatrix<S, NX, NU>;
+
+    /// The full dynamics f(x, u) = g(x) + h(x)·u.
+    fn dynamics<S: Scalar>(&self, x: &SVector<S, NX>, u: &SVector<S, NU>) -> SVector<S, NX> {
+        let mut f = self.drift(x);
+        let h = self.fields(x);
+        for i in 0..NU {
+            for k in 0..NX {
+                f[k] += h[(k, i)] * u[i];
+            }
+        }
+        f
+    }
+
+    /// Index of the state called `name`, if there is one.
+    fn state_index(name: &str) -> Option<usize> {
+        Self::STATE_NAMES.iter().position(|n| *n == name)
+    }
+
+    /// Index of the input called `name`, if there is one.
+    fn input_index(name: &str) -> Option<usize> {
+        Self::INPUT_NAMES.iter().position(|n| *n == name)
+    }
+}

@@ -1,0 +1,367 @@
+//! Code generation: the `ControlAffine` impl, or `compile_error!`s plus a stub impl so
+//! that one mistake does not cascade into many.
+
+use crate::parse;
+use crate::resolve::{self, Func, Model, Node, Op};
+use proc_macro2::{Literal, Span, TokenStream};
+use quote::{ToTokens, format_ident, quote};
+use syn::{DeriveInput, Ident};
+
+/// Entry point of the derive.
+pub fn derive(input: &DeriveInput) -> TokenStream {
+    let mut errors = Vec::new();
+    let syntax = parse::parse(input, &mut errors);
+    let root = crate_root(syntax.crate_path.as_ref());
+    let model = resolve::resolve(&syntax, &input.ident, &mut errors);
+    if errors.is_empty() {
+        if let Some(model) = model {
+            return expand(input, &model, &root);
+        }
+    }
+    let compile_errors = errors.iter().map(syn::Error::to_compile_error);
+    let stub = syntax_stub(input, &syntax, &root);
+    quote! {
+        #(#compile_errors)*
+        #stub
+    }
+}
+
+/// The path of needle-core as seen from the crate being compiled.
+fn crate_root(explicit: Option<&syn::Path>) -> TokenStream {
+    use proc_macro_crate::{FoundCrate, crate_name};
+    if let Some(path) = explicit {
+        return quote!(#path);
+    }
+    match crate_name("needle") {
+        Ok(FoundCrate::Itself) => return quote!(::needle::core),
+        Ok(FoundCrate::Name(name)) => {
+            let name = Ident::new(&name, Span::call_site());
+            return quote!(::#name::core);
+        }
+        Err(_) => {}
+    }
+    match crate_name("needle-core") {
+        Ok(FoundCrate::Itself) => quote!(::needle_core),
+        Ok(FoundCrate::Name(name)) => {
+            let name = Ident::new(&name, Span::call_site());
+            quote!(::#name)
+        }
+        Err(_) => quote!(::needle::core),
+    }
+}
+
+/// A stub impl emitted next to errors, when the dimensions are known, so that the
+/// rest of the user's crate still type-checks against the trait.
+fn syntax_stub(input: &DeriveInput, syntax: &parse::ModelSyntax, root: &TokenStream) -> TokenStream {
+    let (Some(states), Some(inputs)) = (syntax.states.first(), syntax.inputs.first()) else {
+        return TokenStream::new();
+    };
+    if states.names.is_empty() || inputs.names.is_empty() {
+        return TokenStream::new();
+    }
+    let nx = states.names.len();
+    let nu = inputs.names.len();
+    let state_names = states.names.iter().map(|s| s.to_string());
+    let input_names = inputs.names.iter().map(|s| s.to_string());
+    let name = &input.ident;
+    let (impl_generics, ty_generics, where_clause) = input.generics.split_for_impl();
+    quote! {
+        #[automatically_derived]
+        impl #impl_generics #root::ControlAffine<#nx, #nu> for #name #ty_generics #where_clause {
+            const STATE_NAMES: [&'static str; #nx] = [#(#state_names),*];
+            const INPUT_NAMES: [&'static str; #nu] = [#(#input_names),*];
+            fn drift<S: #root::Scalar>(&self, _: &#root::__private::SVector<S, #nx>)
+                -> #root::__private::SVector<S, #nx> {
+                ::core::unimplemented!()
+            }
+            fn fields<S: #root::Scalar>(&self, _: &#root::__private::SVector<S, #nx>)
+                -> #root::__private::SMatrix<S, #nx, #nu> {
+                ::core::unimplemented!()
+            }
+        }
+    }
+}
+
+/// Generated Rust for one expression: f64 if it does not depend on the state,
+/// otherwise of the model's scalar type.
+struct Code {
+    tokens: TokenStream,
+    constant: bool,
+}
+
+struct Emitter<'a> {
+    root: &'a TokenStream,
+    scalar: &'a Ident,
+    state_vars: Vec<Ident>,
+    define_vars: Vec<Ident>,
+    define_constant: Vec<bool>,
+}
+
+impl Emitter<'_> {
+    fn to_scalar(&self, code: Code) -> TokenStream {
+        let (root, s, tokens) = (self.root, self.scalar, code.tokens);
+        if code.constant {
+            quote!(#root::__private::constant::<#s>(#tokens))
+        } else {
+            tokens
+        }
+    }
+
+    fn emit(&self, node: &Node) -> Code {
+        let root = self.root;
+        match node {
+            Node::Literal(v) => Code {
+                tokens: Literal::f64_suffixed(*v).into_token_stream(),
+                constant: true,
+            },
+            Node::Pi => Code {
+                tokens: quote!(::core::f64::consts::PI),
+                constant: true,
+            },
+            Node::Parameter(name) => Code {
+                tokens: quote!(self.#name),
+                constant: true,
+            },
+            Node::State(i) => {
+                let var = &self.state_vars[*i];
+                Code {
+                    tokens: quote!(#var),
+                    constant: false,
+                }
+            }
+            Node::Define(i) => {
+                let var = &self.define_vars[*i];
+                Code {
+                    tokens: quote!(#var),
+                    constant: self.define_constant[*i],
+                }
+            }
+            Node::Neg(a) => {
+                let a = self.emit(a);
+                let t = a.tokens;
+                Code {
+                    tokens: quote!((-#t)),
+                    constant: a.constant,
+                }
+            }
+            Node::Binary(op, a, b) => self.emit_binary(*op, self.emit(a), self.emit(b)),
+            Node::Powi(a, n) => {
+                let a = self.emit(a);
+                let t = &a.tokens;
+                let tokens = if a.constant {
+                    quote!(f64::powi(#t, #n))
+                } else {
+                    quote!(#root::__private::powi(#t, #n))
+                };
+                Code {
+                    tokens,
+                    constant: a.constant,
+                }
+            }
+            Node::Call(func, args) => {
+                let args: Vec<Code> = args.iter().map(|a| self.emit(a)).collect();
+                self.emit_call(*func, args)
+            }
+        }
+    }
+
+    fn emit_binary(&self, op: Op, a: Code, b: Code) -> Code {
+        let constant = a.constant && b.constant;
+        let tokens = match (a.constant, b.constant) {
+            // f64 ∘ f64 and scalar ∘ f64 (num-dual implements ops with its primitive).
+            (_, true) | (false, false) => {
+                let (ta, tb) = (a.tokens, b.tokens);
+                match op {
+                    Op::Add => quote!((#ta + #tb)),
+                    Op::Sub => quote!((#ta - #tb)),
+                    Op::Mul => quote!((#ta * #tb)),
+                    Op::Div => quote!((#ta / #tb)),
+                }
+            }
+            // f64 ∘ scalar: commute where possible, otherwise lift the constant.
+            (true, false) => {
+                let tb = b.tokens.clone();
+                match op {
+                    Op::Add => {
+                        let ta = a.tokens;
+                        quote!((#tb + #ta))
+                    }
+                    Op::Mul => {
+                        let ta = a.tokens;
+                        quote!((#tb * #ta))
+                    }
+                    Op::Sub => {
+                        let ta = self.to_scalar(a);
+                        quote!((#ta - #tb))
+                    }
+                    Op::Div => {
+                        let ta = self.to_scalar(a);
+                        quote!((#ta / #tb))
+                    }
+                }
+            }
+        };
+        Code { tokens, constant }
+    }
+
+    fn emit_call(&self, func: Func, mut args: Vec<Code>) -> Code {
+        let root = self.root;
+        let method = Ident::new(func.method_name(), Span::call_site());
+        let constant = args.iter().all(|a| a.constant);
+        let tokens = match func {
+            Func::Powf => {
+                let p = args.pop().map(|c| (c.constant, c.tokens));
+                let base = args.pop();
+                match (base, p) {
+                    (Some(base), Some((true, p))) if base.constant => {
+                        let bt = base.tokens;
+                        quote!(f64::powf(#bt, #p))
+                    }
+                    (Some(base), Some((true, p))) => {
+                        let bt = base.tokens;
+                        quote!(#root::__private::powf(#bt, #p))
+                    }
+                    (Some(base), Some((false, p))) => {
+                        let bt = self.to_scalar(base);
+                        quote!(#root::__private::powf_dual(#bt, #p))
+                    }
+                    _ => TokenStream::new(),
+                }
+            }
+            _ if constant => {
+                let ts = args.into_iter().map(|a| a.tokens);
+                quote!(f64::#method(#(#ts),*))
+            }
+            _ => {
+                let ts = args.into_iter().map(|a| self.to_scalar(a));
+                quote!(#root::__private::#method(#(#ts),*))
+            }
+        };
+        Code { tokens, constant }
+    }
+}
+
+/// Which states and defines one set of expressions needs, transitively.
+fn needed(model: &Model, roots: &[&Node]) -> (Vec<bool>, Vec<bool>) {
+    let mut states = vec![false; model.states.len()];
+    let mut defines = vec![false; model.defines.len()];
+    let mut stack: Vec<&Node> = roots.to_vec();
+    while let Some(node) = stack.pop() {
+        node.for_each_reference(&mut |r| match r {
+            Node::State(i) => states[*i] = true,
+            Node::Define(i) => {
+                if !defines[*i] {
+                    defines[*i] = true;
+                    stack.push(&model.defines[*i].1);
+                }
+            }
+            _ => {}
+        });
+    }
+    (states, defines)
+}
+
+fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream {
+    let nx = model.states.len();
+    let nu = model.inputs.len();
+    let scalar = Ident::new("NeedleScalar", Span::mixed_site());
+    let state_arg = Ident::new("needle_state", Span::mixed_site());
+    let state_vars: Vec<Ident> = model
+        .states
+        .iter()
+        .map(|s| Ident::new(&format!("needle_state_{s}"), Span::mixed_site()))
+        .collect();
+    let define_vars: Vec<Ident> = model
+        .defines
+        .iter()
+        .map(|(d, _)| Ident::new(&format!("needle_define_{d}"), Span::mixed_site()))
+        .collect();
+    let mut emitter = Emitter {
+        root,
+        scalar: &scalar,
+        state_vars: state_vars.clone(),
+        define_vars: define_vars.clone(),
+        define_constant: Vec::new(),
+    };
+    for (_, node) in &model.defines {
+        let c = emitter.emit(node).constant;
+        emitter.define_constant.push(c);
+    }
+
+    // The body that binds what `roots` need and then evaluates `component` for each.
+    let body = |roots: &[&Node]| -> (TokenStream, bool) {
+        let (states_needed, defines_needed) = needed(model, roots);
+        let mut lets = TokenStream::new();
+        for (i, var) in state_vars.iter().enumerate() {
+            if states_needed[i] {
+                lets.extend(quote!(let #var: #scalar = #state_arg[#i];));
+            }
+        }
+        for (i, var) in define_vars.iter().enumerate() {
+            if defines_needed[i] {
+                let code = emitter.emit(&model.defines[i].1);
+                let t = code.tokens;
+                if code.constant {
+                    lets.extend(quote!(let #var: f64 = #t;));
+                } else {
+                    lets.extend(quote!(let #var: #scalar = #t;));
+                }
+            }
+        }
+        (lets, states_needed.iter().any(|b| *b))
+    };
+    let zero = quote!(#root::__private::constant::<#scalar>(0.0));
+    let component = |slot: &Option<Node>| -> TokenStream {
+        match slot {
+            Some(node) => emitter.to_scalar(emitter.emit(node)),
+            None => zero.clone(),
+        }
+    };
+
+    let drift_roots: Vec<&Node> = model.drift.iter().flatten().collect();
+    let (drift_lets, drift_uses_state) = body(&drift_roots);
+    let drift_components: Vec<TokenStream> = model.drift.iter().map(component).collect();
+    let field_roots: Vec<&Node> = model.fields.iter().flatten().flatten().collect();
+    let (field_lets, field_uses_state) = body(&field_roots);
+    let field_columns: Vec<TokenStream> = model
+        .fields
+        .iter()
+        .map(|column| {
+            let entries = column.iter().map(component);
+            quote!([#(#entries),*])
+        })
+        .collect();
+
+    let unused = format_ident!("_needle_state", span = Span::mixed_site());
+    let drift_arg = if drift_uses_state { &state_arg } else { &unused };
+    let field_arg = if field_uses_state { &state_arg } else { &unused };
+    let state_names = model.states.iter().map(|s| s.to_string());
+    let input_names = model.inputs.iter().map(|s| s.to_string());
+    let name = &input.ident;
+    let (impl_generics, ty_generics, where_clause) = input.generics.split_for_impl();
+    quote! {
+        #[automatically_derived]
+        impl #impl_generics #root::ControlAffine<#nx, #nu> for #name #ty_generics #where_clause {
+            const STATE_NAMES: [&'static str; #nx] = [#(#state_names),*];
+            const INPUT_NAMES: [&'static str; #nu] = [#(#input_names),*];
+
+            #[inline]
+            fn drift<#scalar: #root::Scalar>(
+                &self,
+                #drift_arg: &#root::__private::SVector<#scalar, #nx>,
+            ) -> #root::__private::SVector<#scalar, #nx> {
+                #drift_lets
+                #root::__private::SVector::<#scalar, #nx>::from([#(#drift_components),*])
+            }
+
+            #[inline]
+            fn fields<#scalar: #root::Scalar>(
+                &self,
+                #field_arg: &#root::__private::SVector<#scalar, #nx>,
+            ) -> #root::__private::SMatrix<#scalar, #nx, #nu> {
+                #field_lets
+                #root::__private::SMatrix::<#scalar, #nx, #nu>::from([#(#field_columns),*])
+            }
+        }
+    }
+}

@@ -1,0 +1,19 @@
+//! The `#[derive(ControlAffine)]` macro of needle.
+//!
+//! The DSL is documented in the README of the `needle` crate ("DSL reference"). This
+//! crate only holds the entry point; parsing, validation and code generation live in
+//! their own modules.
+
+mod expand;
+mod parse;
+mod resolve;
+
+use proc_macro::TokenStream;
+
+/// Derives `ControlAffine<NX, NU>` from `#[state]`, `#[input]`, `#[define]`, `#[drift]`
+/// and `#[field]` attributes. See the DSL reference in the `needle` README.
+#[proc_macro_derive(ControlAffine, attributes(state, input, drift, field, define, needle))]
+pub fn derive_control_affine(input: TokenStream) -> TokenStream {
+    let input = syn::parse_macro_input!(input as syn::DeriveInput);
+    expand::derive(&input).into()
+}

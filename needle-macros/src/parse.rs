@@ -1,0 +1,154 @@
+//! Parsing of the DSL attributes into a typed syntax tree that keeps every token's span.
+
+use proc_macro2::Span;
+use syn::parse::{Parse, ParseStream};
+use syn::punctuated::Punctuated;
+use syn::{Attribute, DeriveInput, Expr, Ident, Token, Type};
+
+/// `name = expr` inside `#[drift(..)]`, `#[field(u: ..)]` or `#[define(..)]`.
+pub struct Assignment {
+    pub target: Ident,
+    pub value: Expr,
+}
+
+impl Parse for Assignment {
+    fn parse(input: ParseStream) -> syn::Result<Self> {
+        let target: Ident = input.parse()?;
+        input.parse::<Token![=]>()?;
+        let value: Expr = input.parse()?;
+        Ok(Assignment { target, value })
+    }
+}
+
+/// `#[field(input: s = expr, ..)]`.
+pub struct FieldAttr {
+    pub input: Ident,
+    pub entries: Vec<Assignment>,
+}
+
+impl Parse for FieldAttr {
+    fn parse(input: ParseStream) -> syn::Result<Self> {
+        let name: Ident = input.parse()?;
+        input.parse::<Token![:]>()?;
+        let entries = Punctuated::<Assignment, Token![,]>::parse_terminated(input)?;
+        Ok(FieldAttr {
+            input: name,
+            entries: entries.into_iter().collect(),
+        })
+    }
+}
+
+/// A named list such as `#[state(theta, omega)]`, with the span of the attribute.
+pub struct NameList {
+    pub names: Vec<Ident>,
+    pub span: Span,
+}
+
+/// A struct field, a candidate parameter of the model.
+pub struct Parameter {
+    pub name: Ident,
+    pub ty: Type,
+}
+
+/// Everything the derive input says, before validation.
+pub struct ModelSyntax {
+    pub states: Vec<NameList>,
+    pub inputs: Vec<NameList>,
+    pub defines: Vec<Assignment>,
+    pub drift: Vec<Assignment>,
+    pub fields: Vec<FieldAttr>,
+    pub parameters: Vec<Parameter>,
+    pub crate_path: Option<syn::Path>,
+}
+
+fn parse_name_list(attr: &Attribute) -> syn::Result<NameList> {
+    let names = attr.parse_args_with(Punctuated::<Ident, Token![,]>::parse_terminated);
+    let names = match &attr.meta {
+        // `#[state]` and `#[state()]` are both an empty list.
+        syn::Meta::Path(_) => Vec::new(),
+        _ => names?.into_iter().collect(),
+    };
+    Ok(NameList {
+        names,
+        span: attr_span(attr),
+    })
+}
+
+/// The span of a whole attribute, `#[..]`.
+pub fn attr_span(attr: &Attribute) -> Span {
+    let start = attr.pound_token.span;
+    start.join(attr.bracket_token.span.close()).unwrap_or(start)
+}
+
+/// Reads the derive input. Errors are collected, not returned at the first one.
+pub fn parse(input: &DeriveInput, errors: &mut Vec<syn::Error>) -> ModelSyntax {
+    let mut model = ModelSyntax {
+        states: Vec::new(),
+        inputs: Vec::new(),
+        defines: Vec::new(),
+        drift: Vec::new(),
+        fields: Vec::new(),
+        parameters: Vec::new(),
+        crate_path: None,
+    };
+    for attr in &input.attrs {
+        let Some(name) = attr.path().get_ident() else {
+            continue;
+        };
+        let result: syn::Result<()> = match name.to_string().as_str() {
+            "state" => parse_name_list(attr).map(|l| model.states.push(l)),
+            "input" => parse_name_list(attr).map(|l| model.inputs.push(l)),
+            "define" => attr
+                .parse_args_with(Punctuated::<Assignment, Token![,]>::parse_terminated)
+                .map(|list| model.defines.extend(list)),
+            "drift" => attr
+                .parse_args_with(Punctuated::<Assignment, Token![,]>::parse_terminated)
+                .map(|list| model.drift.extend(list)),
+            "field" => attr
+                .parse_args::<FieldAttr>()
+                .map(|f| model.fields.push(f)),
+            "needle" => attr.parse_nested_meta(|meta| {
+                if meta.path.is_ident("crate") {
+                    let lit: syn::LitStr = meta.value()?.parse()?;
+                    model.crate_path = Some(lit.parse()?);
+                    Ok(())
+                } else {
+                    Err(meta.error("unknown needle option; expected `crate = \"path\"`"))
+                }
+            }),
+            _ => Ok(()),
+        };
+        if let Err(e) = result {
+            errors.push(e);
+        }
+    }
+    match &input.data {
+        syn::Data::Struct(data) => match &data.fields {
+            syn::Fields::Named(named) => {
+                for f in &named.named {
+                    if let Some(name) = &f.ident {
+                        model.parameters.push(Parameter {
+                            name: name.clone(),
+                            ty: f.ty.clone(),
+                        });
+                    }
+                }
+            }
+            syn::Fields::Unit => {}
+            syn::Fields::Unnamed(unnamed) => errors.push(syn::Error::new_spanned(
+                unnamed,
+                "ControlAffine needs a struct with named parameter fields (or a unit struct): \
+                 expressions refer to parameters by name",
+            )),
+        },
+        syn::Data::Enum(e) => errors.push(syn::Error::new(
+            e.enum_token.span,
+            "ControlAffine can only be derived for a struct",
+        )),
+        syn::Data::Union(u) => errors.push(syn::Error::new(
+            u.union_token.span,
+            "ControlAffine can only be derived for a struct",
+        )),
+    }
+    model
+}

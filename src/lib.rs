@@ -1,0 +1,22 @@
+#![doc = include_str!("../README.md")]
+#![deny(missing_docs)]
+
+extern crate self as needle;
+
+/// The core crate: systems, derivatives, costs, rollouts and controllers.
+pub use needle_core as core;
+/// The bundled models.
+pub use needle_models as models;
+/// The exact `nalgebra` needle uses (num-dual requires this same version).
+pub use needle_core::__private::nalgebra;
+/// The exact `num_dual` needle uses.
+pub use needle_core::__private::num_dual;
+
+pub use needle_core::Error;
+pub use needle_macros::ControlAffine;
+
+/// Everything a user imports: `use needle::prelude::*;`.
+pub mod prelude {
+    pub use needle_core::prelude::*;
+    pub use needle_macros::ControlAffine;
+}
