@@ -5,12 +5,12 @@ extern crate self as needle;
 
 /// The core crate: systems, derivatives, costs, rollouts and controllers.
 pub use needle_core as core;
-/// The bundled models.
-pub use needle_models as models;
 /// The exact `nalgebra` needle uses (num-dual requires this same version).
 pub use needle_core::__private::nalgebra;
 /// The exact `num_dual` needle uses.
 pub use needle_core::__private::num_dual;
+/// The bundled models.
+pub use needle_models as models;
 
 pub use needle_core::Error;
 pub use needle_macros::ControlAffine;

@@ -1,34 +1,20 @@
 //! Bundled models for needle, all written with `#[derive(ControlAffine)]`.
+//!
+//! | model | states | inputs | source |
+//! |---|---|---|---|
+//! | [`CartPendulum`] | θ, ω, x, v | a (cart acceleration) | eq. (12) of Mamakoukas, MacIver & Murphey, *Superlinear convergence using controls based on second-order needle variations* |
+//! | [`DiffDrive`] | x, y, θ | u_r, u_l (wheel speeds) | eq. (11) of the same paper |
+//! | [`KinematicCar`] | x, y, θ | v (speed), omega (turn rate) | the parallel-parking example of Mamakoukas et al., IJRR 2018 |
+//! | [`Acrobot`] | θ₁, θ₂, ω₁, ω₂ | τ at the elbow | Spong 1995; used with needle variations by Ansari & Murphey 2016 |
+//! | [`Pendubot`] | θ₁, θ₂, ω₁, ω₂ | τ at the shoulder | Spong & Block 1995; used with needle variations by Ansari & Murphey 2016 |
 #![deny(missing_docs)]
 
-use needle_macros::ControlAffine;
+mod acrobot;
+mod cart_pendulum;
+mod diff_drive;
+mod kinematic_car;
 
-/// Cart pendulum, eq. (12) of the paper.
-#[derive(ControlAffine, Clone, Debug)]
-#[state(theta, omega, x, v)]
-#[input(a)]
-#[drift(theta = omega, omega = g * sin(theta) / l - b * omega / (m * l * l), x = v)]
-#[field(a: omega = cos(theta) / l, v = 1.0)]
-pub struct CartPendulum {
-    /// Pendulum mass m (kg).
-    pub m: f64,
-    /// Pendulum length l (m).
-    pub l: f64,
-    /// Friction coefficient b.
-    pub b: f64,
-    /// Gravity g (m/s²).
-    pub g: f64,
-}
-
-/// Differential drive, eq. (11): no drift, two input fields.
-#[derive(ControlAffine, Clone, Debug)]
-#[state(x, y, theta)]
-#[input(u_r, u_l)]
-#[field(u_r: x = r * cos(theta), y = r * sin(theta), theta = r / w)]
-#[field(u_l: x = r * cos(theta), y = r * sin(theta), theta = -r / w)]
-pub struct DiffDrive {
-    /// Wheel radius r.
-    pub r: f64,
-    /// Distance between the wheels w (the paper's L).
-    pub w: f64,
-}
+pub use acrobot::{Acrobot, Pendubot};
+pub use cart_pendulum::CartPendulum;
+pub use diff_drive::DiffDrive;
+pub use kinematic_car::KinematicCar;

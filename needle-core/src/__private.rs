@@ -15,7 +15,9 @@ macro_rules! unary {
         }
     )*};
 }
-unary!(sin, cos, tan, asin, acos, atan, sinh, cosh, tanh, exp, ln, sqrt);
+unary!(
+    sin, cos, tan, asin, acos, atan, sinh, cosh, tanh, exp, ln, sqrt
+);
 
 #[inline(always)]
 #[doc(hidden)]

@@ -106,10 +106,7 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
     /// g, h, Dₓg and every Dₓhᵢ at `x`, in one forward-mode pass.
     fn point_derivatives(&self, x: &SVector<f64, NX>) -> PointDerivatives<NX, NU> {
         let seeded: SVector<DualSVec64<NX>, NX> = SVector::from_fn(|k, _| {
-            DualSVec64::new(
-                x[k],
-                Derivative::derivative_generic(Const::<NX>, U1, k),
-            )
+            DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NX>, U1, k))
         });
         let g = self.drift(&seeded);
         let h = self.fields(&seeded);

@@ -13,10 +13,8 @@ pub fn derive(input: &DeriveInput) -> TokenStream {
     let syntax = parse::parse(input, &mut errors);
     let root = crate_root(syntax.crate_path.as_ref());
     let model = resolve::resolve(&syntax, &input.ident, &mut errors);
-    if errors.is_empty() {
-        if let Some(model) = model {
-            return expand(input, &model, &root);
-        }
+    if let (true, Some(model)) = (errors.is_empty(), &model) {
+        return expand(input, model, &root);
     }
     let compile_errors = errors.iter().map(syn::Error::to_compile_error);
     let stub = syntax_stub(input, &syntax, &root);
@@ -52,7 +50,11 @@ fn crate_root(explicit: Option<&syn::Path>) -> TokenStream {
 
 /// A stub impl emitted next to errors, when the dimensions are known, so that the
 /// rest of the user's crate still type-checks against the trait.
-fn syntax_stub(input: &DeriveInput, syntax: &parse::ModelSyntax, root: &TokenStream) -> TokenStream {
+fn syntax_stub(
+    input: &DeriveInput,
+    syntax: &parse::ModelSyntax,
+    root: &TokenStream,
+) -> TokenStream {
     let (Some(states), Some(inputs)) = (syntax.states.first(), syntax.inputs.first()) else {
         return TokenStream::new();
     };
@@ -249,11 +251,9 @@ fn needed(model: &Model, roots: &[&Node]) -> (Vec<bool>, Vec<bool>) {
     while let Some(node) = stack.pop() {
         node.for_each_reference(&mut |r| match r {
             Node::State(i) => states[*i] = true,
-            Node::Define(i) => {
-                if !defines[*i] {
-                    defines[*i] = true;
-                    stack.push(&model.defines[*i].1);
-                }
+            Node::Define(i) if !defines[*i] => {
+                defines[*i] = true;
+                stack.push(&model.defines[*i].1);
             }
             _ => {}
         });
@@ -333,8 +333,16 @@ fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream
         .collect();
 
     let unused = format_ident!("_needle_state", span = Span::mixed_site());
-    let drift_arg = if drift_uses_state { &state_arg } else { &unused };
-    let field_arg = if field_uses_state { &state_arg } else { &unused };
+    let drift_arg = if drift_uses_state {
+        &state_arg
+    } else {
+        &unused
+    };
+    let field_arg = if field_uses_state {
+        &state_arg
+    } else {
+        &unused
+    };
     let state_names = model.states.iter().map(|s| s.to_string());
     let input_names = model.inputs.iter().map(|s| s.to_string());
     let name = &input.ident;

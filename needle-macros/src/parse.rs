@@ -74,10 +74,11 @@ fn parse_name_list(attr: &Attribute) -> syn::Result<NameList> {
     })
 }
 
-/// The span of a whole attribute, `#[..]`.
+/// The span of an attribute's name, `state` in `#[state(..)]`.
 pub fn attr_span(attr: &Attribute) -> Span {
-    let start = attr.pound_token.span;
-    start.join(attr.bracket_token.span.close()).unwrap_or(start)
+    attr.path()
+        .get_ident()
+        .map_or(attr.pound_token.span, Ident::span)
 }
 
 /// Reads the derive input. Errors are collected, not returned at the first one.
@@ -104,9 +105,7 @@ pub fn parse(input: &DeriveInput, errors: &mut Vec<syn::Error>) -> ModelSyntax {
             "drift" => attr
                 .parse_args_with(Punctuated::<Assignment, Token![,]>::parse_terminated)
                 .map(|list| model.drift.extend(list)),
-            "field" => attr
-                .parse_args::<FieldAttr>()
-                .map(|f| model.fields.push(f)),
+            "field" => attr.parse_args::<FieldAttr>().map(|f| model.fields.push(f)),
             "needle" => attr.parse_nested_meta(|meta| {
                 if meta.path.is_ident("crate") {
                     let lit: syn::LitStr = meta.value()?.parse()?;

@@ -149,7 +149,12 @@ impl Symbols<'_> {
         )
     }
 
-    fn resolve_ident(&self, ident: &Ident, errors: &mut Vec<syn::Error>, defines: &[String]) -> Node {
+    fn resolve_ident(
+        &self,
+        ident: &Ident,
+        errors: &mut Vec<syn::Error>,
+        defines: &[String],
+    ) -> Node {
         let name = ident.to_string();
         if let Some(i) = self.states.iter().position(|s| *s == name) {
             return Node::State(i);
@@ -236,10 +241,7 @@ impl Symbols<'_> {
                 _ => {
                     errors.push(syn::Error::new_spanned(
                         path,
-                        format!(
-                            "expected a single name; {}",
-                            self.describe(defines)
-                        ),
+                        format!("expected a single name; {}", self.describe(defines)),
                     ));
                     Node::Literal(0.0)
                 }
@@ -309,16 +311,19 @@ impl Symbols<'_> {
             let known: Vec<&str> = FUNCTIONS.iter().map(|(n, _, _)| *n).collect();
             errors.push(syn::Error::new(
                 func_ident.span(),
-                format!("unknown function `{name}`; the functions are: {}", known.join(", ")),
+                format!(
+                    "unknown function `{name}`; the functions are: {}",
+                    known.join(", ")
+                ),
             ));
             return Node::Literal(0.0);
         };
         if call.args.len() != arity {
             let expected = match func {
-                Func::Atan2 => "atan2(y, x)",
-                Func::Powi => "powi(e, n) with n an integer literal",
-                Func::Powf => "powf(e, p)",
-                _ => "one argument",
+                Func::Atan2 => "atan2(y, x)".to_owned(),
+                Func::Powi => "powi(e, n) with n an integer literal".to_owned(),
+                Func::Powf => "powf(e, p)".to_owned(),
+                _ => format!("{name}(e)"),
             };
             errors.push(syn::Error::new(
                 func_ident.span(),
@@ -495,7 +500,11 @@ pub fn resolve(
             ));
         }
     }
-    let define_names: Vec<String> = syntax.defines.iter().map(|d| d.target.to_string()).collect();
+    let define_names: Vec<String> = syntax
+        .defines
+        .iter()
+        .map(|d| d.target.to_string())
+        .collect();
     let mut symbols = Symbols {
         states: &states,
         inputs: &inputs,

@@ -1,0 +1,37 @@
+use needle_macros::ControlAffine;
+
+/// Cart pendulum, eq. (12) of Mamakoukas, MacIver & Murphey, *Superlinear convergence
+/// using controls based on second-order needle variations* (CDC 2018).
+///
+/// States θ (pendulum angle, 0 upright), ω = θ̇, x (cart position), v = ẋ; the input
+/// `a` is the cart's acceleration:
+///
+/// θ̇ = ω, ω̇ = g·sin θ / l − b·ω / (m·l²) + cos θ / l · a, ẋ = v, v̇ = a.
+///
+/// `Default` holds the paper's parameters: m = 0.2 kg, l = 1 m, b = 0.01, g = 9.81 m/s².
+#[derive(ControlAffine, Clone, Debug, PartialEq)]
+#[state(theta, omega, x, v)]
+#[input(a)]
+#[drift(theta = omega, omega = g * sin(theta) / l - b * omega / (m * l * l), x = v)]
+#[field(a: omega = cos(theta) / l, v = 1.0)]
+pub struct CartPendulum {
+    /// Pendulum mass m (kg).
+    pub m: f64,
+    /// Pendulum length l (m).
+    pub l: f64,
+    /// Friction coefficient b.
+    pub b: f64,
+    /// Gravity g (m/s²).
+    pub g: f64,
+}
+
+impl Default for CartPendulum {
+    fn default() -> Self {
+        CartPendulum {
+            m: 0.2,
+            l: 1.0,
+            b: 0.01,
+            g: 9.81,
+        }
+    }
+}

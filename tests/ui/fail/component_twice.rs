@@ -1,0 +1,10 @@
+use needle::prelude::*;
+
+#[derive(ControlAffine)]
+#[state(theta, omega)]
+#[input(a)]
+#[drift(theta = omega, omega = -sin(theta))]
+#[field(a: omega = 1.0, omega = cos(theta))]
+pub struct Pendulum;
+
+fn main() {}

@@ -1,0 +1,10 @@
+use needle::prelude::*;
+
+#[derive(ControlAffine)]
+#[state(x, v)]
+#[input(a, a)]
+#[drift(x = v)]
+#[field(a: v = 1.0)]
+pub struct DoubleIntegrator;
+
+fn main() {}

@@ -1,0 +1,9 @@
+use needle::prelude::*;
+
+#[derive(ControlAffine)]
+#[state(x)]
+#[input()]
+#[drift(x = -x)]
+pub struct Autonomous;
+
+fn main() {}

@@ -1,0 +1,11 @@
+use needle::prelude::*;
+
+#[derive(ControlAffine)]
+#[state(theta, omega)]
+#[input(a)]
+#[drift(theta = omega)]
+#[field(a: omega = 1.0)]
+#[field(b: theta = 1.0)]
+pub struct Pendulum;
+
+fn main() {}

@@ -1,0 +1,12 @@
+use needle::prelude::*;
+
+#[derive(ControlAffine)]
+#[state(theta, omega)]
+#[input(a)]
+#[drift(theta = omega, omega = -k * sin(theta))]
+#[field(a: omega = 1.0)]
+pub struct Pendulum {
+    pub g: f64,
+}
+
+fn main() {}
