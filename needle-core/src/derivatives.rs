@@ -8,7 +8,7 @@
 
 use crate::system::ControlAffine;
 use nalgebra::{Const, SMatrix, SVector, U1};
-use num_dual::{Derivative, Dual2SVec64, DualSVec64, hessian};
+use num_dual::{Derivative, Dual2SVec64, DualSVec64, HyperDual64, hessian};
 
 /// Everything the adjoint and action computations need of a model at one state x:
 /// g, h, Dₓg and every Dₓhᵢ, obtained in a single forward-mode pass.
@@ -177,6 +177,39 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
             },
             x,
         );
+        hess
+    }
+
+    /// The same Hessian as [`weighted_hessian`](Self::weighted_hessian), one entry at a
+    /// time with scalar hyper-dual numbers: NX·(NX+1)/2 cheap evaluations instead of
+    /// one evaluation with dense second-order parts.
+    fn weighted_hessian_by_pairs(
+        &self,
+        rho: &SVector<f64, NX>,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+    ) -> SMatrix<f64, NX, NX> {
+        let ud = u.map(HyperDual64::from);
+        let mut hess = SMatrix::<f64, NX, NX>::zeros();
+        for i in 0..NX {
+            for j in i..NX {
+                let xd = SVector::<HyperDual64, NX>::from_fn(|k, _| {
+                    HyperDual64::new(
+                        x[k],
+                        if k == i { 1.0 } else { 0.0 },
+                        if k == j { 1.0 } else { 0.0 },
+                        0.0,
+                    )
+                });
+                let f = self.dynamics(&xd, &ud);
+                let mut s = 0.0;
+                for k in 0..NX {
+                    s += f[k].eps1eps2 * rho[k];
+                }
+                hess[(i, j)] = s;
+                hess[(j, i)] = s;
+            }
+        }
         hess
     }
 

@@ -46,6 +46,11 @@ where
         &fd_hessian(phi, &x, HESSIAN_STEP),
     );
     prop_assert!(err < HESSIAN_TOL, "weighted_hessian error {err:e}");
+    let err = mixed_error(
+        &model.weighted_hessian_by_pairs(&rho, &x, &u),
+        &fd_hessian(phi, &x, HESSIAN_STEP),
+    );
+    prop_assert!(err < HESSIAN_TOL, "weighted_hessian_by_pairs error {err:e}");
 
     let g = model.drift(&x);
     for i in 0..NU {
