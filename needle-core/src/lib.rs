@@ -2,14 +2,38 @@
 //!
 //! Control-affine systems, their exact derivatives, and controllers built on second-order
 //! needle variations. Most users depend on the facade crate `needle` instead.
+//!
+//! | symbol | meaning |
+//! |---|---|
+//! | x ∈ ℝᴺˣ, u ∈ ℝᴺᵘ | state, input |
+//! | g, hᵢ, f = g + h·u | drift, input fields, dynamics |
+//! | l, m, Q, R, P₁ | running and terminal cost and their weights |
+//! | ρ, Ω | first- and second-order adjoints |
+//! | τ, λ | application time and duration of an inserted action |
+//! | MIG, MIH | mode insertion gradient dJ/dλ⁺ (eq. 4) and Hessian d²J/dλ⁺² (eq. 5) |
 #![deny(missing_docs)]
 
+pub mod controller;
+pub mod cost;
 pub mod derivatives;
 pub mod error;
+pub mod horizon;
+mod integrate;
+pub mod mode_insertion;
+pub mod rollout;
 pub mod system;
 
+pub use controller::{
+    ActionKind, ApplicationTime, ClosedLoop, CsvObserver, FixedHorizonRun, IterationRecord,
+    LineSearch, NeedleController, NeedleControllerBuilder, NonConvexPolicy, Observer, Order,
+    StepReport, Window,
+};
+pub use cost::QuadraticCost;
 pub use derivatives::{Derivatives, PointDerivatives};
 pub use error::Error;
+pub use horizon::{Horizon, Nominal};
+pub use mode_insertion::{ModeInsertion, QuadraticModel};
+pub use rollout::Rollout;
 pub use system::{ControlAffine, Scalar};
 
 #[doc(hidden)]
@@ -19,7 +43,15 @@ extern crate self as needle_core;
 
 /// The items a user of needle-core imports.
 pub mod prelude {
+    pub use crate::controller::{
+        ActionKind, ApplicationTime, ClosedLoop, CsvObserver, LineSearch, NeedleController,
+        NonConvexPolicy, Observer, Order, StepReport, Window,
+    };
+    pub use crate::cost::QuadraticCost;
     pub use crate::derivatives::{Derivatives, PointDerivatives};
     pub use crate::error::Error;
+    pub use crate::horizon::{Horizon, Nominal};
+    pub use crate::mode_insertion::{ModeInsertion, QuadraticModel};
+    pub use crate::rollout::Rollout;
     pub use crate::system::{ControlAffine, Scalar};
 }

@@ -1,0 +1,989 @@
+//! Algorithm 1 of the paper for both orders, in a fixed-horizon and a receding-horizon
+//! mode, sharing one control step.
+//!
+//! One step: simulate x, ρ (and for second order Ω) under the default control; compute
+//! the action at every grid time (first order: eq. 10 saturated; second order: the
+//! quadratic model (7) minimized exactly over the input bounds); choose the
+//! application time τ that minimizes the model; line-search the action's duration (or
+//! magnitude) with an Armijo test on the simulated cost; store the action in the
+//! window around τ, where it becomes part of the default control.
+
+use crate::cost::QuadraticCost;
+use crate::derivatives::{Derivatives, PointDerivatives};
+use crate::error::Error;
+use crate::horizon::Horizon;
+use crate::integrate;
+use crate::mode_insertion::ModeInsertion;
+use crate::system::ControlAffine;
+use nalgebra::{SMatrix, SVector};
+use std::io::Write;
+
+/// Which model of the cost the actions minimize.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Order {
+    /// First-order needle variations: u = −R⁻¹hᵀρ (eq. 10), τ minimizing (6).
+    First,
+    /// Second-order needle variations: the quadratic model (7) with the MIH, τ
+    /// minimizing it.
+    Second,
+}
+
+/// How the application time τ is chosen.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ApplicationTime {
+    /// The grid node over the whole horizon where the order's model predicts the
+    /// largest decrease.
+    MinimizeModel,
+    /// A fixed τ, relative to the start of the horizon (the paper's Figs. 4–6 use 0).
+    Fixed(f64),
+}
+
+/// Where an action of duration d chosen at τ is stored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Window {
+    /// [τ − d/2, τ + d/2], clipped to the horizon (Algorithm 1, step 6).
+    Centered,
+    /// [τ, τ + d], the one-sided insertion of eq. (2) that the MIG and MIH describe.
+    Forward,
+}
+
+/// The line search of step 5.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum LineSearch {
+    /// Over the duration d = initial·½ʲ, j = 0..=halvings; accept the first candidate
+    /// with J < J₀ and J − J₀ ≤ armijo·d·min(MIG, 0), else the best candidate that lowers J.
+    Duration {
+        /// The first duration tried (s).
+        initial: f64,
+        /// How many times the duration is halved at most.
+        halvings: u32,
+        /// The Armijo constant c.
+        armijo: f64,
+    },
+    /// Over the magnitude u = v + γ(u* − v), γ = ½ʲ, for a window of duration λ₀ (the
+    /// paper's near-equilibrium examples); same acceptance test with d = λ₀.
+    Magnitude {
+        /// How many times γ is halved at most.
+        halvings: u32,
+        /// The Armijo constant c.
+        armijo: f64,
+    },
+}
+
+/// What a second-order controller does when the quadratic model has no minimizer.
+///
+/// With input bounds the model is minimized exactly over the bounds box, convex or not,
+/// so this only applies without bounds or with [`NeedleControllerBuilder::clipped_newton`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum NonConvexPolicy {
+    /// Use the (saturated) first-order action at that τ; the step reports
+    /// [`ActionKind::FirstOrderFallback`].
+    FirstOrderFallback,
+    /// Return [`Error::NotConvex`] from the step.
+    Error,
+}
+
+/// Which formula produced an action.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ActionKind {
+    /// Eq. (10), saturated.
+    FirstOrder,
+    /// The minimizer of the quadratic model (7) (eq. 9), over the bounds box if any.
+    SecondOrder,
+    /// A second-order controller fell back to eq. (10) where (7) was not convex.
+    FirstOrderFallback,
+}
+
+/// What one control step did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepReport<const NU: usize> {
+    /// Absolute time of the start of the horizon (s).
+    pub time: f64,
+    /// Absolute application time τ (s).
+    pub tau: f64,
+    /// The action u.
+    pub action: SVector<f64, NU>,
+    /// Which formula produced it.
+    pub kind: ActionKind,
+    /// The duration of the stored window (s); 0 if nothing was stored.
+    pub duration: f64,
+    /// MIG(u) at τ.
+    pub mig: f64,
+    /// MIH(u) at τ (0 for first order, which does not compute Ω).
+    pub mih: f64,
+    /// ‖∇ᵤJ̃‖ at u = v(τ) for the order's model, with λ = λ₀.
+    pub gradient_norm: f64,
+    /// J over the horizon under the default control.
+    pub cost_before: f64,
+    /// J over the horizon after the step (= `cost_before` if nothing was accepted).
+    pub cost_after: f64,
+    /// Whether an action was stored.
+    pub accepted: bool,
+}
+
+/// One iteration of the fixed-horizon mode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IterationRecord<const NU: usize> {
+    /// The iteration, from 0.
+    pub iteration: usize,
+    /// J at the start of the iteration.
+    pub cost: f64,
+    /// ‖∇ᵤJ̃‖ at the chosen τ.
+    pub gradient_norm: f64,
+    /// τ.
+    pub tau: f64,
+    /// The action.
+    pub action: SVector<f64, NU>,
+    /// J after the iteration.
+    pub cost_after: f64,
+}
+
+/// The result of the fixed-horizon mode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FixedHorizonRun<const NU: usize> {
+    /// One record per iteration.
+    pub iterations: Vec<IterationRecord<NU>>,
+    /// The final control, one sample per step of the horizon.
+    pub controls: Vec<SVector<f64, NU>>,
+    /// J under the final control.
+    pub final_cost: f64,
+}
+
+/// A closed-loop receding-horizon run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ClosedLoop<const NX: usize, const NU: usize> {
+    /// Sample times, from 0 to the duration.
+    pub times: Vec<f64>,
+    /// The plant's state at each sample time.
+    pub states: Vec<SVector<f64, NX>>,
+    /// The control applied from each sample time (the first control cell of the sample).
+    pub controls: Vec<SVector<f64, NU>>,
+    /// J over the horizon at each step, under the default control (the cost history).
+    pub horizon_costs: Vec<f64>,
+    /// ∫₀ᵈ l dt + m(x(d)) along the closed loop, d the duration.
+    pub total_cost: f64,
+    /// What each step did.
+    pub reports: Vec<StepReport<NU>>,
+}
+
+/// Reports what a controller does; every method has a default that does nothing.
+pub trait Observer<const NU: usize> {
+    /// Called after every control step.
+    fn on_step(&mut self, _report: &StepReport<NU>) {}
+    /// Called after every iteration of the fixed-horizon mode.
+    fn on_iteration(&mut self, _record: &IterationRecord<NU>) {}
+}
+
+/// An observer that ignores everything.
+impl<const NU: usize> Observer<NU> for () {}
+
+/// Writes one CSV row per control step: time, τ, duration, MIG, MIH, ‖∇‖, costs,
+/// accepted, kind, and the action's components.
+#[derive(Debug)]
+pub struct CsvObserver<W: Write> {
+    writer: W,
+    header_written: bool,
+    error: Option<std::io::Error>,
+}
+
+impl<W: Write> CsvObserver<W> {
+    /// An observer writing to `writer`.
+    pub fn new(writer: W) -> Self {
+        CsvObserver {
+            writer,
+            header_written: false,
+            error: None,
+        }
+    }
+
+    /// The writer back, or the first I/O error met while writing.
+    pub fn finish(mut self) -> std::io::Result<W> {
+        if let Some(e) = self.error.take() {
+            return Err(e);
+        }
+        self.writer.flush()?;
+        Ok(self.writer)
+    }
+
+    fn write_step<const NU: usize>(&mut self, r: &StepReport<NU>) -> std::io::Result<()> {
+        if !self.header_written {
+            write!(
+                self.writer,
+                "time,tau,duration,mig,mih,gradient_norm,cost_before,cost_after,accepted,kind"
+            )?;
+            for i in 0..NU {
+                write!(self.writer, ",u{i}")?;
+            }
+            writeln!(self.writer)?;
+            self.header_written = true;
+        }
+        write!(
+            self.writer,
+            "{},{},{},{},{},{},{},{},{},{:?}",
+            r.time,
+            r.tau,
+            r.duration,
+            r.mig,
+            r.mih,
+            r.gradient_norm,
+            r.cost_before,
+            r.cost_after,
+            r.accepted,
+            r.kind
+        )?;
+        for u in r.action.iter() {
+            write!(self.writer, ",{u}")?;
+        }
+        writeln!(self.writer)
+    }
+}
+
+impl<W: Write, const NU: usize> Observer<NU> for CsvObserver<W> {
+    fn on_step(&mut self, report: &StepReport<NU>) {
+        if self.error.is_none()
+            && let Err(e) = self.write_step(report)
+        {
+            self.error = Some(e);
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Settings<const NU: usize> {
+    order: Order,
+    horizon: Horizon,
+    sample_time: f64,
+    lambda: f64,
+    bounds: Option<(SVector<f64, NU>, SVector<f64, NU>)>,
+    line_search: LineSearch,
+    application_time: ApplicationTime,
+    window: Window,
+    clipped_newton: bool,
+    non_convex: NonConvexPolicy,
+    tolerance: f64,
+}
+
+/// Builds a [`NeedleController`], validating every setting in [`build`](Self::build).
+#[derive(Clone, Debug)]
+pub struct NeedleControllerBuilder<S, const NX: usize, const NU: usize> {
+    model: S,
+    cost: QuadraticCost<NX, NU>,
+    order: Order,
+    horizon: f64,
+    dt: f64,
+    sample_time: Option<f64>,
+    lambda: f64,
+    bounds: Option<(SVector<f64, NU>, SVector<f64, NU>)>,
+    line_search: LineSearch,
+    application_time: ApplicationTime,
+    window: Window,
+    clipped_newton: bool,
+    non_convex: NonConvexPolicy,
+    tolerance: f64,
+}
+
+impl<S, const NX: usize, const NU: usize> NeedleControllerBuilder<S, NX, NU>
+where
+    S: ControlAffine<NX, NU>,
+{
+    /// First or second order (default second).
+    pub fn order(mut self, order: Order) -> Self {
+        self.order = order;
+        self
+    }
+    /// The horizon length T in seconds (default 1.2).
+    pub fn horizon(mut self, length: f64) -> Self {
+        self.horizon = length;
+        self
+    }
+    /// The integration step dt (default 0.01 s).
+    pub fn dt(mut self, dt: f64) -> Self {
+        self.dt = dt;
+        self
+    }
+    /// The sample time tₛ of the receding-horizon loop, a multiple of dt (default dt).
+    pub fn sample_time(mut self, ts: f64) -> Self {
+        self.sample_time = Some(ts);
+        self
+    }
+    /// λ₀, the duration the second-order model is built for (default 1e-3 s).
+    pub fn lambda(mut self, lambda: f64) -> Self {
+        self.lambda = lambda;
+        self
+    }
+    /// Input bounds u_min ≤ u ≤ u_max (default none).
+    pub fn bounds(mut self, u_min: SVector<f64, NU>, u_max: SVector<f64, NU>) -> Self {
+        self.bounds = Some((u_min, u_max));
+        self
+    }
+    /// The line search (default: over the duration from 0.1 s, 12 halvings, c = 1e-3).
+    pub fn line_search(mut self, line_search: LineSearch) -> Self {
+        self.line_search = line_search;
+        self
+    }
+    /// How τ is chosen (default: minimize the model over the horizon).
+    pub fn application_time(mut self, application_time: ApplicationTime) -> Self {
+        self.application_time = application_time;
+        self
+    }
+    /// Where actions are stored (default [`Window::Centered`]).
+    pub fn window(mut self, window: Window) -> Self {
+        self.window = window;
+        self
+    }
+    /// The paper's literal Algorithm 1 for second order: take the unconstrained
+    /// minimizer (9) and clip it to the bounds, instead of minimizing the model over
+    /// the bounds box (default false).
+    pub fn clipped_newton(mut self, clipped: bool) -> Self {
+        self.clipped_newton = clipped;
+        self
+    }
+    /// What to do where the second-order model has no minimizer (default
+    /// [`NonConvexPolicy::FirstOrderFallback`]).
+    pub fn non_convex(mut self, policy: NonConvexPolicy) -> Self {
+        self.non_convex = policy;
+        self
+    }
+    /// The fixed-horizon mode stops once ‖∇ᵤJ̃‖ ≤ tolerance (default 0: never early).
+    pub fn tolerance(mut self, tolerance: f64) -> Self {
+        self.tolerance = tolerance;
+        self
+    }
+
+    /// Validates the settings and allocates every buffer of the controller.
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] for an invalid horizon, a sample time that is not a
+    /// positive multiple of dt no longer than the horizon, λ₀ not finite and > 0, a bad
+    /// line search or a fixed τ outside [0, T); [`Error::InvalidBounds`] for min > max
+    /// or NaN bounds.
+    pub fn build(self) -> Result<NeedleController<S, NX, NU>, Error> {
+        let invalid = |what: &'static str, reason: String| Error::InvalidArgument { what, reason };
+        let horizon = Horizon::new(self.horizon, self.dt)?;
+        let ts = self.sample_time.unwrap_or(self.dt);
+        if !ts.is_finite() || ts <= 0.0 || ts > horizon.length() * (1.0 + 1e-12) {
+            return Err(invalid(
+                "sample time",
+                format!(
+                    "{ts} must be > 0 and no longer than the horizon {}",
+                    horizon.length()
+                ),
+            ));
+        }
+        let ratio = ts / self.dt;
+        if (ratio - ratio.round()).abs() > 1e-9 * ratio.max(1.0) || ratio.round() < 1.0 {
+            return Err(invalid(
+                "sample time",
+                format!("{ts} is not a whole multiple of dt = {}", self.dt),
+            ));
+        }
+        if !self.lambda.is_finite() || self.lambda <= 0.0 {
+            return Err(invalid(
+                "lambda",
+                format!("{} must be finite and > 0", self.lambda),
+            ));
+        }
+        if let Some((lo, hi)) = &self.bounds {
+            for i in 0..NU {
+                if lo[i].is_nan() || hi[i].is_nan() || lo[i] > hi[i] {
+                    return Err(Error::InvalidBounds {
+                        index: i,
+                        min: lo[i],
+                        max: hi[i],
+                    });
+                }
+            }
+        }
+        match self.line_search {
+            LineSearch::Duration {
+                initial,
+                halvings,
+                armijo,
+            } => {
+                if !initial.is_finite() || initial <= 0.0 {
+                    return Err(invalid(
+                        "line search",
+                        format!("initial duration {initial} must be > 0"),
+                    ));
+                }
+                if halvings > 60 || !(0.0..1.0).contains(&armijo) {
+                    return Err(invalid(
+                        "line search",
+                        format!("halvings {halvings} must be ≤ 60 and armijo {armijo} in [0, 1)"),
+                    ));
+                }
+            }
+            LineSearch::Magnitude { halvings, armijo } => {
+                if halvings > 60 || !(0.0..1.0).contains(&armijo) {
+                    return Err(invalid(
+                        "line search",
+                        format!("halvings {halvings} must be ≤ 60 and armijo {armijo} in [0, 1)"),
+                    ));
+                }
+            }
+        }
+        if let ApplicationTime::Fixed(tau) = self.application_time
+            && (!tau.is_finite() || tau < 0.0 || tau >= horizon.length())
+        {
+            return Err(Error::OutsideHorizon {
+                tau,
+                length: horizon.length(),
+            });
+        }
+        if !(self.tolerance >= 0.0) {
+            return Err(invalid(
+                "tolerance",
+                format!("{} must be ≥ 0", self.tolerance),
+            ));
+        }
+        let n = horizon.steps();
+        let x0 = SVector::<f64, NX>::zeros();
+        let pd = self.model.point_derivatives(&x0);
+        Ok(NeedleController {
+            settings: Settings {
+                order: self.order,
+                horizon,
+                sample_time: ts,
+                lambda: self.lambda,
+                bounds: self.bounds,
+                line_search: self.line_search,
+                application_time: self.application_time,
+                window: self.window,
+                clipped_newton: self.clipped_newton,
+                non_convex: self.non_convex,
+                tolerance: self.tolerance,
+            },
+            model: self.model,
+            cost: self.cost,
+            controls: vec![SVector::zeros(); n],
+            candidate: vec![SVector::zeros(); n],
+            best_candidate: vec![SVector::zeros(); n],
+            states: vec![x0; n + 1],
+            candidate_states: vec![x0; n + 1],
+            rho: vec![SVector::zeros(); n + 1],
+            omega: vec![SMatrix::zeros(); n + 1],
+            node_derivatives: vec![pd; n + 1],
+        })
+    }
+}
+
+/// The needle-variation controller (Algorithm 1), first or second order.
+///
+/// # Example
+/// ```
+/// use needle_core::{ControlAffine, NeedleController, Order, QuadraticCost, Scalar};
+/// use nalgebra::{SMatrix, SVector};
+///
+/// /// ẋ = u.
+/// struct Integrator;
+/// impl ControlAffine<1, 1> for Integrator {
+///     const STATE_NAMES: [&'static str; 1] = ["x"];
+///     const INPUT_NAMES: [&'static str; 1] = ["u"];
+///     fn drift<S: Scalar>(&self, _x: &SVector<S, 1>) -> SVector<S, 1> {
+///         SVector::from([S::from(0.0)])
+///     }
+///     fn fields<S: Scalar>(&self, _x: &SVector<S, 1>) -> SMatrix<S, 1, 1> {
+///         SMatrix::from_element(S::from(1.0))
+///     }
+/// }
+/// let cost = QuadraticCost::new(
+///     SMatrix::<f64, 1, 1>::new(1.0),
+///     SMatrix::<f64, 1, 1>::new(0.1),
+///     SMatrix::<f64, 1, 1>::new(0.0),
+///     SVector::zeros(),
+/// )?;
+/// let mut controller = NeedleController::builder(Integrator, cost)
+///     .order(Order::Second)
+///     .horizon(1.0)
+///     .bounds(SVector::from([-2.0]), SVector::from([2.0]))
+///     .build()?;
+/// let run = controller.run(SVector::from([1.0]), 3.0)?;
+/// assert!(run.states.last().unwrap()[0].abs() < 0.05);
+/// # Ok::<(), needle_core::Error>(())
+/// ```
+#[derive(Clone, Debug)]
+pub struct NeedleController<S, const NX: usize, const NU: usize> {
+    model: S,
+    cost: QuadraticCost<NX, NU>,
+    settings: Settings<NU>,
+    controls: Vec<SVector<f64, NU>>,
+    candidate: Vec<SVector<f64, NU>>,
+    best_candidate: Vec<SVector<f64, NU>>,
+    states: Vec<SVector<f64, NX>>,
+    candidate_states: Vec<SVector<f64, NX>>,
+    rho: Vec<SVector<f64, NX>>,
+    omega: Vec<SMatrix<f64, NX, NX>>,
+    node_derivatives: Vec<PointDerivatives<NX, NU>>,
+}
+
+fn check_finite<const N: usize>(what: &'static str, x: &SVector<f64, N>) -> Result<(), Error> {
+    if x.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::NonFinite { what })
+    }
+}
+
+impl<S, const NX: usize, const NU: usize> NeedleController<S, NX, NU>
+where
+    S: ControlAffine<NX, NU>,
+{
+    /// A builder with the defaults of each setting; see its methods.
+    pub fn builder(model: S, cost: QuadraticCost<NX, NU>) -> NeedleControllerBuilder<S, NX, NU> {
+        NeedleControllerBuilder {
+            model,
+            cost,
+            order: Order::Second,
+            horizon: 1.2,
+            dt: 0.01,
+            sample_time: None,
+            lambda: 1e-3,
+            bounds: None,
+            line_search: LineSearch::Duration {
+                initial: 0.1,
+                halvings: 12,
+                armijo: 1e-3,
+            },
+            application_time: ApplicationTime::MinimizeModel,
+            window: Window::Centered,
+            clipped_newton: false,
+            non_convex: NonConvexPolicy::FirstOrderFallback,
+            tolerance: 0.0,
+        }
+    }
+
+    /// The model.
+    pub fn model(&self) -> &S {
+        &self.model
+    }
+    /// The cost.
+    pub fn cost(&self) -> &QuadraticCost<NX, NU> {
+        &self.cost
+    }
+    /// The horizon grid.
+    pub fn horizon(&self) -> &Horizon {
+        &self.settings.horizon
+    }
+    /// The stored default control, one sample per step of the horizon.
+    pub fn controls(&self) -> &[SVector<f64, NU>] {
+        &self.controls
+    }
+    /// Forgets every stored action (the default control becomes 0).
+    pub fn reset(&mut self) {
+        self.controls.fill(SVector::zeros());
+    }
+
+    fn saturate(&self, u: SVector<f64, NU>) -> SVector<f64, NU> {
+        match &self.settings.bounds {
+            Some((lo, hi)) => u.sup(lo).inf(hi),
+            None => u,
+        }
+    }
+
+    /// The action at one node and the change the order's model predicts for it.
+    fn action_at(
+        &self,
+        insertion: &ModeInsertion<NX, NU>,
+    ) -> Result<(SVector<f64, NU>, ActionKind, f64, f64), Error> {
+        let lambda = self.settings.lambda;
+        match self.settings.order {
+            Order::First => {
+                let u = self.saturate(insertion.first_order_action());
+                let gradient = insertion.default_control_mig_gradient() * lambda;
+                Ok((
+                    u,
+                    ActionKind::FirstOrder,
+                    insertion.mig(&u),
+                    gradient.norm(),
+                ))
+            }
+            Order::Second => {
+                let model = insertion.quadratic_model(lambda);
+                let gradient_norm = model.gradient.norm();
+                let boxed = match (&self.settings.bounds, self.settings.clipped_newton) {
+                    (Some((lo, hi)), false) => Some(model.minimize_in_box(lo, hi)),
+                    _ => None,
+                };
+                let (u, kind) = match boxed {
+                    Some(u) => (u, ActionKind::SecondOrder),
+                    None => match model.minimizer() {
+                        Some(u) => (self.saturate(u), ActionKind::SecondOrder),
+                        None => match self.settings.non_convex {
+                            NonConvexPolicy::FirstOrderFallback => (
+                                self.saturate(insertion.first_order_action()),
+                                ActionKind::FirstOrderFallback,
+                            ),
+                            NonConvexPolicy::Error => {
+                                return Err(Error::NotConvex {
+                                    tau: insertion.tau(),
+                                    lambda,
+                                    min_eigenvalue: crate::mode_insertion::min_symmetric_eigenvalue(
+                                        &model.hessian,
+                                    ) / lambda,
+                                });
+                            }
+                        },
+                    },
+                };
+                Ok((u, kind, model.value(&u), gradient_norm))
+            }
+        }
+    }
+
+    /// Blends `u` into `controls` over [a, b] (relative times) into `out`, scaling the
+    /// change by `gamma`: a cell covered by a fraction φ of its length gets
+    /// v + φ·γ·(u − v).
+    fn blend(
+        dt: f64,
+        controls: &[SVector<f64, NU>],
+        out: &mut [SVector<f64, NU>],
+        a: f64,
+        b: f64,
+        u: &SVector<f64, NU>,
+        gamma: f64,
+    ) {
+        out.copy_from_slice(controls);
+        let first = ((a / dt).floor().max(0.0)) as usize;
+        let last = ((b / dt).ceil() as usize).min(controls.len());
+        for k in first..last {
+            let (c0, c1) = (k as f64 * dt, (k + 1) as f64 * dt);
+            let overlap = (b.min(c1) - a.max(c0)).max(0.0) / dt;
+            if overlap > 0.0 {
+                out[k] = controls[k] + (u - controls[k]) * (overlap.min(1.0) * gamma);
+            }
+        }
+    }
+
+    /// One control step on the horizon that starts at absolute time `t0` in state
+    /// `x0`: synthesizes one action and stores it in the default control. Allocates
+    /// nothing.
+    ///
+    /// # Errors
+    /// [`Error::NonFinite`] for a non-finite `x0` or `t0`; [`Error::Diverged`] if the
+    /// default control's rollout diverges; [`Error::NotConvex`] under
+    /// [`NonConvexPolicy::Error`].
+    pub fn step(&mut self, t0: f64, x0: &SVector<f64, NX>) -> Result<StepReport<NU>, Error> {
+        check_finite("state", x0)?;
+        if !t0.is_finite() {
+            return Err(Error::NonFinite { what: "time" });
+        }
+        let horizon = self.settings.horizon;
+        let (dt, n) = (horizon.dt(), horizon.steps());
+        self.states[0] = *x0;
+        let j0 = integrate::simulate(
+            &self.model,
+            &self.cost,
+            t0,
+            dt,
+            &self.controls,
+            &mut self.states,
+        )?;
+        let with_omega = self.settings.order == Order::Second;
+        integrate::adjoints(
+            &self.model,
+            &self.cost,
+            t0,
+            dt,
+            &self.controls,
+            &self.states,
+            &mut self.node_derivatives,
+            &mut self.rho,
+            if with_omega {
+                Some(&mut self.omega)
+            } else {
+                None
+            },
+        )?;
+
+        let nodes = match self.settings.application_time {
+            ApplicationTime::MinimizeModel => 0..n,
+            ApplicationTime::Fixed(tau) => {
+                let k = horizon.step_at(tau);
+                k..k + 1
+            }
+        };
+        let mut best: Option<(usize, SVector<f64, NU>, ActionKind, f64, f64)> = None;
+        for k in nodes {
+            let insertion = self.insertion_at_node(t0, k);
+            let (u, kind, predicted, gradient_norm) = self.action_at(&insertion)?;
+            if !predicted.is_finite() || u.iter().any(|v| !v.is_finite()) {
+                return Err(Error::Diverged {
+                    what: "action",
+                    time: t0 + horizon.time(k),
+                });
+            }
+            if best.as_ref().is_none_or(|b| predicted < b.3) {
+                best = Some((k, u, kind, predicted, gradient_norm));
+            }
+        }
+        let Some((k, u, kind, predicted, gradient_norm)) = best else {
+            return Err(Error::InvalidArgument {
+                what: "horizon",
+                reason: "has no grid node".into(),
+            });
+        };
+        let insertion = self.insertion_at_node(t0, k);
+        let mig = insertion.mig(&u);
+        let mih = if with_omega { insertion.mih(&u) } else { 0.0 };
+        let tau = horizon.time(k);
+        let mut report = StepReport {
+            time: t0,
+            tau: t0 + tau,
+            action: u,
+            kind,
+            duration: 0.0,
+            mig,
+            mih,
+            gradient_norm,
+            cost_before: j0,
+            cost_after: j0,
+            accepted: false,
+        };
+        if predicted >= 0.0 && mig >= 0.0 {
+            return Ok(report);
+        }
+
+        let length = horizon.length();
+        let window = |d: f64| match self.settings.window {
+            Window::Centered => ((tau - d / 2.0).max(0.0), (tau + d / 2.0).min(length)),
+            Window::Forward => (tau, (tau + d).min(length)),
+        };
+        let (durations, gammas, armijo, halvings) = match self.settings.line_search {
+            LineSearch::Duration {
+                initial,
+                halvings,
+                armijo,
+            } => (initial, false, armijo, halvings),
+            LineSearch::Magnitude { halvings, armijo } => {
+                (self.settings.lambda, true, armijo, halvings)
+            }
+        };
+        let mut best_j = j0;
+        let mut best_duration = 0.0;
+        let mut scale = 1.0;
+        let mut accepted = false;
+        for _ in 0..=halvings {
+            let (d, gamma) = if gammas {
+                (durations, scale)
+            } else {
+                (durations * scale, 1.0)
+            };
+            let (a, b) = window(d);
+            Self::blend(dt, &self.controls, &mut self.candidate, a, b, &u, gamma);
+            self.candidate_states[0] = *x0;
+            let trial = integrate::simulate(
+                &self.model,
+                &self.cost,
+                t0,
+                dt,
+                &self.candidate,
+                &mut self.candidate_states,
+            );
+            if let Ok(j) = trial {
+                let change = j - j0;
+                let sufficient = change <= armijo * (b - a) * gamma * mig.min(0.0);
+                if j < best_j {
+                    best_j = j;
+                    best_duration = b - a;
+                    std::mem::swap(&mut self.best_candidate, &mut self.candidate);
+                }
+                if j < j0 && sufficient {
+                    accepted = true;
+                    break;
+                }
+            }
+            scale *= 0.5;
+        }
+        if best_j < j0 {
+            accepted = true;
+            std::mem::swap(&mut self.controls, &mut self.best_candidate);
+        }
+        report.accepted = accepted;
+        if accepted {
+            report.cost_after = best_j;
+            report.duration = best_duration;
+        }
+        Ok(report)
+    }
+
+    fn insertion_at_node(&self, t0: f64, k: usize) -> ModeInsertion<NX, NU> {
+        let t = self.settings.horizon.time(k);
+        ModeInsertion::new(
+            t,
+            self.states[k],
+            self.rho[k],
+            self.omega[k],
+            self.controls[k],
+            self.node_derivatives[k],
+            self.cost.running_gradient(t0 + t, &self.states[k]),
+            *self.cost.r(),
+        )
+    }
+
+    /// The fixed-horizon mode (section IV.A): iterates on one horizon from `x0`, each
+    /// accepted action becoming part of the default control, for at most `iterations`
+    /// iterations or until ‖∇ᵤJ̃‖ ≤ the tolerance.
+    ///
+    /// # Errors
+    /// As [`step`](Self::step).
+    pub fn optimize(
+        &mut self,
+        x0: &SVector<f64, NX>,
+        iterations: usize,
+    ) -> Result<FixedHorizonRun<NU>, Error> {
+        self.optimize_observed(x0, iterations, &mut ())
+    }
+
+    /// [`optimize`](Self::optimize), reporting every iteration to `observer`.
+    ///
+    /// # Errors
+    /// As [`step`](Self::step).
+    pub fn optimize_observed(
+        &mut self,
+        x0: &SVector<f64, NX>,
+        iterations: usize,
+        observer: &mut impl Observer<NU>,
+    ) -> Result<FixedHorizonRun<NU>, Error> {
+        let mut records = Vec::with_capacity(iterations);
+        for iteration in 0..iterations {
+            let report = self.step(0.0, x0)?;
+            observer.on_step(&report);
+            let record = IterationRecord {
+                iteration,
+                cost: report.cost_before,
+                gradient_norm: report.gradient_norm,
+                tau: report.tau,
+                action: report.action,
+                cost_after: report.cost_after,
+            };
+            observer.on_iteration(&record);
+            records.push(record);
+            if report.gradient_norm <= self.settings.tolerance || !report.accepted {
+                break;
+            }
+        }
+        self.states[0] = *x0;
+        let final_cost = integrate::simulate(
+            &self.model,
+            &self.cost,
+            0.0,
+            self.settings.horizon.dt(),
+            &self.controls,
+            &mut self.states,
+        )?;
+        Ok(FixedHorizonRun {
+            iterations: records,
+            controls: self.controls.clone(),
+            final_cost,
+        })
+    }
+
+    /// The receding-horizon mode (section IV.B) against the model itself.
+    ///
+    /// # Errors
+    /// As [`run_with_plant`](Self::run_with_plant).
+    pub fn run(&mut self, x0: SVector<f64, NX>, duration: f64) -> Result<ClosedLoop<NX, NU>, Error>
+    where
+        S: Clone,
+    {
+        let plant = self.model.clone();
+        self.run_observed(&plant, x0, duration, &mut ())
+    }
+
+    /// The receding-horizon mode against a different plant (e.g. with mismatched
+    /// parameters): each sample, one control step on the model from the plant's
+    /// state, then the plant advances one sample time under the stored control.
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] for a duration that is not a positive whole number
+    /// of sample times; [`Error::NonFinite`] for a non-finite `x0`;
+    /// [`Error::Diverged`] if the plant's state becomes non-finite (with the time);
+    /// any error of [`step`](Self::step).
+    pub fn run_with_plant<P>(
+        &mut self,
+        plant: &P,
+        x0: SVector<f64, NX>,
+        duration: f64,
+    ) -> Result<ClosedLoop<NX, NU>, Error>
+    where
+        P: ControlAffine<NX, NU>,
+    {
+        self.run_observed(plant, x0, duration, &mut ())
+    }
+
+    /// [`run_with_plant`](Self::run_with_plant), reporting every step to `observer`.
+    ///
+    /// # Errors
+    /// As [`run_with_plant`](Self::run_with_plant).
+    pub fn run_observed<P>(
+        &mut self,
+        plant: &P,
+        x0: SVector<f64, NX>,
+        duration: f64,
+        observer: &mut impl Observer<NU>,
+    ) -> Result<ClosedLoop<NX, NU>, Error>
+    where
+        P: ControlAffine<NX, NU>,
+    {
+        check_finite("initial state", &x0)?;
+        let ts = self.settings.sample_time;
+        let samples = duration / ts;
+        if !duration.is_finite()
+            || duration <= 0.0
+            || (samples - samples.round()).abs() > 1e-9 * samples.max(1.0)
+        {
+            return Err(Error::InvalidArgument {
+                what: "duration",
+                reason: format!("{duration} must be a positive whole number of sample times {ts}"),
+            });
+        }
+        let samples = samples.round() as usize;
+        let dt = self.settings.horizon.dt();
+        let cells = (ts / dt).round() as usize;
+        let mut run = ClosedLoop {
+            times: Vec::with_capacity(samples + 1),
+            states: Vec::with_capacity(samples + 1),
+            controls: Vec::with_capacity(samples),
+            horizon_costs: Vec::with_capacity(samples),
+            total_cost: 0.0,
+            reports: Vec::with_capacity(samples),
+        };
+        let mut plant_states = vec![x0; cells + 1];
+        let mut x = x0;
+        let mut running = 0.0;
+        run.times.push(0.0);
+        run.states.push(x);
+        for i in 0..samples {
+            let t = i as f64 * ts;
+            let report = self.step(t, &x)?;
+            observer.on_step(&report);
+            run.horizon_costs.push(report.cost_before);
+            run.reports.push(report);
+            run.controls.push(self.controls[0]);
+            plant_states[0] = x;
+            running += integrate::simulate_running(
+                plant,
+                &self.cost,
+                t,
+                dt,
+                &self.controls[..cells],
+                &mut plant_states,
+            )
+            .map_err(|e| match e {
+                Error::Diverged { time, .. } => Error::Diverged {
+                    what: "plant state",
+                    time,
+                },
+                other => other,
+            })?;
+            x = plant_states[cells];
+            self.controls.rotate_left(cells);
+            let n = self.controls.len();
+            self.controls[n - cells..].fill(SVector::zeros());
+            run.times.push((i + 1) as f64 * ts);
+            run.states.push(x);
+        }
+        run.total_cost = running + self.cost.terminal(samples as f64 * ts, &x);
+        Ok(run)
+    }
+}

@@ -1,0 +1,217 @@
+//! Quadratic cost l(x, u) = ½‖x − x_d(t)‖²_Q + ½‖u‖²_R, m(x) = ½‖x − x_d(t_f)‖²_P₁.
+
+use crate::error::Error;
+use nalgebra::{SMatrix, SVector};
+use std::f64::consts::PI;
+use std::fmt;
+use std::sync::Arc;
+
+type ReferenceFn<const NX: usize> = Arc<dyn Fn(f64) -> SVector<f64, NX> + Send + Sync>;
+
+/// A quadratic tracking cost with symmetric positive-semidefinite weights.
+///
+/// State components can be marked as angles: their error is wrapped to (−π, π], so a
+/// pendulum at θ = 2π is upright and a robot's heading does not wind up.
+///
+/// # Example
+/// ```
+/// use needle_core::QuadraticCost;
+/// use nalgebra::{SMatrix, Vector2};
+/// let cost = QuadraticCost::new(
+///     SMatrix::<f64, 2, 2>::identity(),
+///     SMatrix::<f64, 1, 1>::new(0.1),
+///     SMatrix::<f64, 2, 2>::zeros(),
+///     Vector2::zeros(),
+/// )?
+/// .with_angles(&[0])?;
+/// // The error of θ = 2π − 0.1 is −0.1, not 2π − 0.1.
+/// let e = cost.state_error(0.0, &Vector2::new(2.0 * std::f64::consts::PI - 0.1, 0.0));
+/// assert!((e[0] + 0.1).abs() < 1e-12);
+/// # Ok::<(), needle_core::Error>(())
+/// ```
+#[derive(Clone)]
+pub struct QuadraticCost<const NX: usize, const NU: usize> {
+    q: SMatrix<f64, NX, NX>,
+    r: SMatrix<f64, NU, NU>,
+    p1: SMatrix<f64, NX, NX>,
+    x_desired: SVector<f64, NX>,
+    reference: Option<ReferenceFn<NX>>,
+    angles: [bool; NX],
+}
+
+impl<const NX: usize, const NU: usize> fmt::Debug for QuadraticCost<NX, NU> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("QuadraticCost")
+            .field("q", &self.q)
+            .field("r", &self.r)
+            .field("p1", &self.p1)
+            .field("x_desired", &self.x_desired)
+            .field("time_varying_reference", &self.reference.is_some())
+            .field("angles", &self.angles)
+            .finish()
+    }
+}
+
+/// Checks that a weight is finite, symmetric and positive semidefinite.
+fn validate_weight<const N: usize>(
+    which: &'static str,
+    w: &SMatrix<f64, N, N>,
+) -> Result<(), Error> {
+    if w.iter().any(|v| !v.is_finite()) {
+        return Err(Error::InvalidWeight {
+            which,
+            reason: "has a non-finite entry".into(),
+        });
+    }
+    let scale = w.abs().max().max(f64::MIN_POSITIVE);
+    let asym = (w - w.transpose()).abs().max();
+    if asym > 1e-12 * scale {
+        return Err(Error::InvalidWeight {
+            which,
+            reason: format!("is not symmetric (largest |W − Wᵀ| entry {asym:e})"),
+        });
+    }
+    let min_eig = crate::mode_insertion::min_symmetric_eigenvalue(w);
+    if min_eig < -1e-12 * scale {
+        return Err(Error::InvalidWeight {
+            which,
+            reason: format!("is not positive semidefinite (eigenvalue {min_eig:e})"),
+        });
+    }
+    Ok(())
+}
+
+/// Wraps an angle to (−π, π].
+pub fn wrap_angle(a: f64) -> f64 {
+    let w = a - 2.0 * PI * ((a + PI) / (2.0 * PI)).floor();
+    // `w` is in [−π, π); move −π to π.
+    if w <= -PI { w + 2.0 * PI } else { w }
+}
+
+impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
+    /// A cost with constant reference `x_desired`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidWeight`] if Q, R or P₁ is non-finite, not symmetric (to 1e-12
+    /// relative) or not positive semidefinite; [`Error::NonFinite`] for a non-finite
+    /// `x_desired`. R may be singular; where that makes the second-order model
+    /// non-convex, [`ModeInsertion::second_order_action`](crate::ModeInsertion::second_order_action)
+    /// says so.
+    pub fn new(
+        q: SMatrix<f64, NX, NX>,
+        r: SMatrix<f64, NU, NU>,
+        p1: SMatrix<f64, NX, NX>,
+        x_desired: SVector<f64, NX>,
+    ) -> Result<Self, Error> {
+        validate_weight("Q", &q)?;
+        validate_weight("R", &r)?;
+        validate_weight("P1", &p1)?;
+        if x_desired.iter().any(|v| !v.is_finite()) {
+            return Err(Error::NonFinite { what: "x_desired" });
+        }
+        Ok(QuadraticCost {
+            q,
+            r,
+            p1,
+            x_desired,
+            reference: None,
+            angles: [false; NX],
+        })
+    }
+
+    /// Marks state components as angles, whose error is wrapped to (−π, π].
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] for an index ≥ NX.
+    pub fn with_angles(mut self, indices: &[usize]) -> Result<Self, Error> {
+        for &i in indices {
+            if i >= NX {
+                return Err(Error::InvalidArgument {
+                    what: "angle index",
+                    reason: format!("{i} is not a state index (the model has {NX} states)"),
+                });
+            }
+            self.angles[i] = true;
+        }
+        Ok(self)
+    }
+
+    /// Replaces the constant reference by a time-varying one, x_d(t) (t in seconds from
+    /// the start of the run). The MIG and MIH stay exact for it.
+    pub fn with_reference(
+        mut self,
+        reference: impl Fn(f64) -> SVector<f64, NX> + Send + Sync + 'static,
+    ) -> Self {
+        self.reference = Some(Arc::new(reference));
+        self
+    }
+
+    /// Q.
+    pub fn q(&self) -> &SMatrix<f64, NX, NX> {
+        &self.q
+    }
+    /// R.
+    pub fn r(&self) -> &SMatrix<f64, NU, NU> {
+        &self.r
+    }
+    /// P₁.
+    pub fn p1(&self) -> &SMatrix<f64, NX, NX> {
+        &self.p1
+    }
+    /// Which states are angles.
+    pub fn angles(&self) -> &[bool; NX] {
+        &self.angles
+    }
+
+    /// The reference x_d(t).
+    pub fn reference(&self, t: f64) -> SVector<f64, NX> {
+        match &self.reference {
+            Some(f) => f(t),
+            None => self.x_desired,
+        }
+    }
+
+    /// x − x_d(t), with angle components wrapped to (−π, π].
+    pub fn state_error(&self, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
+        let mut e = x - self.reference(t);
+        for (ek, is_angle) in e.iter_mut().zip(&self.angles) {
+            if *is_angle {
+                *ek = wrap_angle(*ek);
+            }
+        }
+        e
+    }
+
+    /// l(x, u) at time t.
+    pub fn running(&self, t: f64, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> f64 {
+        let e = self.state_error(t, x);
+        0.5 * (e.dot(&(self.q * e)) + u.dot(&(self.r * u)))
+    }
+
+    /// The state part of the running cost, ½‖x − x_d‖²_Q.
+    pub fn running_state(&self, t: f64, x: &SVector<f64, NX>) -> f64 {
+        let e = self.state_error(t, x);
+        0.5 * e.dot(&(self.q * e))
+    }
+
+    /// ½‖u‖²_R.
+    pub fn control_energy(&self, u: &SVector<f64, NU>) -> f64 {
+        0.5 * u.dot(&(self.r * u))
+    }
+
+    /// (Dₓl)ᵀ = Q·(x − x_d(t)).
+    pub fn running_gradient(&self, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
+        self.q * self.state_error(t, x)
+    }
+
+    /// m(x) at the final time t_f.
+    pub fn terminal(&self, t_final: f64, x: &SVector<f64, NX>) -> f64 {
+        let e = self.state_error(t_final, x);
+        0.5 * e.dot(&(self.p1 * e))
+    }
+
+    /// (Dₓm)ᵀ = P₁·(x − x_d(t_f)).
+    pub fn terminal_gradient(&self, t_final: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
+        self.p1 * self.state_error(t_final, x)
+    }
+}

@@ -1,0 +1,293 @@
+//! The mode insertion gradient (MIG, eq. 4) and Hessian (MIH, eq. 5) at one
+//! application time, and the actions built on them (eqs. 9, 10).
+
+use crate::derivatives::PointDerivatives;
+use crate::error::Error;
+use nalgebra::{DMatrix, SMatrix, SVector};
+
+/// The smallest eigenvalue of a symmetric matrix (on the heap: nalgebra's eigen
+/// decomposition is not available for generic const dimensions). Not for hot paths.
+pub(crate) fn min_symmetric_eigenvalue<const N: usize>(m: &SMatrix<f64, N, N>) -> f64 {
+    DMatrix::from_column_slice(N, N, m.as_slice())
+        .symmetric_eigenvalues()
+        .min()
+}
+
+/// What the mode insertion formulas need at one application time τ: x(τ), ρ(τ), Ω(τ),
+/// the default control v(τ⁺), the model's derivatives at x(τ), Dₓl(τ)ᵀ and R.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ModeInsertion<const NX: usize, const NU: usize> {
+    tau: f64,
+    x: SVector<f64, NX>,
+    rho: SVector<f64, NX>,
+    omega: SMatrix<f64, NX, NX>,
+    v: SVector<f64, NU>,
+    derivatives: PointDerivatives<NX, NU>,
+    running_gradient: SVector<f64, NX>,
+    r: SMatrix<f64, NU, NU>,
+}
+
+/// The quadratic model J̃(u) − J₀ = λ·MIG(u) + λ²/2·MIH(u) of eq. (7), written in
+/// δ = u − v as gᵀδ + ½δᵀKδ. It is exactly quadratic because f is affine in u.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct QuadraticModel<const NU: usize> {
+    /// The default control v(τ) at which δ = 0.
+    pub v: SVector<f64, NU>,
+    /// g = ∇ᵤJ̃ at u = v: λ(hᵀρ + Rv) + λ²/2·b.
+    pub gradient: SVector<f64, NU>,
+    /// K = ∇²ᵤJ̃ = λR + λ²/2·H₂.
+    pub hessian: SMatrix<f64, NU, NU>,
+}
+
+impl<const NU: usize> QuadraticModel<NU> {
+    /// J̃(u) − J₀.
+    pub fn value(&self, u: &SVector<f64, NU>) -> f64 {
+        let d = u - self.v;
+        self.gradient.dot(&d) + 0.5 * d.dot(&(self.hessian * d))
+    }
+
+    /// ∇ᵤJ̃(u).
+    pub fn gradient_at(&self, u: &SVector<f64, NU>) -> SVector<f64, NU> {
+        self.gradient + self.hessian * (u - self.v)
+    }
+
+    /// The unconstrained minimizer, if the model is strictly convex (K ≻ 0).
+    pub fn minimizer(&self) -> Option<SVector<f64, NU>> {
+        let chol = self.hessian.cholesky()?;
+        Some(self.v - chol.solve(&self.gradient))
+    }
+
+    /// The exact minimizer over the box [u_min, u_max], convex or not.
+    ///
+    /// Every face of the box (each input free, at its lower or at its upper bound: 3^NU
+    /// faces) is tried: where the model restricted to the face is strictly convex, its
+    /// stationary point is a candidate if it lies in the face; the best candidate wins.
+    /// A minimum over a compact box is attained at such a point of some face (a
+    /// vertex being a face with no free input), so the result is exact.
+    pub fn minimize_in_box(
+        &self,
+        u_min: &SVector<f64, NU>,
+        u_max: &SVector<f64, NU>,
+    ) -> SVector<f64, NU> {
+        let lo = u_min - self.v;
+        let hi = u_max - self.v;
+        let mut best = self.v.sup(u_min).inf(u_max);
+        let mut best_value = self.value(&best);
+        let faces = 3usize.pow(NU as u32);
+        for face in 0..faces {
+            // Role of each input: 0 free, 1 at lower bound, 2 at upper bound.
+            let mut code = face;
+            let mut fixed = [0u8; NU];
+            for f in fixed.iter_mut() {
+                *f = (code % 3) as u8;
+                code /= 3;
+            }
+            let mut delta = SVector::<f64, NU>::zeros();
+            for i in 0..NU {
+                match fixed[i] {
+                    1 => delta[i] = lo[i],
+                    2 => delta[i] = hi[i],
+                    _ => {}
+                }
+            }
+            // Masked system: K on the free block, identity on fixed rows.
+            let mut p = SMatrix::<f64, NU, NU>::identity();
+            let mut rhs = delta;
+            for i in 0..NU {
+                if fixed[i] != 0 {
+                    continue;
+                }
+                let mut r = -self.gradient[i];
+                for j in 0..NU {
+                    if fixed[j] == 0 {
+                        p[(i, j)] = self.hessian[(i, j)];
+                    } else {
+                        p[(i, j)] = 0.0;
+                        r -= self.hessian[(i, j)] * delta[j];
+                    }
+                }
+                rhs[i] = r;
+            }
+            let Some(chol) = p.cholesky() else {
+                continue;
+            };
+            let delta = chol.solve(&rhs);
+            let inside = (0..NU).all(|i| {
+                let slack = 1e-12 * (1.0 + lo[i].abs().max(hi[i].abs()));
+                delta[i] >= lo[i] - slack && delta[i] <= hi[i] + slack
+            });
+            if !inside {
+                continue;
+            }
+            let u = (self.v + delta).sup(u_min).inf(u_max);
+            let value = self.value(&u);
+            if value < best_value {
+                best = u;
+                best_value = value;
+            }
+        }
+        best
+    }
+}
+
+impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
+    /// Bundles the quantities at one application time.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        tau: f64,
+        x: SVector<f64, NX>,
+        rho: SVector<f64, NX>,
+        omega: SMatrix<f64, NX, NX>,
+        v: SVector<f64, NU>,
+        derivatives: PointDerivatives<NX, NU>,
+        running_gradient: SVector<f64, NX>,
+        r: SMatrix<f64, NU, NU>,
+    ) -> Self {
+        ModeInsertion {
+            tau,
+            x,
+            rho,
+            omega,
+            v,
+            derivatives,
+            running_gradient,
+            r,
+        }
+    }
+
+    /// The application time τ.
+    pub fn tau(&self) -> f64 {
+        self.tau
+    }
+    /// x(τ).
+    pub fn state(&self) -> &SVector<f64, NX> {
+        &self.x
+    }
+    /// ρ(τ).
+    pub fn rho(&self) -> &SVector<f64, NX> {
+        &self.rho
+    }
+    /// Ω(τ).
+    pub fn omega(&self) -> &SMatrix<f64, NX, NX> {
+        &self.omega
+    }
+    /// v(τ⁺), the default control of the piece that starts at τ.
+    pub fn default_control(&self) -> &SVector<f64, NU> {
+        &self.v
+    }
+
+    /// MIG, eq. (4): dJ/dλ⁺ = ρᵀ(f₂ − f₁) + ½‖u‖²_R − ½‖v‖²_R for the constant u
+    /// inserted on [τ, τ + λ].
+    pub fn mig(&self, u: &SVector<f64, NU>) -> f64 {
+        let d = &self.derivatives;
+        let f1 = d.dynamics(&self.v);
+        let f2 = d.dynamics(u);
+        self.rho.dot(&(f2 - f1)) + 0.5 * u.dot(&(self.r * u)) - 0.5 * self.v.dot(&(self.r * self.v))
+    }
+
+    /// MIH, eq. (5): d²J/dλ⁺² = (f₂ − f₁)ᵀΩ(f₂ − f₁) + ρᵀ(Dₓf₂·f₂ + Dₓf₁·f₁ − 2Dₓf₁·f₂)
+    /// − Dₓl·(f₂ − f₁).
+    pub fn mih(&self, u: &SVector<f64, NU>) -> f64 {
+        let d = &self.derivatives;
+        let f1 = d.dynamics(&self.v);
+        let f2 = d.dynamics(u);
+        let a1 = d.dynamics_jacobian(&self.v);
+        let a2 = d.dynamics_jacobian(u);
+        let df = f2 - f1;
+        df.dot(&(self.omega * df)) + self.rho.dot(&(a2 * f2 + a1 * f1 - a1 * f2 * 2.0))
+            - self.running_gradient.dot(&df)
+    }
+
+    /// hᵀρ + R·v: ∇ᵤMIG at u = v.
+    pub fn default_control_mig_gradient(&self) -> SVector<f64, NU> {
+        self.mig_gradient_at_default()
+    }
+
+    fn mig_gradient_at_default(&self) -> SVector<f64, NU> {
+        self.derivatives.fields.tr_mul(&self.rho) + self.r * self.v
+    }
+
+    /// H₂ = hᵀ(Ω + Ωᵀ)h + S + Sᵀ with S_kj = ρᵀ(Dₓh_k)h_j, and
+    /// b_j = ρᵀ[f₁, h_j] − (hᵀDₓlᵀ)_j: MIH(v + δ) = ½δᵀH₂δ + bᵀδ.
+    fn mih_terms(&self) -> (SMatrix<f64, NU, NU>, SVector<f64, NU>) {
+        let d = &self.derivatives;
+        let h = &d.fields;
+        let mut s = SMatrix::<f64, NU, NU>::zeros();
+        for k in 0..NU {
+            let rho_dhk = d.field_jacobians[k].tr_mul(&self.rho);
+            for j in 0..NU {
+                s[(k, j)] = rho_dhk.dot(&h.column(j));
+            }
+        }
+        let h2 = h.tr_mul(&((self.omega + self.omega.transpose()) * h)) + s + s.transpose();
+        let mut b = -h.tr_mul(&self.running_gradient);
+        for j in 0..NU {
+            b[j] += self.rho.dot(&d.lie_bracket_dynamics(&self.v, j));
+        }
+        (h2, b)
+    }
+
+    /// The quadratic model (7) for duration λ.
+    pub fn quadratic_model(&self, lambda: f64) -> QuadraticModel<NU> {
+        let (h2, b) = self.mih_terms();
+        QuadraticModel {
+            v: self.v,
+            gradient: self.mig_gradient_at_default() * lambda + b * (0.5 * lambda * lambda),
+            hessian: self.r * lambda + h2 * (0.5 * lambda * lambda),
+        }
+    }
+
+    /// The first-order action, eq. (10): u = −R⁻¹hᵀρ (independent of v), unsaturated.
+    ///
+    /// Where R is singular the Moore–Penrose pseudo-inverse is used: an input with no
+    /// control cost gets 0, since the first-order model has no finite minimizer along it.
+    pub fn first_order_action(&self) -> SVector<f64, NU> {
+        let htrho = self.derivatives.fields.tr_mul(&self.rho);
+        match self.r.cholesky() {
+            Some(chol) => -chol.solve(&htrho),
+            None => {
+                let r = DMatrix::from_column_slice(NU, NU, self.r.as_slice());
+                let eps = 1e-12 * self.r.abs().max().max(f64::MIN_POSITIVE);
+                match r.pseudo_inverse(eps) {
+                    Ok(pinv) => {
+                        let mut u = SVector::<f64, NU>::zeros();
+                        for i in 0..NU {
+                            for j in 0..NU {
+                                u[i] -= pinv[(i, j)] * htrho[j];
+                            }
+                        }
+                        u
+                    }
+                    Err(_) => SVector::zeros(),
+                }
+            }
+        }
+    }
+
+    /// The second-order action: the minimizer in u of J₀ + λ·MIG(u) + λ²/2·MIH(u)
+    /// (eqs. 7–8), by the closed form of eq. (9):
+    /// u* = v − (R + λ/2·H₂)⁻¹(hᵀρ + R·v + λ/2·b).
+    ///
+    /// # Errors
+    /// [`Error::NotConvex`] where R + λ/2·H₂ is not positive definite, so the quadratic
+    /// has no minimizer; [`Error::InvalidArgument`] for λ not finite and > 0.
+    pub fn second_order_action(&self, lambda: f64) -> Result<SVector<f64, NU>, Error> {
+        if !lambda.is_finite() || lambda <= 0.0 {
+            return Err(Error::InvalidArgument {
+                what: "lambda",
+                reason: format!("{lambda} must be finite and > 0"),
+            });
+        }
+        let (h2, b) = self.mih_terms();
+        let k = self.r + h2 * (0.5 * lambda);
+        let rhs = self.mig_gradient_at_default() + b * (0.5 * lambda);
+        match k.cholesky() {
+            Some(chol) => Ok(self.v - chol.solve(&rhs)),
+            None => Err(Error::NotConvex {
+                tau: self.tau,
+                lambda,
+                min_eigenvalue: min_symmetric_eigenvalue(&k),
+            }),
+        }
+    }
+}
