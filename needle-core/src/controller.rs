@@ -430,7 +430,7 @@ where
                 length: horizon.length(),
             });
         }
-        if !(self.tolerance >= 0.0) {
+        if self.tolerance.is_nan() || self.tolerance < 0.0 {
             return Err(invalid(
                 "tolerance",
                 format!("{} must be ≥ 0", self.tolerance),
