@@ -3,4 +3,5 @@
 mod derivatives_by_finite_differences;
 mod derivatives_by_hand;
 mod dsl;
+mod mode_insertion;
 mod support;
