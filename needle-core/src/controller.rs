@@ -475,6 +475,7 @@ where
 /// use nalgebra::{SMatrix, SVector};
 ///
 /// /// ẋ = u.
+/// #[derive(Clone)]
 /// struct Integrator;
 /// impl ControlAffine<1, 1> for Integrator {
 ///     const STATE_NAMES: [&'static str; 1] = ["x"];

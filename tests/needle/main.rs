@@ -1,5 +1,6 @@
 //! Integration tests of needle, in one binary to keep link time low.
 
+mod controller;
 mod derivatives_by_finite_differences;
 mod derivatives_by_hand;
 mod dsl;

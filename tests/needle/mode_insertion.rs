@@ -15,6 +15,7 @@ const PIECE: usize = 50;
 /// J of the switched system: v outside [τ, τ + λ], u inside, simulated with RK4 at
 /// step ≤ DT and steps split at the switching times. Written here, independently of
 /// needle's integrators.
+#[allow(clippy::too_many_arguments)]
 fn switched_cost<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
     model: &M,
     q: &SMatrix<f64, NX, NX>,

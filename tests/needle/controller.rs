@@ -1,0 +1,291 @@
+//! Behaviour of the needle controllers.
+
+use needle::models::{CartPendulum, DiffDrive};
+use needle::nalgebra::{SMatrix, SVector, Vector3, Vector4};
+use needle::prelude::*;
+
+fn paper_diff_drive(order: Order) -> NeedleController<DiffDrive, 3, 2> {
+    // Section IV.A.1 in millimetres (METHOD.md), τ fixed at 0, actions of duration λ₀.
+    let cost = QuadraticCost::new(
+        SMatrix::<f64, 3, 3>::identity() * 10.0,
+        SMatrix::<f64, 2, 2>::identity() * 1e-4,
+        SMatrix::<f64, 3, 3>::zeros(),
+        Vector3::new(10.0, 0.0, 0.0),
+    )
+    .unwrap();
+    NeedleController::builder(DiffDrive::paper_millimetres(), cost)
+        .order(order)
+        .horizon(2.5)
+        .dt(0.01)
+        .lambda(0.01)
+        .application_time(ApplicationTime::Fixed(0.0))
+        .window(Window::Forward)
+        .line_search(LineSearch::Magnitude {
+            halvings: 40,
+            armijo: 1e-4,
+        })
+        .build()
+        .unwrap()
+}
+
+/// Ratios ‖uᵏ⁺¹ − u*‖ / ‖uᵏ − u*‖ of the actions at τ = 0, u* the last action, for
+/// the iterates still above the floating-point floor (‖uᵏ − u*‖ > 1e-9·‖u*‖).
+fn ratios(run: &needle::core::FixedHorizonRun<2>) -> Vec<f64> {
+    let u_star = run.iterations.last().unwrap().action;
+    let floor = 1e-9 * u_star.norm();
+    let errors: Vec<f64> = run
+        .iterations
+        .iter()
+        .map(|r| (r.action - u_star).norm())
+        .collect();
+    errors
+        .windows(2)
+        .filter(|w| w[1] > floor)
+        .map(|w| w[1] / w[0])
+        .collect()
+}
+
+/// Measured (see the closing note of the controllers issue): second order contracts
+/// the error at τ = 0 by a factor ≈ 2e-3 per iteration (a constant ratio, O(λ₀): fast
+/// linear, not the ratios falling to zero that the paper's Proposition 1 predicts for
+/// the idealized iteration), first order by ≈ 0.54. The test asserts what is true:
+/// second-order ratios ≤ 0.01 and at least 30× smaller than every first-order ratio.
+#[test]
+fn second_order_contracts_far_faster_than_first_order_near_the_optimizer() {
+    let x0 = Vector3::zeros();
+    let second = paper_diff_drive(Order::Second).optimize(&x0, 12).unwrap();
+    let first = paper_diff_drive(Order::First).optimize(&x0, 40).unwrap();
+    let (r2, r1) = (ratios(&second), ratios(&first));
+    println!(
+        "second order costs {:?}",
+        second.iterations.iter().map(|r| r.cost).collect::<Vec<_>>()
+    );
+    println!("second order ratios {r2:?}");
+    println!(
+        "first order costs {:?}",
+        first.iterations.iter().map(|r| r.cost).collect::<Vec<_>>()
+    );
+    println!("first order ratios {r1:?}");
+    assert!(r2.len() >= 2, "too few second-order iterates: {r2:?}");
+    assert!(r2.iter().all(|r| *r <= 0.01), "second order {r2:?}");
+    let slowest_first = r1[..r1.len() - 1]
+        .iter()
+        .cloned()
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        slowest_first > 30.0 * r2.iter().cloned().fold(0.0, f64::max),
+        "first {r1:?} vs second {r2:?}"
+    );
+    assert!(second.final_cost < 1.7 && first.iterations.len() > second.iterations.len());
+}
+
+#[test]
+fn no_accepted_action_increases_the_cost() {
+    let cost = QuadraticCost::new(
+        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 0.0, 5.0, 0.0)),
+        SMatrix::<f64, 1, 1>::new(0.3),
+        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(0.1, 0.0, 5.0, 0.0)),
+        Vector4::zeros(),
+    )
+    .unwrap()
+    .with_angles(&[0])
+    .unwrap();
+    for order in [Order::First, Order::Second] {
+        let mut controller = NeedleController::builder(CartPendulum::default(), cost.clone())
+            .order(order)
+            .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+            .build()
+            .unwrap();
+        let run = controller
+            .run(Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0), 3.0)
+            .unwrap();
+        let accepted = run.reports.iter().filter(|r| r.accepted).count();
+        assert!(
+            accepted > 100,
+            "{order:?}: only {accepted} actions accepted"
+        );
+        for r in &run.reports {
+            assert!(r.cost_after <= r.cost_before, "{order:?}: {r:?}");
+            if r.accepted {
+                assert!(r.cost_after < r.cost_before);
+            }
+        }
+    }
+}
+
+#[test]
+fn every_error_is_reachable() {
+    assert!(matches!(
+        Horizon::new(0.0, 0.01),
+        Err(Error::InvalidArgument { .. })
+    ));
+    assert!(matches!(
+        Horizon::new(1.0, -0.01),
+        Err(Error::InvalidArgument { .. })
+    ));
+    assert!(matches!(
+        Horizon::new(0.01, 1.0),
+        Err(Error::InvalidArgument { .. })
+    ));
+    assert!(matches!(
+        Horizon::new(f64::NAN, 0.01),
+        Err(Error::InvalidArgument { .. })
+    ));
+    assert!(matches!(
+        Horizon::new(1.0, 0.3),
+        Err(Error::InvalidArgument { .. })
+    ));
+    let i2 = SMatrix::<f64, 2, 2>::identity();
+    let r = SMatrix::<f64, 1, 1>::new(1.0);
+    let asym = SMatrix::<f64, 2, 2>::new(1.0, 0.5, 0.0, 1.0);
+    let indefinite = SMatrix::<f64, 2, 2>::new(1.0, 0.0, 0.0, -1.0);
+    let zero = SVector::<f64, 2>::zeros();
+    assert!(matches!(
+        QuadraticCost::new(asym, r, i2, zero),
+        Err(Error::InvalidWeight { which: "Q", .. })
+    ));
+    assert!(matches!(
+        QuadraticCost::new(i2, r, indefinite, zero),
+        Err(Error::InvalidWeight { which: "P1", .. })
+    ));
+    assert!(matches!(
+        QuadraticCost::new(i2, SMatrix::<f64, 1, 1>::new(f64::NAN), i2, zero),
+        Err(Error::InvalidWeight { which: "R", .. })
+    ));
+    assert!(matches!(
+        QuadraticCost::new(i2, r, i2, SVector::from([f64::INFINITY, 0.0])),
+        Err(Error::NonFinite { .. })
+    ));
+    let cost4 = QuadraticCost::new(
+        SMatrix::<f64, 4, 4>::identity(),
+        r,
+        SMatrix::<f64, 4, 4>::identity(),
+        Vector4::zeros(),
+    )
+    .unwrap();
+    assert!(matches!(
+        cost4.clone().with_angles(&[4]),
+        Err(Error::InvalidArgument { .. })
+    ));
+    let horizon = Horizon::new(1.0, 0.01).unwrap();
+    assert!(matches!(
+        Nominal::<1>::from_samples(&horizon, vec![SVector::zeros(); 99]),
+        Err(Error::InvalidArgument { .. })
+    ));
+    let model = CartPendulum::default();
+    let nominal = Nominal::zero(&horizon);
+    assert!(matches!(
+        Rollout::new(
+            &model,
+            &cost4,
+            &horizon,
+            Vector4::new(f64::NAN, 0.0, 0.0, 0.0),
+            &nominal
+        ),
+        Err(Error::NonFinite { .. })
+    ));
+    // A huge control makes the state overflow: Diverged, with the time.
+    let wild = Nominal::from_samples(&horizon, vec![SVector::from([1e306]); 100]).unwrap();
+    match Rollout::new(&model, &cost4, &horizon, Vector4::zeros(), &wild) {
+        Err(Error::Diverged { time, .. }) => assert!(time > 0.0 && time <= 1.0),
+        other => panic!("expected Diverged, got {other:?}"),
+    }
+    let rollout = Rollout::new(
+        &model,
+        &cost4,
+        &horizon,
+        Vector4::new(0.1, 0.0, 0.0, 0.0),
+        &nominal,
+    )
+    .unwrap();
+    assert!(matches!(
+        rollout.insertion_at(1.0),
+        Err(Error::OutsideHorizon { .. })
+    ));
+    assert!(matches!(
+        rollout.insertion_at(-0.1),
+        Err(Error::OutsideHorizon { .. })
+    ));
+    let s = rollout.insertion_at(0.2).unwrap();
+    assert!(matches!(
+        s.second_order_action(0.0),
+        Err(Error::InvalidArgument { .. })
+    ));
+    // R = 0 and Q = P₁ = 0 on an integrator-like input: R + λ/2·H₂ = 0, not convex.
+    let flat = QuadraticCost::new(
+        SMatrix::<f64, 4, 4>::zeros(),
+        SMatrix::<f64, 1, 1>::zeros(),
+        SMatrix::<f64, 4, 4>::zeros(),
+        Vector4::zeros(),
+    )
+    .unwrap();
+    let rollout = Rollout::new(&model, &flat, &horizon, Vector4::zeros(), &nominal).unwrap();
+    let s = rollout.insertion_at(0.2).unwrap();
+    assert!(matches!(
+        s.second_order_action(1e-3),
+        Err(Error::NotConvex { .. })
+    ));
+
+    let builder = || NeedleController::builder(CartPendulum::default(), cost4.clone());
+    assert!(matches!(
+        builder().lambda(0.0).build(),
+        Err(Error::InvalidArgument { what: "lambda", .. })
+    ));
+    assert!(matches!(
+        builder()
+            .bounds(SVector::from([1.0]), SVector::from([-1.0]))
+            .build(),
+        Err(Error::InvalidBounds { .. })
+    ));
+    assert!(matches!(
+        builder().sample_time(0.015).build(),
+        Err(Error::InvalidArgument {
+            what: "sample time",
+            ..
+        })
+    ));
+    assert!(matches!(
+        builder().horizon(-1.0).build(),
+        Err(Error::InvalidArgument { .. })
+    ));
+    assert!(matches!(
+        builder()
+            .application_time(ApplicationTime::Fixed(5.0))
+            .build(),
+        Err(Error::OutsideHorizon { .. })
+    ));
+    assert!(matches!(
+        builder()
+            .line_search(LineSearch::Duration {
+                initial: -1.0,
+                halvings: 3,
+                armijo: 1e-3
+            })
+            .build(),
+        Err(Error::InvalidArgument {
+            what: "line search",
+            ..
+        })
+    ));
+    let mut controller = builder().build().unwrap();
+    assert!(matches!(
+        controller.run(Vector4::zeros(), 0.015),
+        Err(Error::InvalidArgument {
+            what: "duration",
+            ..
+        })
+    ));
+    assert!(matches!(
+        controller.run(Vector4::new(0.0, f64::NAN, 0.0, 0.0), 1.0),
+        Err(Error::NonFinite { .. })
+    ));
+    // The non-convex policy "Error" surfaces NotConvex from a step.
+    let mut strict = NeedleController::builder(CartPendulum::default(), flat)
+        .non_convex(NonConvexPolicy::Error)
+        .build()
+        .unwrap();
+    assert!(matches!(
+        strict.step(0.0, &Vector4::new(0.1, 0.0, 0.0, 0.0)),
+        Err(Error::NotConvex { .. })
+    ));
+}
