@@ -9,6 +9,19 @@ use needle_macros::ControlAffine;
 /// θ̇ = ω, ω̇ = g·sin θ / l − b·ω / (m·l²) + cos θ / l · a, ẋ = v, v̇ = a.
 ///
 /// `Default` holds the paper's parameters: m = 0.2 kg, l = 1 m, b = 0.01, g = 9.81 m/s².
+///
+/// # Example
+/// ```
+/// use needle_core::ControlAffine;
+/// use needle_models::CartPendulum;
+/// let f = CartPendulum::default().dynamics(
+///     &nalgebra::Vector4::new(std::f64::consts::FRAC_PI_2, 0.0, 0.0, 1.0),
+///     &nalgebra::SVector::from([2.0]),
+/// );
+/// // At θ = π/2 with ω = 0: ω̇ = g/l = 9.81 (cos θ ≈ 0), v̇ = a = 2, ẋ = v = 1.
+/// assert!((f[1] - 9.81).abs() < 1e-12);
+/// assert_eq!((f[2], f[3]), (1.0, 2.0));
+/// ```
 #[derive(ControlAffine, Clone, Debug, PartialEq)]
 #[state(theta, omega, x, v)]
 #[input(a)]
