@@ -248,11 +248,10 @@ impl<W: Write, const NU: usize> Observer<NU> for CsvObserver<W> {
     }
 }
 
+/// The settings a builder takes as given.
 #[derive(Clone, Debug)]
-struct Settings<const NU: usize> {
+struct Options<const NU: usize> {
     order: Order,
-    horizon: Horizon,
-    sample_time: f64,
     lambda: f64,
     bounds: Option<(SVector<f64, NU>, SVector<f64, NU>)>,
     line_search: LineSearch,
@@ -263,23 +262,23 @@ struct Settings<const NU: usize> {
     tolerance: f64,
 }
 
+/// The validated settings of a built controller: the builder's options plus the grid.
+#[derive(Clone, Debug)]
+struct Settings<const NU: usize> {
+    options: Options<NU>,
+    horizon: Horizon,
+    sample_time: f64,
+}
+
 /// Builds a [`NeedleController`], validating every setting in [`build`](Self::build).
 #[derive(Clone, Debug)]
 pub struct NeedleControllerBuilder<S, const NX: usize, const NU: usize> {
     model: S,
     cost: QuadraticCost<NX, NU>,
-    order: Order,
     horizon: f64,
     dt: f64,
     sample_time: Option<f64>,
-    lambda: f64,
-    bounds: Option<(SVector<f64, NU>, SVector<f64, NU>)>,
-    line_search: LineSearch,
-    application_time: ApplicationTime,
-    window: Window,
-    clipped_newton: bool,
-    non_convex: NonConvexPolicy,
-    tolerance: f64,
+    options: Options<NU>,
 }
 
 impl<S, const NX: usize, const NU: usize> NeedleControllerBuilder<S, NX, NU>
@@ -288,7 +287,7 @@ where
 {
     /// First or second order (default second).
     pub fn order(mut self, order: Order) -> Self {
-        self.order = order;
+        self.options.order = order;
         self
     }
     /// The horizon length T in seconds (default 1.2).
@@ -308,45 +307,45 @@ where
     }
     /// λ₀, the duration the second-order model is built for (default 1e-3 s).
     pub fn lambda(mut self, lambda: f64) -> Self {
-        self.lambda = lambda;
+        self.options.lambda = lambda;
         self
     }
     /// Input bounds u_min ≤ u ≤ u_max (default none).
     pub fn bounds(mut self, u_min: SVector<f64, NU>, u_max: SVector<f64, NU>) -> Self {
-        self.bounds = Some((u_min, u_max));
+        self.options.bounds = Some((u_min, u_max));
         self
     }
     /// The line search (default: over the duration from 0.1 s, 12 halvings, c = 1e-3).
     pub fn line_search(mut self, line_search: LineSearch) -> Self {
-        self.line_search = line_search;
+        self.options.line_search = line_search;
         self
     }
     /// How τ is chosen (default: minimize the model over the horizon).
     pub fn application_time(mut self, application_time: ApplicationTime) -> Self {
-        self.application_time = application_time;
+        self.options.application_time = application_time;
         self
     }
     /// Where actions are stored (default [`Window::Centered`]).
     pub fn window(mut self, window: Window) -> Self {
-        self.window = window;
+        self.options.window = window;
         self
     }
     /// The paper's literal Algorithm 1 for second order: take the unconstrained
     /// minimizer (9) and clip it to the bounds, instead of minimizing the model over
     /// the bounds box (default false).
     pub fn clipped_newton(mut self, clipped: bool) -> Self {
-        self.clipped_newton = clipped;
+        self.options.clipped_newton = clipped;
         self
     }
     /// What to do where the second-order model has no minimizer (default
     /// [`NonConvexPolicy::FirstOrderFallback`]).
     pub fn non_convex(mut self, policy: NonConvexPolicy) -> Self {
-        self.non_convex = policy;
+        self.options.non_convex = policy;
         self
     }
     /// The fixed-horizon mode stops once ‖∇ᵤJ̃‖ ≤ tolerance (default 0: never early).
     pub fn tolerance(mut self, tolerance: f64) -> Self {
-        self.tolerance = tolerance;
+        self.options.tolerance = tolerance;
         self
     }
 
@@ -377,13 +376,13 @@ where
                 format!("{ts} is not a whole multiple of dt = {}", self.dt),
             ));
         }
-        if !self.lambda.is_finite() || self.lambda <= 0.0 {
+        if !self.options.lambda.is_finite() || self.options.lambda <= 0.0 {
             return Err(invalid(
                 "lambda",
-                format!("{} must be finite and > 0", self.lambda),
+                format!("{} must be finite and > 0", self.options.lambda),
             ));
         }
-        if let Some((lo, hi)) = &self.bounds {
+        if let Some((lo, hi)) = &self.options.bounds {
             for i in 0..NU {
                 if lo[i].is_nan() || hi[i].is_nan() || lo[i] > hi[i] {
                     return Err(Error::InvalidBounds {
@@ -394,7 +393,7 @@ where
                 }
             }
         }
-        match self.line_search {
+        let (halvings, armijo) = match self.options.line_search {
             LineSearch::Duration {
                 initial,
                 halvings,
@@ -406,23 +405,17 @@ where
                         format!("initial duration {initial} must be > 0"),
                     ));
                 }
-                if halvings > 60 || !(0.0..1.0).contains(&armijo) {
-                    return Err(invalid(
-                        "line search",
-                        format!("halvings {halvings} must be ≤ 60 and armijo {armijo} in [0, 1)"),
-                    ));
-                }
+                (halvings, armijo)
             }
-            LineSearch::Magnitude { halvings, armijo } => {
-                if halvings > 60 || !(0.0..1.0).contains(&armijo) {
-                    return Err(invalid(
-                        "line search",
-                        format!("halvings {halvings} must be ≤ 60 and armijo {armijo} in [0, 1)"),
-                    ));
-                }
-            }
+            LineSearch::Magnitude { halvings, armijo } => (halvings, armijo),
+        };
+        if halvings > 60 || !(0.0..1.0).contains(&armijo) {
+            return Err(invalid(
+                "line search",
+                format!("halvings {halvings} must be ≤ 60 and armijo {armijo} in [0, 1)"),
+            ));
         }
-        if let ApplicationTime::Fixed(tau) = self.application_time
+        if let ApplicationTime::Fixed(tau) = self.options.application_time
             && (!tau.is_finite() || tau < 0.0 || tau >= horizon.length())
         {
             return Err(Error::OutsideHorizon {
@@ -430,10 +423,10 @@ where
                 length: horizon.length(),
             });
         }
-        if self.tolerance.is_nan() || self.tolerance < 0.0 {
+        if self.options.tolerance.is_nan() || self.options.tolerance < 0.0 {
             return Err(invalid(
                 "tolerance",
-                format!("{} must be ≥ 0", self.tolerance),
+                format!("{} must be ≥ 0", self.options.tolerance),
             ));
         }
         let n = horizon.steps();
@@ -441,17 +434,9 @@ where
         let pd = self.model.point_derivatives(&x0);
         Ok(NeedleController {
             settings: Settings {
-                order: self.order,
+                options: self.options,
                 horizon,
                 sample_time: ts,
-                lambda: self.lambda,
-                bounds: self.bounds,
-                line_search: self.line_search,
-                application_time: self.application_time,
-                window: self.window,
-                clipped_newton: self.clipped_newton,
-                non_convex: self.non_convex,
-                tolerance: self.tolerance,
             },
             model: self.model,
             cost: self.cost,
@@ -534,22 +519,24 @@ where
         NeedleControllerBuilder {
             model,
             cost,
-            order: Order::Second,
             horizon: 1.2,
             dt: 0.01,
             sample_time: None,
-            lambda: 1e-3,
-            bounds: None,
-            line_search: LineSearch::Duration {
-                initial: 0.1,
-                halvings: 12,
-                armijo: 1e-3,
+            options: Options {
+                order: Order::Second,
+                lambda: 1e-3,
+                bounds: None,
+                line_search: LineSearch::Duration {
+                    initial: 0.1,
+                    halvings: 12,
+                    armijo: 1e-3,
+                },
+                application_time: ApplicationTime::MinimizeModel,
+                window: Window::Centered,
+                clipped_newton: false,
+                non_convex: NonConvexPolicy::FirstOrderFallback,
+                tolerance: 0.0,
             },
-            application_time: ApplicationTime::MinimizeModel,
-            window: Window::Centered,
-            clipped_newton: false,
-            non_convex: NonConvexPolicy::FirstOrderFallback,
-            tolerance: 0.0,
         }
     }
 
@@ -575,7 +562,7 @@ where
     }
 
     fn saturate(&self, u: SVector<f64, NU>) -> SVector<f64, NU> {
-        match &self.settings.bounds {
+        match &self.settings.options.bounds {
             Some((lo, hi)) => u.sup(lo).inf(hi),
             None => u,
         }
@@ -586,8 +573,8 @@ where
         &self,
         insertion: &ModeInsertion<NX, NU>,
     ) -> Result<(SVector<f64, NU>, ActionKind, f64, f64), Error> {
-        let lambda = self.settings.lambda;
-        match self.settings.order {
+        let lambda = self.settings.options.lambda;
+        match self.settings.options.order {
             Order::First => {
                 let u = self.saturate(insertion.first_order_action());
                 let gradient = insertion.default_control_mig_gradient() * lambda;
@@ -601,7 +588,10 @@ where
             Order::Second => {
                 let model = insertion.quadratic_model(lambda);
                 let gradient_norm = model.gradient.norm();
-                let boxed = match (&self.settings.bounds, self.settings.clipped_newton) {
+                let boxed = match (
+                    &self.settings.options.bounds,
+                    self.settings.options.clipped_newton,
+                ) {
                     (Some((lo, hi)), false) => Some(model.minimize_in_box(lo, hi)),
                     _ => None,
                 };
@@ -609,7 +599,7 @@ where
                     Some(u) => (u, ActionKind::SecondOrder),
                     None => match model.minimizer() {
                         Some(u) => (self.saturate(u), ActionKind::SecondOrder),
-                        None => match self.settings.non_convex {
+                        None => match self.settings.options.non_convex {
                             NonConvexPolicy::FirstOrderFallback => (
                                 self.saturate(insertion.first_order_action()),
                                 ActionKind::FirstOrderFallback,
@@ -679,7 +669,7 @@ where
             &self.controls,
             &mut self.states,
         )?;
-        let with_omega = self.settings.order == Order::Second;
+        let with_omega = self.settings.options.order == Order::Second;
         integrate::adjoints(
             &self.model,
             &self.cost,
@@ -696,7 +686,7 @@ where
             },
         )?;
 
-        let nodes = match self.settings.application_time {
+        let nodes = match self.settings.options.application_time {
             ApplicationTime::MinimizeModel => 0..n,
             ApplicationTime::Fixed(tau) => {
                 let k = horizon.step_at(tau);
@@ -745,18 +735,18 @@ where
         }
 
         let length = horizon.length();
-        let window = |d: f64| match self.settings.window {
+        let window = |d: f64| match self.settings.options.window {
             Window::Centered => ((tau - d / 2.0).max(0.0), (tau + d / 2.0).min(length)),
             Window::Forward => (tau, (tau + d).min(length)),
         };
-        let (durations, gammas, armijo, halvings) = match self.settings.line_search {
+        let (durations, gammas, armijo, halvings) = match self.settings.options.line_search {
             LineSearch::Duration {
                 initial,
                 halvings,
                 armijo,
             } => (initial, false, armijo, halvings),
             LineSearch::Magnitude { halvings, armijo } => {
-                (self.settings.lambda, true, armijo, halvings)
+                (self.settings.options.lambda, true, armijo, halvings)
             }
         };
         let mut best_j = j0;
@@ -859,7 +849,7 @@ where
             };
             observer.on_iteration(&record);
             records.push(record);
-            if report.gradient_norm <= self.settings.tolerance || !report.accepted {
+            if report.gradient_norm <= self.settings.options.tolerance || !report.accepted {
                 break;
             }
         }

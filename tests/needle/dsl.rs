@@ -4,27 +4,12 @@ use needle::nalgebra::{SVector, Vector4};
 use needle::prelude::*;
 use std::f64::consts::PI;
 
-/// Six states, three inputs, every expression feature of the DSL.
-#[derive(ControlAffine, Clone, Debug)]
-#[state(p, q, r, s, t, w)]
-#[input(u1, u2, u3)]
-#[define(k = a * 2.0, phase = atan2(q, p) + PI / 4.0, bump = exp(-powi(r, 2)))]
-#[define(mix = k * phase - bump)]
-#[drift(
-    p = -(a * p) + sin(q) * cos(r) - tan(s / 10.0),
-    q = asin(tanh(t)) + acos(tanh(w) / 2.0) - atan(p),
-    r = sinh(s / 5.0) - cosh(t / 5.0) + ln(2.0 + sqrt(abs(w))),
-    s = powf(abs(p) + 1.0, b) + powf(2.0, q / 4.0) + mix,
-    t = 1 + 2.5 * (p - q) / (1.0 + r * r),
-)]
-#[field(u1: p = 1.0, q = k)]
-#[field(u2: r = cos(p) * b, w = powi(q, 2))]
-#[field(u3: s = 1.0 / (2.0 + sin(t)), t = -bump)]
-pub struct EveryFeature {
-    pub a: f64,
-    pub b: f64,
-    pub label: &'static str,
-}
+/// The compile-pass model of the trybuild suite (six states, three inputs, every
+/// expression feature), compiled here too so its values can be checked.
+#[path = "../ui/pass/six_states_three_inputs.rs"]
+mod six_states;
+
+use six_states::SixStates as EveryFeature;
 
 /// States named like the generated code's own parameters and locals: the expansion
 /// must be hygienic.
@@ -35,6 +20,11 @@ pub struct EveryFeature {
 #[field(needle_state: x = 1.0, d = 2.0)]
 pub struct Hygiene {
     pub self_: f64,
+}
+
+#[test]
+fn the_compile_pass_program_runs() {
+    six_states::main();
 }
 
 #[test]

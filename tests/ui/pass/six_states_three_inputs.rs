@@ -26,10 +26,17 @@ pub struct SixStates {
     pub a: f64,
     /// An exponent.
     pub b: f64,
+    /// A field that is no parameter: unused fields may have any type.
+    pub label: &'static str,
 }
 
-fn main() {
-    let model = SixStates { a: 0.5, b: 1.5 };
+pub fn main() {
+    let model = SixStates {
+        a: 0.5,
+        b: 1.5,
+        label: "six states",
+    };
+    assert!(!model.label.is_empty());
     let x = SVector::<f64, 6>::from([0.1, 0.2, 0.3, 0.4, 0.5, 0.6]);
     let bracket = model.lie_bracket_fields(0, 1, &x);
     assert!(bracket.iter().all(|v| v.is_finite()));
