@@ -111,6 +111,31 @@ fn no_accepted_action_increases_the_cost() {
             }
         }
     }
+    // One long candidate (1 s) and no halving: many candidates raise the cost, and
+    // every one of those must be rejected.
+    for order in [Order::First, Order::Second] {
+        let mut controller = NeedleController::builder(CartPendulum::default(), cost.clone())
+            .order(order)
+            .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+            .line_search(LineSearch::Duration {
+                initial: 1.0,
+                halvings: 0,
+                armijo: 1e-3,
+            })
+            .build()
+            .unwrap();
+        let run = controller
+            .run(Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0), 3.0)
+            .unwrap();
+        let rejected = run.reports.iter().filter(|r| !r.accepted).count();
+        assert!(
+            rejected > 10,
+            "{order:?}: only {rejected} rejections, the case tests nothing"
+        );
+        for r in &run.reports {
+            assert!(r.cost_after <= r.cost_before, "{order:?}: {r:?}");
+        }
+    }
 }
 
 #[test]
