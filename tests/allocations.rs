@@ -1,0 +1,75 @@
+//! A control step allocates nothing: a counting global allocator, 1000 receding-horizon
+//! steps of the cart pendulum after warm-up, zero allocations. In its own test binary
+//! so that no other test allocates concurrently.
+
+use needle::models::CartPendulum;
+use needle::nalgebra::{SMatrix, SVector, Vector4};
+use needle::prelude::*;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn a_control_step_does_not_allocate() {
+    let cost = QuadraticCost::new(
+        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 0.0, 5.0, 0.0)),
+        SMatrix::<f64, 1, 1>::new(0.3),
+        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(0.1, 0.0, 5.0, 0.0)),
+        Vector4::zeros(),
+    )
+    .unwrap()
+    .with_angles(&[0])
+    .unwrap();
+    for order in [Order::First, Order::Second] {
+        let mut controller = NeedleController::builder(CartPendulum::default(), cost.clone())
+            .order(order)
+            .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+            .build()
+            .unwrap();
+        let mut x = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+        // Warm-up, then count: each step is followed by the state moving on, so the
+        // steps are the real receding-horizon sequence (stepped here by hand).
+        let mut step = |controller: &mut NeedleController<CartPendulum, 4, 1>, i: usize| {
+            let report = controller.step(i as f64 * 0.01, &x).unwrap();
+            x += controller.model().dynamics(&x, &controller.controls()[0]) * 0.01;
+            report.accepted
+        };
+        for i in 0..10 {
+            step(&mut controller, i);
+        }
+        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        let mut accepted = 0;
+        for i in 10..1010 {
+            accepted += usize::from(step(&mut controller, i));
+        }
+        let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
+        assert_eq!(
+            allocations, 0,
+            "{order:?}: {allocations} allocations in 1000 steps"
+        );
+        assert!(
+            accepted > 100,
+            "{order:?}: the steps did real work ({accepted} accepted)"
+        );
+    }
+}
