@@ -314,3 +314,69 @@ fn every_error_is_reachable() {
         Err(Error::NotConvex { .. })
     ));
 }
+
+fn paper_cart_cost() -> QuadraticCost<4, 1> {
+    QuadraticCost::new(
+        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 0.0, 5.0, 0.0)),
+        SMatrix::<f64, 1, 1>::new(0.3),
+        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(0.1, 0.0, 5.0, 0.0)),
+        Vector4::zeros(),
+    )
+    .unwrap()
+    .with_angles(&[0])
+    .unwrap()
+}
+
+#[test]
+fn csv_observer_writes_one_row_per_step() {
+    let mut controller = NeedleController::builder(CartPendulum::default(), paper_cart_cost())
+        .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+        .build()
+        .unwrap();
+    let mut csv = CsvObserver::new(Vec::new());
+    let plant = CartPendulum::default();
+    let run = controller
+        .run_observed(&plant, Vector4::new(3.0, 0.0, 0.0, 0.0), 0.5, &mut csv)
+        .unwrap();
+    let text = String::from_utf8(csv.finish().unwrap()).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(
+        lines[0],
+        "time,tau,duration,mig,mih,gradient_norm,cost_before,cost_after,accepted,kind,u0"
+    );
+    assert_eq!(lines.len(), 1 + run.reports.len());
+    assert_eq!(run.reports.len(), 50);
+    for (line, report) in lines[1..].iter().zip(&run.reports) {
+        let fields: Vec<&str> = line.split(',').collect();
+        assert_eq!(fields.len(), 11);
+        assert_eq!(fields[1].parse::<f64>().unwrap(), report.tau);
+        assert_eq!(fields[6].parse::<f64>().unwrap(), report.cost_before);
+        assert_eq!(fields[10].parse::<f64>().unwrap(), report.action[0]);
+    }
+}
+
+#[test]
+fn inverts_a_plant_with_ten_percent_parameter_error() {
+    let nominal = CartPendulum::default();
+    let plant = CartPendulum {
+        m: nominal.m * 1.1,
+        l: nominal.l * 0.9,
+        ..nominal.clone()
+    };
+    let mut controller = NeedleController::builder(nominal, paper_cart_cost())
+        .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+        .build()
+        .unwrap();
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let run = controller.run_with_plant(&plant, x0, 10.0).unwrap();
+    let mut matched = controller.clone();
+    matched.reset();
+    let reference = matched.run(x0, 10.0).unwrap();
+    // The mismatch changes the trajectory…
+    assert!((run.states[300] - reference.states[300]).norm() > 1e-3);
+    // …but the pendulum is still upright for the last 3 s.
+    for x in &run.states[700..] {
+        let theta = needle::core::cost::wrap_angle(x[0]);
+        assert!(theta.abs() < 0.3, "θ = {theta} on the mismatched plant");
+    }
+}

@@ -21,7 +21,7 @@ fn switched_cost<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
     q: &SMatrix<f64, NX, NX>,
     r: &SMatrix<f64, NU, NU>,
     p1: &SMatrix<f64, NX, NX>,
-    xd: &SVector<f64, NX>,
+    reference: &dyn Fn(f64) -> SVector<f64, NX>,
     x0: &SVector<f64, NX>,
     nominal: &[SVector<f64, NU>],
     tau: f64,
@@ -42,7 +42,10 @@ fn switched_cost<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
     }
     breaks.sort_by(f64::total_cmp);
     breaks.dedup_by(|a, b| (*a - *b).abs() < 1e-13);
-    let l = |x: &SVector<f64, NX>| 0.5 * (x - xd).dot(&(q * (x - xd)));
+    let l = |t: f64, x: &SVector<f64, NX>| {
+        let e = x - reference(t);
+        0.5 * e.dot(&(q * e))
+    };
     let (mut x, mut j) = (*x0, 0.0);
     for w in breaks.windows(2) {
         for sub in 0..SUB {
@@ -57,12 +60,15 @@ fn switched_cost<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
             let k3 = f(&x3);
             let x4 = x + k3 * h;
             let k4 = f(&x4);
-            j += (l(&x) + 2.0 * l(&x2) + 2.0 * l(&x3) + l(&x4)) * h / 6.0
+            j += (l(t, &x) + 2.0 * l(t + h / 2.0, &x2) + 2.0 * l(t + h / 2.0, &x3) + l(t + h, &x4))
+                * h
+                / 6.0
                 + 0.5 * uu.dot(&(r * uu)) * h;
             x += (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
         }
     }
-    j + 0.5 * (x - xd).dot(&(p1 * (x - xd)))
+    let e = x - reference(breaks[breaks.len() - 1]);
+    j + 0.5 * e.dot(&(p1 * e))
 }
 
 /// Richardson extrapolation of estimates at h, h/2, h/4, … whose error is a power
@@ -129,7 +135,18 @@ fn check<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
             .collect();
         let nominal = Nominal::from_samples(&horizon, samples.clone()).unwrap();
         let rollout = Rollout::new(model, &cost, &horizon, x0, &nominal).unwrap();
-        let j0 = switched_cost(model, &qm, &rm, &p1, &xd, &x0, &samples, 0.0, 0.0, &us[0]);
+        let j0 = switched_cost(
+            model,
+            &qm,
+            &rm,
+            &p1,
+            &|_| xd,
+            &x0,
+            &samples,
+            0.0,
+            0.0,
+            &us[0],
+        );
         assert!(
             (j0 - rollout.cost()).abs() < 1e-9 * j0.abs().max(1.0),
             "J0 {j0} vs {}",
@@ -140,7 +157,7 @@ fn check<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
             for u in us {
                 let hs: Vec<f64> = (0..6).map(|i| 1.6e-2 / f64::powi(2.0, i)).collect();
                 let jl =
-                    |l: f64| switched_cost(model, &qm, &rm, &p1, &xd, &x0, &samples, tau, l, u);
+                    |l: f64| switched_cost(model, &qm, &rm, &p1, &|_| xd, &x0, &samples, tau, l, u);
                 let d1: Vec<f64> = hs.iter().map(|&h| (jl(h) - j0) / h).collect();
                 let d2: Vec<f64> = hs
                     .iter()
@@ -337,4 +354,46 @@ fn closed_form_matches_direct_minimization_of_the_quadratic_model() {
         let m = s.quadratic_model(lambda).minimizer().unwrap();
         assert!((m - closed).norm() <= 1e-9 * closed.norm());
     }
+}
+
+/// A time-varying reference x_d(t) keeps (4) and (5) exact (METHOD.md): same check as
+/// above, on the cart pendulum tracking a moving cart position.
+#[test]
+fn mig_and_mih_stay_exact_with_a_time_varying_reference() {
+    let model = CartPendulum::default();
+    let reference = |t: f64| SVector::<f64, 4>::from([0.0, 0.0, 0.5 * (3.0 * t).sin(), 0.0]);
+    let q = SMatrix::<f64, 4, 4>::identity() * 2.0;
+    let r = SMatrix::<f64, 1, 1>::new(0.3);
+    let p1 = SMatrix::<f64, 4, 4>::identity();
+    let cost = QuadraticCost::new(q, r, p1, SVector::zeros())
+        .unwrap()
+        .with_reference(reference);
+    let horizon = Horizon::new(T, DT).unwrap();
+    let samples: Vec<SVector<f64, 1>> = (0..horizon.steps())
+        .map(|k| SVector::from([2.0 * ((k / PIECE) as f64 * 0.7).sin()]))
+        .collect();
+    let nominal = Nominal::from_samples(&horizon, samples.clone()).unwrap();
+    let x0 = SVector::from([0.4, -0.2, 0.1, 0.3]);
+    let rollout = Rollout::new(&model, &cost, &horizon, x0, &nominal).unwrap();
+    let u = SVector::from([-3.0]);
+    let j0 = switched_cost(&model, &q, &r, &p1, &reference, &x0, &samples, 0.0, 0.0, &u);
+    assert!((j0 - rollout.cost()).abs() < 1e-9 * j0);
+    let mut worst: f64 = 0.0;
+    for tau in [0.0, 0.25, 0.5] {
+        let s = rollout.insertion_at(tau).unwrap();
+        let hs: Vec<f64> = (0..6).map(|i| 1.6e-2 / f64::powi(2.0, i)).collect();
+        let jl = |l: f64| switched_cost(&model, &q, &r, &p1, &reference, &x0, &samples, tau, l, &u);
+        let d1 = hs.iter().map(|&h| (jl(h) - j0) / h).collect();
+        let d2 = hs
+            .iter()
+            .map(|&h| (jl(2.0 * h) - 2.0 * jl(h) + j0) / (h * h))
+            .collect();
+        let (fd_mig, fd_mih) = (richardson(d1), richardson(d2));
+        worst = worst
+            .max((s.mig(&u) - fd_mig).abs() / fd_mig.abs())
+            .max((s.mih(&u) - fd_mih).abs() / fd_mih.abs());
+    }
+    println!("time-varying reference: worst relative error {worst:.1e}");
+    // Same tolerance and reason as the constant-reference test.
+    assert!(worst < 1e-5, "{worst:e}");
 }
