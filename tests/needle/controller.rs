@@ -380,3 +380,93 @@ fn inverts_a_plant_with_ten_percent_parameter_error() {
         assert!(theta.abs() < 0.3, "θ = {theta} on the mismatched plant");
     }
 }
+
+/// The policy where the second-order model has no minimizer: with bounds it is
+/// minimized over the box anyway; without bounds the controller falls back to the
+/// first-order action and says so in the report (or errors, if asked to).
+#[test]
+fn non_convex_policy_is_visible_to_the_caller() {
+    // Differential drive (m) at rest, target 1 m to the side, Q = R = 0, P₁ = diag(1, 1, 0):
+    // Ω = P₁, ρ = (0, −1, 0), and H₂ = 2hᵀP₁h + S + Sᵀ = r²·[[2 − 2/w, 2], [2, 2 + 2/w]]
+    // = r²·[[−5.75, 2], [2, 9.75]] for w = 0.258: indefinite, so (7) has no minimizer
+    // (checked first below).
+    let cost = QuadraticCost::new(
+        SMatrix::<f64, 3, 3>::zeros(),
+        SMatrix::<f64, 2, 2>::zeros(),
+        SMatrix::<f64, 3, 3>::from_diagonal(&Vector3::new(1.0, 1.0, 0.0)),
+        Vector3::new(0.0, 1.0, 0.0),
+    )
+    .unwrap();
+    let x = Vector3::zeros();
+    let model = DiffDrive::default();
+    let horizon = Horizon::new(1.0, 0.01).unwrap();
+    let rollout = Rollout::new(&model, &cost, &horizon, x, &Nominal::zero(&horizon)).unwrap();
+    let insertion = rollout.insertion_at(0.0).unwrap();
+    assert!(matches!(
+        insertion.second_order_action(1e-2),
+        Err(Error::NotConvex { .. })
+    ));
+
+    let builder = || {
+        NeedleController::builder(model.clone(), cost.clone())
+            .horizon(1.0)
+            .lambda(1e-2)
+            .application_time(ApplicationTime::Fixed(0.0))
+    };
+    let report = builder().build().unwrap().step(0.0, &x).unwrap();
+    assert_eq!(report.kind, ActionKind::FirstOrderFallback);
+    let strict = builder()
+        .non_convex(NonConvexPolicy::Error)
+        .build()
+        .unwrap()
+        .step(0.0, &x);
+    assert!(matches!(strict, Err(Error::NotConvex { .. })));
+
+    let bound = 5.0;
+    let report = builder()
+        .bounds(
+            SVector::from([-bound, -bound]),
+            SVector::from([bound, bound]),
+        )
+        .build()
+        .unwrap()
+        .step(0.0, &x)
+        .unwrap();
+    assert_eq!(report.kind, ActionKind::SecondOrder);
+    // An indefinite quadratic is minimized on the boundary of the box.
+    assert!(report.action.iter().any(|u| u.abs() == bound), "{report:?}");
+    assert!(report.accepted && report.cost_after < report.cost_before);
+}
+
+/// `clipped_newton(true)` is the paper's literal step 3: eq. (9), then saturate.
+#[test]
+fn clipped_newton_clips_the_closed_form_action() {
+    let cost = paper_cart_cost();
+    let x = Vector4::new(0.4, 0.0, 0.0, 0.0);
+    let horizon = Horizon::new(1.2, 0.01).unwrap();
+    let pendulum = CartPendulum::default();
+    let rollout = Rollout::new(&pendulum, &cost, &horizon, x, &Nominal::zero(&horizon)).unwrap();
+    let newton = rollout
+        .insertion_at(0.0)
+        .unwrap()
+        .second_order_action(1e-3)
+        .unwrap();
+    for bound in [1.0, 100.0] {
+        let mut controller = NeedleController::builder(CartPendulum::default(), cost.clone())
+            .application_time(ApplicationTime::Fixed(0.0))
+            .bounds(SVector::from([-bound]), SVector::from([bound]))
+            .clipped_newton(true)
+            .build()
+            .unwrap();
+        let report = controller.step(0.0, &x).unwrap();
+        let expected = newton[0].clamp(-bound, bound);
+        assert!(
+            (report.action[0] - expected).abs() <= 1e-12 * expected.abs(),
+            "{report:?} vs {expected}"
+        );
+    }
+    assert!(
+        newton[0].abs() > 1.0 && newton[0].abs() < 100.0,
+        "the case must clip at 1 and not at 100: {newton}"
+    );
+}

@@ -188,8 +188,11 @@ fn check<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
 /// in J from 1000 RK4 steps, divided by h² ≥ 2.5e-7 and amplified by the Richardson
 /// tableau) limits it to ~1e-7 absolute, a few 1e-6 relative for the smallest MIH
 /// values here; refining the reference simulation (4 sub-steps) made it worse, not
-/// better, which points at that noise. Any error in the formulas (a sign, a missing
-/// term, the left instead of the right limit of v) is ≥ 1e-2.
+/// better. The worst cases (DiffDrive, zero nominal, 1.5e-6–2.1e-6) are the ones whose
+/// adjoints are known in closed form, and there needle's MIH agrees to 1e-10
+/// (`mih_matches_closed_form_adjoints_of_the_resting_diff_drive`): the discrepancy is
+/// the reference's. Any error in the formulas (a sign, a missing term, the left instead
+/// of the right limit of v) is ≥ 1e-2.
 #[test]
 fn mig_and_mih_match_finite_differences_of_the_simulated_cost() {
     let mut rows = Vec::new();
@@ -396,4 +399,44 @@ fn mig_and_mih_stay_exact_with_a_time_varying_reference() {
     println!("time-varying reference: worst relative error {worst:.1e}");
     // Same tolerance and reason as the constant-reference test.
     assert!(worst < 1e-5, "{worst:e}");
+}
+
+/// Where the adjoints are known in closed form — the differential drive under zero
+/// control stays at x₀, so ρ(t) = (1 + q(T − t))·e and Ω(t) = (1 + q(T − t))·I with
+/// e = x₀ − x_d, Q = qI, P₁ = I — the MIH of eq. (5) is checked to round-off. This
+/// separates the adjoint integration from the finite-difference reference above.
+#[test]
+fn mih_matches_closed_form_adjoints_of_the_resting_diff_drive() {
+    let model = DiffDrive::default();
+    let (q, xd, x0) = (
+        1.0,
+        SVector::from([0.5, 0.3, 0.0]),
+        SVector::from([0.1, -0.2, 0.4]),
+    );
+    let cost = QuadraticCost::new(
+        SMatrix::<f64, 3, 3>::identity() * q,
+        SMatrix::<f64, 2, 2>::identity() * 0.01,
+        SMatrix::<f64, 3, 3>::identity(),
+        xd,
+    )
+    .unwrap();
+    let horizon = Horizon::new(T, DT).unwrap();
+    let rollout = Rollout::new(&model, &cost, &horizon, x0, &Nominal::zero(&horizon)).unwrap();
+    let e = x0 - xd;
+    for tau in [0.0, 0.25, 0.5] {
+        let s = rollout.insertion_at(tau).unwrap();
+        let weight = 1.0 + q * (T - tau);
+        let (rho, omega) = (e * weight, SMatrix::<f64, 3, 3>::identity() * weight);
+        for u in [SVector::from([3.0, 1.0]), SVector::from([-2.0, 4.0])] {
+            let f2 = model.dynamics(&x0, &u);
+            let df2 = model.dynamics_jacobian(&x0, &u);
+            let mih = f2.dot(&(omega * f2)) + rho.dot(&(df2 * f2)) - (e * q).dot(&f2);
+            let err = (s.mih(&u) - mih).abs() / mih.abs();
+            assert!(
+                err < 1e-10,
+                "τ = {tau}, u = {u}: {} vs closed form {mih} ({err:e})",
+                s.mih(&u)
+            );
+        }
+    }
 }
