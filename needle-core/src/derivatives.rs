@@ -135,6 +135,35 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
         }
     }
 
+    /// One fixed RK4 step x⁺ = F(x, u) of duration `dt` with u held constant, and its
+    /// exact Jacobians ∂F/∂x and ∂F/∂u (the discretization the iLQR baseline uses).
+    fn rk4_step_jacobians(
+        &self,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        dt: f64,
+    ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>, SMatrix<f64, NX, NU>) {
+        let xs: SVector<DualSVec64<NX>, NX> = SVector::from_fn(|k, _| {
+            DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NX>, U1, k))
+        });
+        let next_x = rk4_step(self, &xs, &u.map(DualSVec64::<NX>::from), dt);
+        let us: SVector<DualSVec64<NU>, NU> = SVector::from_fn(|k, _| {
+            DualSVec64::new(u[k], Derivative::derivative_generic(Const::<NU>, U1, k))
+        });
+        let next_u = rk4_step(self, &x.map(DualSVec64::<NU>::from), &us, dt);
+        let mut a = SMatrix::<f64, NX, NX>::zeros();
+        let mut b = SMatrix::<f64, NX, NU>::zeros();
+        for k in 0..NX {
+            if let Some(eps) = &next_x[k].eps.0 {
+                a.row_mut(k).copy_from_slice(eps.as_slice());
+            }
+            if let Some(eps) = &next_u[k].eps.0 {
+                b.row_mut(k).copy_from_slice(eps.as_slice());
+            }
+        }
+        (next_x.map(|d| d.re), a, b)
+    }
+
     /// Dₓg(x).
     fn drift_jacobian(&self, x: &SVector<f64, NX>) -> SMatrix<f64, NX, NX> {
         self.point_derivatives(x).drift_jacobian
@@ -231,3 +260,28 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
 }
 
 impl<T: ControlAffine<NX, NU>, const NX: usize, const NU: usize> Derivatives<NX, NU> for T {}
+
+/// One RK4 step of ẋ = f(x, u) with u held constant, over any scalar.
+pub fn rk4_step<M, S, const NX: usize, const NU: usize>(
+    model: &M,
+    x: &SVector<S, NX>,
+    u: &SVector<S, NU>,
+    dt: f64,
+) -> SVector<S, NX>
+where
+    M: ControlAffine<NX, NU> + ?Sized,
+    S: crate::system::Scalar,
+{
+    let k1 = model.dynamics(x, u);
+    let x2 = x + k1.map(|v| v * (dt / 2.0));
+    let k2 = model.dynamics(&x2, u);
+    let x3 = x + k2.map(|v| v * (dt / 2.0));
+    let k3 = model.dynamics(&x3, u);
+    let x4 = x + k3.map(|v| v * dt);
+    let k4 = model.dynamics(&x4, u);
+    let mut next = *x;
+    for i in 0..NX {
+        next[i] += (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * (dt / 6.0);
+    }
+    next
+}

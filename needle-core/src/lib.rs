@@ -13,6 +13,7 @@
 //! | MIG, MIH | mode insertion gradient dJ/dλ⁺ (eq. 4) and Hessian d²J/dλ⁺² (eq. 5) |
 #![deny(missing_docs)]
 
+pub mod baselines;
 pub mod controller;
 pub mod cost;
 pub mod derivatives;

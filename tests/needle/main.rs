@@ -4,5 +4,6 @@ mod controller;
 mod derivatives_by_finite_differences;
 mod derivatives_by_hand;
 mod dsl;
+mod ilqr;
 mod mode_insertion;
 mod support;

@@ -1,0 +1,609 @@
+//! Control-limited iLQR (Tassa, Mansard & Todorov, *Control-limited differential
+//! dynamic programming*, ICRA 2014) on the same model, cost and RK4 step.
+//!
+//! Discretization: x_{k+1} = F(x_k, u_k), one RK4 step of dt with u_k held (exact
+//! Jacobians from num-dual); stage cost ℓ_k = dt·l(t_k, x_k, u_k) (rectangle rule) plus
+//! m(x_N). Reported `total_cost`s are the RK4-quadrature functional ∫ l dt + m that the
+//! needle controllers report, so the methods are compared on one functional.
+//!
+//! Backward pass: Gauss–Newton (no second derivatives of F), Levenberg–Marquardt
+//! regularization μ on V_xx (Tassa et al.'s "improved" variant), and the box constraint
+//! handled by minimizing the control QP exactly over the box
+//! ([`QuadraticModel::minimize_in_box`]: for the small input dimensions of these
+//! models the face enumeration gives the same solution as Tassa's projected Newton,
+//! with no iteration); feedback gains are zero on clamped inputs. Forward pass:
+//! backtracking line search on the feed-forward step.
+
+use crate::cost::QuadraticCost;
+use crate::derivatives::Derivatives;
+use crate::error::Error;
+use crate::horizon::Horizon;
+use crate::integrate;
+use crate::mode_insertion::QuadraticModel;
+use crate::system::ControlAffine;
+use nalgebra::{SMatrix, SVector};
+
+/// Settings of the iLQR solver.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IlqrSettings {
+    /// Maximum number of iterations.
+    pub max_iterations: usize,
+    /// Stop when the projected gradient norm ‖∇ᵤJ‖ falls to this.
+    pub gradient_tolerance: f64,
+    /// Stop when the relative cost decrease of an iteration falls below this.
+    pub relative_tolerance: f64,
+    /// Initial Levenberg–Marquardt regularization μ.
+    pub mu_initial: f64,
+    /// Largest μ before the solver gives up on an iteration.
+    pub mu_max: f64,
+    /// Line-search step sizes tried: 1, ½, ¼, … this many times.
+    pub line_search_steps: u32,
+}
+
+impl Default for IlqrSettings {
+    fn default() -> Self {
+        IlqrSettings {
+            max_iterations: 100,
+            gradient_tolerance: 1e-8,
+            relative_tolerance: 1e-10,
+            mu_initial: 1e-6,
+            mu_max: 1e10,
+            line_search_steps: 12,
+        }
+    }
+}
+
+/// One iLQR iteration.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IlqrIteration {
+    /// The discretized objective at the start of the iteration.
+    pub cost: f64,
+    /// ‖∇ᵤJ‖ of the discretized objective (by the adjoint), projected on the bounds.
+    pub gradient_norm: f64,
+    /// The regularization used.
+    pub mu: f64,
+    /// The accepted line-search step (0 if none).
+    pub alpha: f64,
+}
+
+/// The result of an iLQR solve.
+#[derive(Clone, Debug, PartialEq)]
+pub struct IlqrSolution<const NX: usize, const NU: usize> {
+    /// The controls, one per step.
+    pub controls: Vec<SVector<f64, NU>>,
+    /// The states, one per node.
+    pub states: Vec<SVector<f64, NX>>,
+    /// The discretized objective Σ ℓ_k + m(x_N).
+    pub cost: f64,
+    /// ∫ l dt + m(x(T)) by RK4 quadrature, as the needle controllers report it.
+    pub total_cost: f64,
+    /// One record per iteration.
+    pub iterations: Vec<IlqrIteration>,
+}
+
+/// Control-limited iLQR on a [`ControlAffine`] model with a [`QuadraticCost`].
+///
+/// # Example
+/// ```
+/// use needle_core::baselines::Ilqr;
+/// use needle_core::{ControlAffine, Horizon, QuadraticCost, Scalar};
+/// use nalgebra::{SMatrix, SVector};
+///
+/// /// ẋ = u.
+/// #[derive(Clone)]
+/// struct Integrator;
+/// impl ControlAffine<1, 1> for Integrator {
+///     const STATE_NAMES: [&'static str; 1] = ["x"];
+///     const INPUT_NAMES: [&'static str; 1] = ["u"];
+///     fn drift<S: Scalar>(&self, _x: &SVector<S, 1>) -> SVector<S, 1> {
+///         SVector::from([S::from(0.0)])
+///     }
+///     fn fields<S: Scalar>(&self, _x: &SVector<S, 1>) -> SMatrix<S, 1, 1> {
+///         SMatrix::from_element(S::from(1.0))
+///     }
+/// }
+/// let cost = QuadraticCost::new(
+///     SMatrix::<f64, 1, 1>::new(1.0),
+///     SMatrix::<f64, 1, 1>::new(0.1),
+///     SMatrix::<f64, 1, 1>::new(1.0),
+///     SVector::zeros(),
+/// )?;
+/// let mut ilqr = Ilqr::new(Integrator, cost, Horizon::new(2.0, 0.01)?, None)?;
+/// let solution = ilqr.solve(&SVector::from([1.0]), None)?;
+/// assert!(solution.iterations.last().unwrap().gradient_norm < 1e-6);
+/// # Ok::<(), needle_core::Error>(())
+/// ```
+#[derive(Clone, Debug)]
+pub struct Ilqr<S, const NX: usize, const NU: usize> {
+    model: S,
+    cost: QuadraticCost<NX, NU>,
+    horizon: Horizon,
+    bounds: Option<(SVector<f64, NU>, SVector<f64, NU>)>,
+    settings: IlqrSettings,
+    controls: Vec<SVector<f64, NU>>,
+    states: Vec<SVector<f64, NX>>,
+    trial_controls: Vec<SVector<f64, NU>>,
+    trial_states: Vec<SVector<f64, NX>>,
+    a: Vec<SMatrix<f64, NX, NX>>,
+    b: Vec<SMatrix<f64, NX, NU>>,
+    feedforward: Vec<SVector<f64, NU>>,
+    gains: Vec<SMatrix<f64, NU, NX>>,
+}
+
+impl<S, const NX: usize, const NU: usize> Ilqr<S, NX, NU>
+where
+    S: ControlAffine<NX, NU>,
+{
+    /// A solver on `horizon`, with optional input bounds.
+    ///
+    /// # Errors
+    /// [`Error::InvalidBounds`] for min > max or NaN bounds.
+    pub fn new(
+        model: S,
+        cost: QuadraticCost<NX, NU>,
+        horizon: Horizon,
+        bounds: Option<(SVector<f64, NU>, SVector<f64, NU>)>,
+    ) -> Result<Self, Error> {
+        if let Some((lo, hi)) = &bounds {
+            for i in 0..NU {
+                if lo[i].is_nan() || hi[i].is_nan() || lo[i] > hi[i] {
+                    return Err(Error::InvalidBounds {
+                        index: i,
+                        min: lo[i],
+                        max: hi[i],
+                    });
+                }
+            }
+        }
+        let n = horizon.steps();
+        Ok(Ilqr {
+            model,
+            cost,
+            horizon,
+            bounds,
+            settings: IlqrSettings::default(),
+            controls: vec![SVector::zeros(); n],
+            states: vec![SVector::zeros(); n + 1],
+            trial_controls: vec![SVector::zeros(); n],
+            trial_states: vec![SVector::zeros(); n + 1],
+            a: vec![SMatrix::zeros(); n],
+            b: vec![SMatrix::zeros(); n],
+            feedforward: vec![SVector::zeros(); n],
+            gains: vec![SMatrix::zeros(); n],
+        })
+    }
+
+    /// Replaces the settings.
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] for non-finite or negative tolerances or μ.
+    pub fn with_settings(mut self, settings: IlqrSettings) -> Result<Self, Error> {
+        let ok = |v: f64| v.is_finite() && v >= 0.0;
+        if !(ok(settings.gradient_tolerance)
+            && ok(settings.relative_tolerance)
+            && ok(settings.mu_initial)
+            && ok(settings.mu_max))
+            || settings.line_search_steps > 60
+        {
+            return Err(Error::InvalidArgument {
+                what: "iLQR settings",
+                reason: format!("{settings:?}"),
+            });
+        }
+        self.settings = settings;
+        Ok(self)
+    }
+
+    /// The horizon.
+    pub fn horizon(&self) -> &Horizon {
+        &self.horizon
+    }
+
+    /// The model.
+    pub fn model(&self) -> &S {
+        &self.model
+    }
+
+    /// The cost.
+    pub fn cost(&self) -> &QuadraticCost<NX, NU> {
+        &self.cost
+    }
+
+    /// The current control sequence (the warm start of the next solve).
+    pub fn controls(&self) -> &[SVector<f64, NU>] {
+        &self.controls
+    }
+
+    fn clamp(&self, u: SVector<f64, NU>) -> SVector<f64, NU> {
+        match &self.bounds {
+            Some((lo, hi)) => u.sup(lo).inf(hi),
+            None => u,
+        }
+    }
+
+    /// Simulates `controls` from `states[0]` with the RK4 map, returning Σ ℓ_k + m.
+    fn rollout(
+        &self,
+        t0: f64,
+        controls: &[SVector<f64, NU>],
+        states: &mut [SVector<f64, NX>],
+    ) -> Result<f64, Error> {
+        let dt = self.horizon.dt();
+        let mut j = 0.0;
+        for (k, u) in controls.iter().enumerate() {
+            let t = t0 + k as f64 * dt;
+            j += dt * self.cost.running(t, &states[k], u);
+            let next = crate::derivatives::rk4_step(&self.model, &states[k], u, dt);
+            if next.iter().any(|v| !v.is_finite()) {
+                return Err(Error::Diverged {
+                    what: "iLQR state",
+                    time: t + dt,
+                });
+            }
+            states[k + 1] = next;
+        }
+        let n = controls.len();
+        Ok(j + self.cost.terminal(t0 + n as f64 * dt, &states[n]))
+    }
+
+    /// Solves from `x0` on the horizon starting at absolute time 0, warm-started from
+    /// `initial` (or the previous solution, or zero).
+    ///
+    /// # Errors
+    /// [`Error::NonFinite`] for a non-finite `x0` or initial control;
+    /// [`Error::InvalidArgument`] for a warm start of the wrong length;
+    /// [`Error::Diverged`] if the initial rollout diverges.
+    pub fn solve(
+        &mut self,
+        x0: &SVector<f64, NX>,
+        initial: Option<&[SVector<f64, NU>]>,
+    ) -> Result<IlqrSolution<NX, NU>, Error> {
+        let mut iterations = Vec::with_capacity(self.settings.max_iterations);
+        self.solve_at(
+            0.0,
+            x0,
+            initial,
+            self.settings.max_iterations,
+            &mut iterations,
+        )?;
+        let n = self.horizon.steps();
+        let mut states = self.states.clone();
+        let total_cost = integrate::simulate(
+            &self.model,
+            &self.cost,
+            0.0,
+            self.horizon.dt(),
+            &self.controls,
+            &mut states,
+        )?;
+        Ok(IlqrSolution {
+            controls: self.controls.clone(),
+            states: self.states[..=n].to_vec(),
+            cost: iterations.last().map_or(f64::NAN, |_| self.objective()),
+            total_cost,
+            iterations,
+        })
+    }
+
+    fn objective(&self) -> f64 {
+        let mut states = self.states.clone();
+        self.rollout(0.0, &self.controls, &mut states)
+            .unwrap_or(f64::NAN)
+    }
+
+    /// The iterations themselves, on the horizon starting at absolute time `t0`.
+    fn solve_at(
+        &mut self,
+        t0: f64,
+        x0: &SVector<f64, NX>,
+        initial: Option<&[SVector<f64, NU>]>,
+        max_iterations: usize,
+        iterations: &mut Vec<IlqrIteration>,
+    ) -> Result<(), Error> {
+        if x0.iter().any(|v| !v.is_finite()) {
+            return Err(Error::NonFinite {
+                what: "initial state",
+            });
+        }
+        let n = self.horizon.steps();
+        if let Some(initial) = initial {
+            if initial.len() != n {
+                return Err(Error::InvalidArgument {
+                    what: "iLQR warm start",
+                    reason: format!("{} controls for {n} steps", initial.len()),
+                });
+            }
+            if initial.iter().any(|u| u.iter().any(|v| !v.is_finite())) {
+                return Err(Error::NonFinite {
+                    what: "iLQR warm start",
+                });
+            }
+            self.controls.copy_from_slice(initial);
+        }
+        for k in 0..n {
+            self.controls[k] = self.clamp(self.controls[k]);
+        }
+        let dt = self.horizon.dt();
+        self.states[0] = *x0;
+        let mut states = std::mem::take(&mut self.states);
+        let mut j = self.rollout(t0, &self.controls, &mut states)?;
+        self.states = states;
+        let mut mu = self.settings.mu_initial;
+        for _ in 0..max_iterations {
+            // Linearize along the current trajectory.
+            for k in 0..n {
+                let (_, a, b) =
+                    self.model
+                        .rk4_step_jacobians(&self.states[k], &self.controls[k], dt);
+                self.a[k] = a;
+                self.b[k] = b;
+            }
+            let gradient_norm = self.projected_gradient_norm(t0);
+            // Backward pass, raising μ until every control QP is convex.
+            let expected = loop {
+                match self.backward(t0, mu) {
+                    Some(expected) => break Some(expected),
+                    None if mu * 10.0 <= self.settings.mu_max => mu = (mu * 10.0).max(1e-6),
+                    None => break None,
+                }
+            };
+            let Some((d1, d2)) = expected else {
+                iterations.push(IlqrIteration {
+                    cost: j,
+                    gradient_norm,
+                    mu,
+                    alpha: 0.0,
+                });
+                break;
+            };
+            // Forward pass with backtracking on the feed-forward term.
+            let mut alpha = 1.0;
+            let mut accepted = None;
+            for _ in 0..=self.settings.line_search_steps {
+                self.trial_states[0] = *x0;
+                for k in 0..n {
+                    let dx = self.trial_states[k] - self.states[k];
+                    let u = self.controls[k] + self.feedforward[k] * alpha + self.gains[k] * dx;
+                    self.trial_controls[k] = self.clamp(u);
+                    self.trial_states[k + 1] = crate::derivatives::rk4_step(
+                        &self.model,
+                        &self.trial_states[k],
+                        &self.trial_controls[k],
+                        dt,
+                    );
+                }
+                let mut trial_states = std::mem::take(&mut self.trial_states);
+                let trial = self.rollout(t0, &self.trial_controls, &mut trial_states);
+                self.trial_states = trial_states;
+                if let Ok(jt) = trial {
+                    let predicted = -(alpha * d1 + alpha * alpha * d2);
+                    if jt < j && (predicted <= 0.0 || (j - jt) >= 1e-4 * predicted) {
+                        accepted = Some(jt);
+                        break;
+                    }
+                }
+                alpha *= 0.5;
+            }
+            iterations.push(IlqrIteration {
+                cost: j,
+                gradient_norm,
+                mu,
+                alpha: if accepted.is_some() { alpha } else { 0.0 },
+            });
+            match accepted {
+                Some(jt) => {
+                    std::mem::swap(&mut self.controls, &mut self.trial_controls);
+                    std::mem::swap(&mut self.states, &mut self.trial_states);
+                    let relative = (j - jt) / j.abs().max(f64::MIN_POSITIVE);
+                    j = jt;
+                    mu = (mu / 10.0).max(1e-12);
+                    if relative < self.settings.relative_tolerance
+                        || gradient_norm <= self.settings.gradient_tolerance
+                    {
+                        break;
+                    }
+                }
+                None => {
+                    if gradient_norm <= self.settings.gradient_tolerance
+                        || mu * 10.0 > self.settings.mu_max
+                    {
+                        break;
+                    }
+                    mu = (mu * 10.0).max(1e-6);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The backward pass with regularization μ; fills the feed-forward terms and gains
+    /// and returns the expected-reduction coefficients (Σ kᵀQ_u, Σ ½kᵀQ_uu k), or
+    /// `None` if a control QP is not convex.
+    fn backward(&mut self, t0: f64, mu: f64) -> Option<(f64, f64)> {
+        let n = self.horizon.steps();
+        let dt = self.horizon.dt();
+        let t_final = t0 + n as f64 * dt;
+        let mut vx = self.cost.terminal_gradient(t_final, &self.states[n]);
+        let mut vxx = *self.cost.p1();
+        let (mut d1, mut d2) = (0.0, 0.0);
+        let r = *self.cost.r();
+        for k in (0..n).rev() {
+            let t = t0 + k as f64 * dt;
+            let (a, b) = (&self.a[k], &self.b[k]);
+            let u = self.controls[k];
+            let lx = self.cost.running_gradient(t, &self.states[k]) * dt;
+            let lu = r * u * dt;
+            let qx = lx + a.tr_mul(&vx);
+            let qu = lu + b.tr_mul(&vx);
+            let qxx = self.cost.q() * dt + a.tr_mul(&(vxx * a));
+            let vxx_reg = vxx + SMatrix::<f64, NX, NX>::identity() * mu;
+            let quu = r * dt + b.tr_mul(&(vxx_reg * b));
+            let qux = b.tr_mul(&(vxx_reg * a));
+            quu.cholesky()?;
+            let model = QuadraticModel {
+                v: SVector::zeros(),
+                gradient: qu,
+                hessian: quu,
+            };
+            let (kff, free) = match &self.bounds {
+                Some((lo, hi)) => {
+                    let kff = model.minimize_in_box(&(lo - u), &(hi - u));
+                    let mut free = [true; NU];
+                    for i in 0..NU {
+                        let slack = 1e-10 * (1.0 + lo[i].abs().max(hi[i].abs()));
+                        free[i] = kff[i] > lo[i] - u[i] + slack && kff[i] < hi[i] - u[i] - slack;
+                    }
+                    (kff, free)
+                }
+                None => (model.minimizer()?, [true; NU]),
+            };
+            // Feedback on the free inputs only: K_f = −Q_uu,ff⁻¹ Q_ux,f.
+            let mut masked = SMatrix::<f64, NU, NU>::identity();
+            let mut rhs = SMatrix::<f64, NU, NX>::zeros();
+            for i in 0..NU {
+                if !free[i] {
+                    continue;
+                }
+                for j in 0..NU {
+                    masked[(i, j)] = if free[j] { quu[(i, j)] } else { 0.0 };
+                }
+                rhs.set_row(i, &(-qux.row(i)));
+            }
+            let gain = masked.cholesky()?.solve(&rhs);
+            self.feedforward[k] = kff;
+            self.gains[k] = gain;
+            d1 += kff.dot(&qu);
+            d2 += 0.5 * kff.dot(&(quu * kff));
+            vx = qx + gain.tr_mul(&(quu * kff)) + gain.tr_mul(&qu) + qux.tr_mul(&kff);
+            vxx = qxx + gain.tr_mul(&(quu * gain)) + gain.tr_mul(&qux) + qux.tr_mul(&gain);
+            vxx = (vxx + vxx.transpose()) * 0.5;
+        }
+        Some((d1, d2))
+    }
+
+    /// ‖∇ᵤJ‖ of the discretized objective by the discrete adjoint
+    /// λ_N = ∇m, λ_k = ∇ₓℓ_k + A_kᵀλ_{k+1}, ∇_{u_k}J = ∇ᵤℓ_k + B_kᵀλ_{k+1}, with the
+    /// components that push against an active bound set to zero.
+    fn projected_gradient_norm(&self, t0: f64) -> f64 {
+        let n = self.horizon.steps();
+        let dt = self.horizon.dt();
+        let mut lambda = self
+            .cost
+            .terminal_gradient(t0 + n as f64 * dt, &self.states[n]);
+        let mut sum = 0.0;
+        for k in (0..n).rev() {
+            let t = t0 + k as f64 * dt;
+            let mut g = self.cost.r() * self.controls[k] * dt + self.b[k].tr_mul(&lambda);
+            if let Some((lo, hi)) = &self.bounds {
+                for i in 0..NU {
+                    let u = self.controls[k][i];
+                    if (u <= lo[i] && g[i] > 0.0) || (u >= hi[i] && g[i] < 0.0) {
+                        g[i] = 0.0;
+                    }
+                }
+            }
+            sum += g.norm_squared();
+            lambda =
+                self.cost.running_gradient(t, &self.states[k]) * dt + self.a[k].tr_mul(&lambda);
+        }
+        sum.sqrt()
+    }
+
+    /// The discretized objective's gradient with respect to every control, by the
+    /// discrete adjoint (unprojected): for optimality checks.
+    pub fn control_gradient(&self) -> Vec<SVector<f64, NU>> {
+        let n = self.horizon.steps();
+        let dt = self.horizon.dt();
+        let mut lambda = self.cost.terminal_gradient(n as f64 * dt, &self.states[n]);
+        let mut out = vec![SVector::zeros(); n];
+        for k in (0..n).rev() {
+            let (_, a, b) = self
+                .model
+                .rk4_step_jacobians(&self.states[k], &self.controls[k], dt);
+            out[k] = self.cost.r() * self.controls[k] * dt + b.tr_mul(&lambda);
+            lambda =
+                self.cost.running_gradient(k as f64 * dt, &self.states[k]) * dt + a.tr_mul(&lambda);
+        }
+        out
+    }
+
+    /// Receding-horizon iLQR (MPC): every sample time, `iterations` iterations
+    /// warm-started from the previous solution shifted by one sample, then the plant
+    /// advances one sample under the first controls.
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] for a sample time that is not a positive multiple of
+    /// dt or a duration that is not a whole number of samples; errors of the solve;
+    /// [`Error::Diverged`] if the plant diverges.
+    pub fn run_mpc<P>(
+        &mut self,
+        plant: &P,
+        x0: SVector<f64, NX>,
+        duration: f64,
+        sample_time: f64,
+        iterations: usize,
+    ) -> Result<crate::controller::ClosedLoop<NX, NU>, Error>
+    where
+        P: ControlAffine<NX, NU>,
+    {
+        let dt = self.horizon.dt();
+        let cells = sample_time / dt;
+        let samples = duration / sample_time;
+        let whole = |v: f64| v.is_finite() && v >= 1.0 - 1e-9 && (v - v.round()).abs() <= 1e-9 * v;
+        if !whole(cells) || !whole(samples) || cells.round() as usize > self.horizon.steps() {
+            return Err(Error::InvalidArgument {
+                what: "MPC timing",
+                reason: format!(
+                    "sample time {sample_time} must be a whole multiple of dt {dt} within the horizon, \
+                     and duration {duration} a whole number of samples"
+                ),
+            });
+        }
+        let (cells, samples) = (cells.round() as usize, samples.round() as usize);
+        let mut run = crate::controller::ClosedLoop {
+            times: vec![0.0],
+            states: vec![x0],
+            controls: Vec::with_capacity(samples),
+            horizon_costs: Vec::with_capacity(samples),
+            total_cost: 0.0,
+            reports: Vec::new(),
+        };
+        let mut x = x0;
+        let mut running = 0.0;
+        let mut log = Vec::with_capacity(iterations);
+        let mut plant_states = vec![x0; cells + 1];
+        for i in 0..samples {
+            let t = i as f64 * sample_time;
+            log.clear();
+            self.solve_at(t, &x, None, iterations, &mut log)?;
+            run.horizon_costs
+                .push(log.first().map_or(f64::NAN, |r| r.cost));
+            run.controls.push(self.controls[0]);
+            plant_states[0] = x;
+            running += integrate::simulate_running(
+                plant,
+                &self.cost,
+                t,
+                dt,
+                &self.controls[..cells],
+                &mut plant_states,
+            )
+            .map_err(|e| match e {
+                Error::Diverged { time, .. } => Error::Diverged {
+                    what: "plant state",
+                    time,
+                },
+                other => other,
+            })?;
+            x = plant_states[cells];
+            let n = self.controls.len();
+            self.controls.rotate_left(cells);
+            let last = self.controls[n - cells - 1];
+            self.controls[n - cells..].fill(last);
+            run.times.push((i + 1) as f64 * sample_time);
+            run.states.push(x);
+        }
+        run.total_cost = running + self.cost.terminal(samples as f64 * sample_time, &x);
+        Ok(run)
+    }
+}
