@@ -15,6 +15,8 @@ pub use needle_models as models;
 pub use needle_core::Error;
 pub use needle_macros::ControlAffine;
 
+pub mod paper;
+
 /// Everything a user imports: `use needle::prelude::*;`.
 pub mod prelude {
     pub use needle_core::prelude::*;

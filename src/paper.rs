@@ -1,0 +1,340 @@
+//! The configurations of section IV of the paper, one function per experiment, shared
+//! by the example binaries (which add plots, CSV and JSON) and by the tests that check
+//! the paper's claims. Choices the paper leaves open follow `METHOD.md` and are named
+//! constants or arguments here.
+
+use crate::core::baselines::{Ilqr, IlqrSettings, IlqrSolution};
+use crate::core::cost::wrap_angle;
+use crate::core::{
+    ApplicationTime, ClosedLoop, Error, FixedHorizonRun, Horizon, LineSearch, NeedleController,
+    Order, QuadraticCost, Window,
+};
+use crate::models::{CartPendulum, DiffDrive, KinematicCar};
+use crate::nalgebra::{SMatrix, SVector, Vector3, Vector4};
+use std::f64::consts::PI;
+
+/// The stopping criterion of Figs. 4–6: ‖∇‖ ≤ 1e-5.
+pub const GRADIENT_TOLERANCE: f64 = 1e-5;
+
+/// The integration step and sample time of every experiment (s).
+pub const DT: f64 = 0.01;
+
+/// The fixed-horizon iteration of the near-equilibrium experiments: τ held at 0, the
+/// action stored on [0, λ₀] (the insertion the MIG/MIH describe), line search on the
+/// magnitude (section III.B), stop at [`GRADIENT_TOLERANCE`].
+fn near_equilibrium_controller<
+    S: crate::core::ControlAffine<NX, NU>,
+    const NX: usize,
+    const NU: usize,
+>(
+    model: S,
+    cost: QuadraticCost<NX, NU>,
+    order: Order,
+    horizon: f64,
+    lambda: f64,
+    application_time: ApplicationTime,
+    bounds: Option<(SVector<f64, NU>, SVector<f64, NU>)>,
+) -> Result<NeedleController<S, NX, NU>, Error> {
+    let mut builder = NeedleController::builder(model, cost)
+        .order(order)
+        .horizon(horizon)
+        .dt(DT)
+        .lambda(lambda)
+        .application_time(application_time)
+        .window(Window::Forward)
+        .line_search(LineSearch::Magnitude {
+            halvings: 40,
+            armijo: 1e-4,
+        })
+        .tolerance(GRADIENT_TOLERANCE);
+    if let Some((lo, hi)) = bounds {
+        builder = builder.bounds(lo, hi);
+    }
+    builder.build()
+}
+
+/// Fig. 4–5: the differential drive in millimetres from the origin to s_d = (10 mm, 0, 0),
+/// Q = diag(10, 10, 10), P₁ = 0, R = 10⁻⁴·I, T = 2.5 s, λ₀ = 0.01 s, τ fixed at 0.
+pub fn diff_drive_near_equilibrium_cost() -> QuadraticCost<3, 2> {
+    QuadraticCost::new(
+        SMatrix::<f64, 3, 3>::identity() * 10.0,
+        SMatrix::<f64, 2, 2>::identity() * 1e-4,
+        SMatrix::<f64, 3, 3>::zeros(),
+        Vector3::new(10.0, 0.0, 0.0),
+    )
+    .expect("valid weights")
+}
+
+/// Fig. 4–5 for one order (at most `iterations` iterations).
+pub fn diff_drive_near_equilibrium(
+    order: Order,
+    iterations: usize,
+) -> Result<FixedHorizonRun<2>, Error> {
+    near_equilibrium_controller(
+        DiffDrive::paper_millimetres(),
+        diff_drive_near_equilibrium_cost(),
+        order,
+        2.5,
+        0.01,
+        ApplicationTime::Fixed(0.0),
+        None,
+    )?
+    .optimize(&Vector3::zeros(), iterations)
+}
+
+/// Fig. 4–5 for iLQR on the same horizon, cost and RK4 step.
+pub fn diff_drive_near_equilibrium_ilqr(iterations: usize) -> Result<IlqrSolution<3, 2>, Error> {
+    let settings = IlqrSettings {
+        max_iterations: iterations,
+        gradient_tolerance: GRADIENT_TOLERANCE,
+        relative_tolerance: 0.0,
+        ..IlqrSettings::default()
+    };
+    Ilqr::new(
+        DiffDrive::paper_millimetres(),
+        diff_drive_near_equilibrium_cost(),
+        Horizon::new(2.5, DT)?,
+        None,
+    )?
+    .with_settings(settings)?
+    .solve(&Vector3::zeros(), None)
+}
+
+/// Fig. 6: one Monte Carlo trial from (x₀ mm, 0, 0) to the origin, Q = 0,
+/// P₁ = diag(10, 10, 10), R = 10⁻⁴·I, T = 2.5 s, λ₀ = 0.01 s.
+pub fn diff_drive_monte_carlo_trial(
+    order: Order,
+    x0_mm: f64,
+    iterations: usize,
+) -> Result<FixedHorizonRun<2>, Error> {
+    let cost = QuadraticCost::new(
+        SMatrix::<f64, 3, 3>::zeros(),
+        SMatrix::<f64, 2, 2>::identity() * 1e-4,
+        SMatrix::<f64, 3, 3>::identity() * 10.0,
+        Vector3::zeros(),
+    )?;
+    near_equilibrium_controller(
+        DiffDrive::paper_millimetres(),
+        cost,
+        order,
+        2.5,
+        0.01,
+        ApplicationTime::Fixed(0.0),
+        None,
+    )?
+    .optimize(&Vector3::new(x0_mm, 0.0, 0.0), iterations)
+}
+
+/// The iterations a fixed-horizon run needed to reach [`GRADIENT_TOLERANCE`] (its
+/// length if it never did; `None` if it never did within the run).
+pub fn iterations_to_tolerance(gradient_norms: impl IntoIterator<Item = f64>) -> Option<usize> {
+    gradient_norms
+        .into_iter()
+        .position(|g| g <= GRADIENT_TOLERANCE)
+}
+
+/// Fig. 7: the cart pendulum near upright, s₀ = (π/36, 0, 0, 0), T = 0.5 s, R = 10⁻⁴,
+/// Q = 0, P₁ = diag(10⁴, 10⁴, 0, 0), λ₀ = 0.01 s, |u| ≤ 20, τ free.
+pub fn cart_pendulum_near_equilibrium(
+    order: Order,
+    iterations: usize,
+) -> Result<FixedHorizonRun<1>, Error> {
+    let cost = QuadraticCost::new(
+        SMatrix::<f64, 4, 4>::zeros(),
+        SMatrix::<f64, 1, 1>::new(1e-4),
+        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(1e4, 1e4, 0.0, 0.0)),
+        Vector4::zeros(),
+    )?
+    .with_angles(&[0])?;
+    near_equilibrium_controller(
+        CartPendulum::default(),
+        cost,
+        order,
+        0.5,
+        0.01,
+        ApplicationTime::MinimizeModel,
+        Some((SVector::from([-20.0]), SVector::from([20.0]))),
+    )?
+    .optimize(&Vector4::new(PI / 36.0, 0.0, 0.0, 0.0), iterations)
+}
+
+/// The cost of Figs. 8 and 10: Q = diag(20, 0, 5, 0), R = r, P₁ = diag(0.1, 0, 5, 0),
+/// θ's error wrapped.
+pub fn cart_pendulum_swing_up_cost(r: f64) -> QuadraticCost<4, 1> {
+    QuadraticCost::new(
+        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 0.0, 5.0, 0.0)),
+        SMatrix::<f64, 1, 1>::new(r),
+        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(0.1, 0.0, 5.0, 0.0)),
+        Vector4::zeros(),
+    )
+    .and_then(|c| c.with_angles(&[0]))
+    .expect("valid weights")
+}
+
+/// The duration of the inversion experiment (s).
+pub const INVERSION_DURATION: f64 = 10.0;
+
+/// A receding-horizon needle controller for the cart pendulum with the paper's bounds.
+pub fn cart_pendulum_controller(
+    order: Order,
+    horizon: f64,
+    r: f64,
+    lambda: f64,
+) -> Result<NeedleController<CartPendulum, 4, 1>, Error> {
+    NeedleController::builder(CartPendulum::default(), cart_pendulum_swing_up_cost(r))
+        .order(order)
+        .horizon(horizon)
+        .dt(DT)
+        .sample_time(DT)
+        .lambda(lambda)
+        .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+        .build()
+}
+
+/// Figs. 8 and 10: receding horizon from θ = π, T = 1.2 s, R = 0.3, tₛ = 0.01 s, for 10 s.
+pub fn cart_pendulum_inversion(order: Order, lambda: f64) -> Result<ClosedLoop<4, 1>, Error> {
+    cart_pendulum_controller(order, 1.2, 0.3, lambda)?
+        .run(Vector4::new(PI, 0.0, 0.0, 0.0), INVERSION_DURATION)
+}
+
+/// The band |θ| (wrapped) must stay in, from the time of inversion to the end (rad).
+pub const INVERTED_BAND: f64 = 0.1;
+
+/// The time from which |θ| (wrapped) stays within [`INVERTED_BAND`] to the end of the
+/// run, or `None` if it is outside at the end.
+pub fn time_to_invert(run: &ClosedLoop<4, 1>) -> Option<f64> {
+    let outside = run
+        .states
+        .iter()
+        .rposition(|x| wrap_angle(x[0]).abs() > INVERTED_BAND);
+    match outside {
+        None => Some(0.0),
+        Some(i) if i + 1 < run.states.len() => Some(run.times[i + 1]),
+        Some(_) => None,
+    }
+}
+
+/// The yardstick of Fig. 8: iLQR solved offline over the whole 10 s with the same
+/// cost and bounds, from θ = π, started from zero or from `warm_start` (one control
+/// per 0.01 s step, e.g. a closed loop's controls). From zero it can end in a poor
+/// local minimum; warm-started from a closed loop that swings up it refines that
+/// swing-up to a local optimum.
+pub fn cart_pendulum_ilqr_offline(
+    warm_start: Option<&[SVector<f64, 1>]>,
+) -> Result<IlqrSolution<4, 1>, Error> {
+    let settings = IlqrSettings {
+        max_iterations: 500,
+        ..IlqrSettings::default()
+    };
+    Ilqr::new(
+        CartPendulum::default(),
+        cart_pendulum_swing_up_cost(0.3),
+        Horizon::new(INVERSION_DURATION, DT)?,
+        Some((SVector::from([-20.0]), SVector::from([20.0]))),
+    )?
+    .with_settings(settings)?
+    .solve(&Vector4::new(PI, 0.0, 0.0, 0.0), warm_start)
+}
+
+/// Fig. 9: one initial angle (rad), T = 1.4 s, R = 0.1, λ₀ = 0.01 s, run for
+/// `duration`; returns the time from which every state (θ wrapped) stays within 0.01
+/// to the end, or `None`.
+pub fn cart_pendulum_sweep_trial(theta0: f64, duration: f64) -> Result<Option<f64>, Error> {
+    let run = cart_pendulum_controller(Order::Second, 1.4, 0.1, 0.01)?
+        .run(Vector4::new(theta0, 0.0, 0.0, 0.0), duration)?;
+    let within = |x: &Vector4<f64>| {
+        wrap_angle(x[0]).abs() < 0.01 && x[1].abs() < 0.01 && x[2].abs() < 0.01 && x[3].abs() < 0.01
+    };
+    let outside = run.states.iter().rposition(|x| !within(x));
+    Ok(match outside {
+        None => Some(0.0),
+        Some(i) if i + 1 < run.states.len() => Some(run.times[i + 1]),
+        Some(_) => None,
+    })
+}
+
+/// The cost of Figs. 11–12: the differential drive (mm) to (800 mm, 1100 mm, 0),
+/// Q = diag(10, 10, 1000), P₁ = 0, R = 0.5·I, heading error wrapped.
+pub fn diff_drive_to_target_cost() -> QuadraticCost<3, 2> {
+    QuadraticCost::new(
+        SMatrix::<f64, 3, 3>::from_diagonal(&Vector3::new(10.0, 10.0, 1000.0)),
+        SMatrix::<f64, 2, 2>::identity() * 0.5,
+        SMatrix::<f64, 3, 3>::zeros(),
+        Vector3::new(800.0, 1100.0, 0.0),
+    )
+    .and_then(|c| c.with_angles(&[2]))
+    .expect("valid weights")
+}
+
+/// The duration of the to-target experiment (s): the paper's snapshots end at 12.5 s.
+pub const TO_TARGET_DURATION: f64 = 12.5;
+
+/// Figs. 11–12 for one order: receding horizon from the origin, T = 0.5 s,
+/// λ₀ = 0.1 s, tₛ = 0.01 s, for [`TO_TARGET_DURATION`]; `wheel_limit` bounds |u_r| and
+/// |u_l| (rad/s; the paper gives none).
+pub fn diff_drive_to_target(
+    order: Order,
+    wheel_limit: Option<f64>,
+) -> Result<ClosedLoop<3, 2>, Error> {
+    let mut builder =
+        NeedleController::builder(DiffDrive::paper_millimetres(), diff_drive_to_target_cost())
+            .order(order)
+            .horizon(0.5)
+            .dt(DT)
+            .sample_time(DT)
+            .lambda(0.1);
+    if let Some(w) = wheel_limit {
+        builder = builder.bounds(SVector::from([-w, -w]), SVector::from([w, w]));
+    }
+    builder.build()?.run(Vector3::zeros(), TO_TARGET_DURATION)
+}
+
+/// Figs. 11–12 for iLQR, solved offline over the whole duration.
+pub fn diff_drive_to_target_ilqr(wheel_limit: Option<f64>) -> Result<IlqrSolution<3, 2>, Error> {
+    let bounds = wheel_limit.map(|w| (SVector::from([-w, -w]), SVector::from([w, w])));
+    let settings = IlqrSettings {
+        max_iterations: 300,
+        ..IlqrSettings::default()
+    };
+    Ilqr::new(
+        DiffDrive::paper_millimetres(),
+        diff_drive_to_target_cost(),
+        Horizon::new(TO_TARGET_DURATION, DT)?,
+        bounds,
+    )?
+    .with_settings(settings)?
+    .solve(&Vector3::zeros(), None)
+}
+
+/// Distance from the target (mm) of a differential-drive state.
+pub fn position_error_mm(x: &Vector3<f64>) -> f64 {
+    ((x[0] - 800.0).powi(2) + (x[1] - 1100.0).powi(2)).sqrt()
+}
+
+/// Parallel parking with the kinematic car: from (0, 0.5 m, 0) to the origin, a pure
+/// sideways offset, Q = P₁ = diag(1, 10, 0.1), R = 0.1·I, T = 1 s, λ₀ = 0.1 s,
+/// |v| ≤ 1 m/s, |ω| ≤ 2 rad/s.
+///
+/// At rest hᵀρ = 0, so the first-order action is zero and the first-order controller
+/// never moves. The second-order model couples the inputs through S_vω = ρᵀ(D h_v)h_ω
+/// = ρ_y (the Lie bracket [h_v, h_ω] points sideways); with the y error weighted more
+/// than x and θ that coupling makes the model indefinite, and its minimum over the
+/// bounds box is a turning drive that moves the car sideways.
+pub fn kinematic_car_parking(order: Order, duration: f64) -> Result<ClosedLoop<3, 2>, Error> {
+    let cost = QuadraticCost::new(
+        SMatrix::<f64, 3, 3>::from_diagonal(&Vector3::new(1.0, 10.0, 0.1)),
+        SMatrix::<f64, 2, 2>::identity() * 0.1,
+        SMatrix::<f64, 3, 3>::from_diagonal(&Vector3::new(1.0, 10.0, 0.1)),
+        Vector3::zeros(),
+    )?
+    .with_angles(&[2])?;
+    NeedleController::builder(KinematicCar, cost)
+        .order(order)
+        .horizon(1.0)
+        .dt(DT)
+        .sample_time(DT)
+        .lambda(0.1)
+        .bounds(SVector::from([-1.0, -2.0]), SVector::from([1.0, 2.0]))
+        .build()?
+        .run(Vector3::new(0.0, 0.5, 0.0), duration)
+}
