@@ -338,3 +338,49 @@ pub fn kinematic_car_parking(order: Order, duration: f64) -> Result<ClosedLoop<3
         .build()?
         .run(Vector3::new(0.0, 0.5, 0.0), duration)
 }
+
+/// The initial x coordinates (mm) of Fig. 6's Monte Carlo trials: `trials` draws from
+/// U(−100, 100) mm with the ones within 10 mm of the target redrawn, from a ChaCha8
+/// stream seeded with `seed` (the same on every platform and thread count).
+pub fn monte_carlo_initial_positions(trials: usize, seed: u64) -> Vec<f64> {
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..trials)
+        .map(|_| {
+            loop {
+                let x: f64 = rng.random_range(-100.0..100.0);
+                if x.abs() >= 10.0 {
+                    break x;
+                }
+            }
+        })
+        .collect()
+}
+
+/// Fig. 6's trial for iLQR: same cost, horizon and RK4 step as
+/// [`diff_drive_monte_carlo_trial`].
+pub fn diff_drive_monte_carlo_ilqr(
+    x0_mm: f64,
+    iterations: usize,
+) -> Result<IlqrSolution<3, 2>, Error> {
+    let cost = QuadraticCost::new(
+        SMatrix::<f64, 3, 3>::zeros(),
+        SMatrix::<f64, 2, 2>::identity() * 1e-4,
+        SMatrix::<f64, 3, 3>::identity() * 10.0,
+        Vector3::zeros(),
+    )?;
+    let settings = IlqrSettings {
+        max_iterations: iterations,
+        gradient_tolerance: GRADIENT_TOLERANCE,
+        relative_tolerance: 0.0,
+        ..IlqrSettings::default()
+    };
+    Ilqr::new(
+        DiffDrive::paper_millimetres(),
+        cost,
+        Horizon::new(2.5, DT)?,
+        None,
+    )?
+    .with_settings(settings)?
+    .solve(&Vector3::new(x0_mm, 0.0, 0.0), None)
+}
