@@ -373,6 +373,15 @@ fn monte_carlo(
     Ok(())
 }
 
+/// One method's trajectory of the to-target scenario.
+struct Trajectory<'a> {
+    name: &'static str,
+    times: &'a [f64],
+    states: &'a [SVector<f64, 3>],
+    controls: &'a [SVector<f64, 2>],
+    total_cost: f64,
+}
+
 struct Variant {
     label: String,
     first: ClosedLoop<3, 2>,
@@ -442,7 +451,14 @@ fn to_target(out: &Output, wheel_limit: f64) -> Result<(), Box<dyn std::error::E
         let mut paths = Vec::new();
         let mut poses = Vec::new();
         let mut distances = Vec::new();
-        for (m, (name, times, states, controls, total)) in rows.iter().enumerate() {
+        for (m, row) in rows.iter().enumerate() {
+            let Trajectory {
+                name,
+                times,
+                states,
+                controls,
+                total_cost: total,
+            } = row;
             out.csv(
                 &format!("trajectory_{name}{suffix}"),
                 &["t", "x_mm", "y_mm", "theta", "u_r", "u_l"],
