@@ -382,6 +382,18 @@ struct Trajectory<'a> {
     total_cost: f64,
 }
 
+impl<'a> Trajectory<'a> {
+    fn closed_loop(name: &'static str, run: &'a ClosedLoop<3, 2>) -> Self {
+        Trajectory {
+            name,
+            times: &run.times,
+            states: &run.states,
+            controls: &run.controls,
+            total_cost: run.total_cost,
+        }
+    }
+}
+
 struct Variant {
     label: String,
     first: ClosedLoop<3, 2>,
@@ -424,35 +436,23 @@ fn to_target(out: &Output, wheel_limit: f64) -> Result<(), Box<dyn std::error::E
         let ilqr_times: Vec<f64> = (0..variant.ilqr.states.len())
             .map(|k| k as f64 * paper::DT)
             .collect();
-        let rows: [(&str, &[f64], &[SVector<f64, 3>], &[SVector<f64, 2>], f64); 3] = [
-            (
-                "first_order",
-                &variant.first.times,
-                &variant.first.states,
-                &variant.first.controls,
-                variant.first.total_cost,
-            ),
-            (
-                "second_order",
-                &variant.second.times,
-                &variant.second.states,
-                &variant.second.controls,
-                variant.second.total_cost,
-            ),
-            (
-                "ilqr",
-                &ilqr_times,
-                &variant.ilqr.states,
-                &variant.ilqr.controls,
-                variant.ilqr.total_cost,
-            ),
+        let rows = [
+            Trajectory::closed_loop("first_order", &variant.first),
+            Trajectory::closed_loop("second_order", &variant.second),
+            Trajectory {
+                name: "ilqr",
+                times: &ilqr_times,
+                states: &variant.ilqr.states,
+                controls: &variant.ilqr.controls,
+                total_cost: variant.ilqr.total_cost,
+            },
         ];
         let mut group = serde_json::Map::new();
         let mut paths = Vec::new();
         let mut poses = Vec::new();
         let mut distances = Vec::new();
         for (m, row) in rows.iter().enumerate() {
-            let Trajectory {
+            let &Trajectory {
                 name,
                 times,
                 states,
@@ -474,7 +474,7 @@ fn to_target(out: &Output, wheel_limit: f64) -> Result<(), Box<dyn std::error::E
                         vec![*t, x[0], x[1], x[2], u[0], u[1]]
                     }),
             )?;
-            let s = summary(states, controls, *total);
+            let s = summary(states, controls, total);
             out.say(format!(
                 "{:<22} {:<14} {:>16.1} {:>14.1} {:>16.4e}",
                 variant.label,
