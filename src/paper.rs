@@ -384,3 +384,43 @@ pub fn diff_drive_monte_carlo_ilqr(
     .with_settings(settings)?
     .solve(&Vector3::new(x0_mm, 0.0, 0.0), None)
 }
+
+/// A swing-up task for the double pendulums (not in the paper): from θ = (0.1, 0)
+/// (hanging) to upright θ = (π, 0), Q = P₁ = diag(20, 10, 1, 1) on wrapped angles,
+/// R = 0.1, |τ| ≤ 15 N·m, T = 2 s, λ₀ = 0.01 s, line search from 0.3 s.
+pub fn double_pendulum_swing_up<M>(
+    model: M,
+    order: Order,
+    duration: f64,
+) -> Result<ClosedLoop<4, 1>, Error>
+where
+    M: crate::core::ControlAffine<4, 1> + Clone,
+{
+    let weights = SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 10.0, 1.0, 1.0));
+    let cost = QuadraticCost::new(
+        weights,
+        SMatrix::<f64, 1, 1>::new(0.1),
+        weights,
+        Vector4::new(PI, 0.0, 0.0, 0.0),
+    )?
+    .with_angles(&[0, 1])?;
+    NeedleController::builder(model, cost)
+        .order(order)
+        .horizon(2.0)
+        .dt(DT)
+        .sample_time(DT)
+        .lambda(0.01)
+        .bounds(SVector::from([-15.0]), SVector::from([15.0]))
+        .line_search(LineSearch::Duration {
+            initial: 0.3,
+            halvings: 12,
+            armijo: 1e-3,
+        })
+        .build()?
+        .run(Vector4::new(0.1, 0.0, 0.0, 0.0), duration)
+}
+
+/// Distance of a double pendulum from upright: max(|θ₁ − π|, |θ₂|), wrapped.
+pub fn distance_from_upright(x: &Vector4<f64>) -> f64 {
+    wrap_angle(x[0] - PI).abs().max(wrap_angle(x[1]).abs())
+}

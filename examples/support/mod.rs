@@ -2,6 +2,8 @@
 //! progress bars. (A module of each example, not an example itself.)
 #![allow(dead_code)]
 
+pub mod double_pendulum;
+
 use indicatif::{ProgressBar, ProgressStyle};
 use plotters::prelude::*;
 use std::fs;

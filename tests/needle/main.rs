@@ -6,4 +6,5 @@ mod derivatives_by_hand;
 mod dsl;
 mod ilqr;
 mod mode_insertion;
+mod physics;
 mod support;

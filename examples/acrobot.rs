@@ -1,0 +1,45 @@
+//! The acrobot: a receding-horizon swing-up with first- and second-order needle variations.
+//!
+//! `cargo run --release --example acrobot -- swing-up` (add `--json`, `--out DIR`).
+
+mod support;
+
+use clap::{Parser, Subcommand};
+use needle::models::Acrobot;
+use std::path::PathBuf;
+use support::Output;
+
+#[derive(Parser)]
+#[command(about = "Acrobot: swing-up with needle variations")]
+struct Cli {
+    #[command(subcommand)]
+    scenario: Scenario,
+    /// Folder for CSV and SVG files [default: target/needle/acrobot/<scenario>/]
+    #[arg(long, global = true)]
+    out: Option<PathBuf>,
+    /// Print one JSON object of the headline figures instead of the table
+    #[arg(long, global = true)]
+    json: bool,
+}
+
+#[derive(Subcommand)]
+enum Scenario {
+    /// From hanging to upright, both orders
+    SwingUp {
+        /// Simulated time (s)
+        #[arg(long, default_value_t = 15.0)]
+        duration: f64,
+    },
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let cli = Cli::parse();
+    match cli.scenario {
+        Scenario::SwingUp { duration } => support::double_pendulum::swing_up(
+            &Output::new("acrobot", "swing-up", cli.out, cli.json)?,
+            "Acrobot",
+            Acrobot::default(),
+            duration,
+        ),
+    }
+}
