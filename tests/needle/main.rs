@@ -6,5 +6,6 @@ mod derivatives_by_hand;
 mod dsl;
 mod ilqr;
 mod mode_insertion;
+mod paper_claims;
 mod physics;
 mod support;
