@@ -123,3 +123,39 @@ fn cart_pendulum_cost_decreases_to_a_stationary_point() {
         "the bounds should be active somewhere"
     );
 }
+
+#[test]
+fn mpc_with_two_iterations_per_step_holds_the_pendulum_up() {
+    let cost = QuadraticCost::new(
+        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 1.0, 5.0, 1.0)),
+        SMatrix::<f64, 1, 1>::new(0.3),
+        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 1.0, 5.0, 1.0)),
+        Vector4::zeros(),
+    )
+    .unwrap()
+    .with_angles(&[0])
+    .unwrap();
+    let bounds = (SVector::from([-20.0]), SVector::from([20.0]));
+    let mut mpc = Ilqr::new(
+        CartPendulum::default(),
+        cost,
+        Horizon::new(1.2, 0.01).unwrap(),
+        Some(bounds),
+    )
+    .unwrap();
+    assert!(matches!(
+        mpc.run_mpc(&CartPendulum::default(), Vector4::zeros(), 1.0, 0.015, 2),
+        Err(Error::InvalidArgument { .. })
+    ));
+    let x0 = Vector4::new(0.5, 0.0, 0.2, 0.0);
+    let run = mpc
+        .run_mpc(&CartPendulum::default(), x0, 4.0, 0.01, 2)
+        .unwrap();
+    assert_eq!(run.states.len(), 401);
+    let end = run.states.last().unwrap();
+    // From 0.5 rad the pendulum is brought upright (after a full turn: θ is compared
+    // wrapped) and the cart home.
+    let theta = needle::core::cost::wrap_angle(end[0]);
+    assert!(theta.abs() < 0.02 && end[2].abs() < 0.05, "{end}");
+    assert!(run.total_cost.is_finite());
+}
