@@ -119,6 +119,8 @@ pub struct StepReport<const NU: usize> {
     pub cost_after: f64,
     /// Whether an action was stored.
     pub accepted: bool,
+    /// How many candidates the line search simulated.
+    pub line_search_trials: u32,
 }
 
 /// One iteration of the fixed-horizon mode.
@@ -432,6 +434,9 @@ where
         let n = horizon.steps();
         let x0 = SVector::<f64, NX>::zeros();
         let pd = self.model.point_derivatives(&x0);
+        let hessian_pairs = self
+            .model
+            .hessian_pairs(&crate::derivatives::probe_states());
         Ok(NeedleController {
             settings: Settings {
                 options: self.options,
@@ -448,6 +453,8 @@ where
             rho: vec![SVector::zeros(); n + 1],
             omega: vec![SMatrix::zeros(); n + 1],
             node_derivatives: vec![pd; n + 1],
+            running_before: vec![0.0; n + 1],
+            hessian_pairs,
         })
     }
 }
@@ -500,6 +507,10 @@ pub struct NeedleController<S, const NX: usize, const NU: usize> {
     rho: Vec<SVector<f64, NX>>,
     omega: Vec<SMatrix<f64, NX, NX>>,
     node_derivatives: Vec<PointDerivatives<NX, NU>>,
+    /// The running cost of the default control accumulated before each node.
+    running_before: Vec<f64>,
+    /// The (i, j) whose second derivatives are not structurally zero.
+    hessian_pairs: Vec<(usize, usize)>,
 }
 
 fn check_finite<const N: usize>(what: &'static str, x: &SVector<f64, N>) -> Result<(), Error> {
@@ -668,6 +679,7 @@ where
             dt,
             &self.controls,
             &mut self.states,
+            Some(&mut self.running_before),
         )?;
         let with_omega = self.settings.options.order == Order::Second;
         integrate::adjoints(
@@ -684,6 +696,7 @@ where
             } else {
                 None
             },
+            &self.hessian_pairs,
         )?;
 
         let nodes = match self.settings.options.application_time {
@@ -729,6 +742,7 @@ where
             cost_before: j0,
             cost_after: j0,
             accepted: false,
+            line_search_trials: 0,
         };
         if predicted >= 0.0 && mig >= 0.0 {
             return Ok(report);
@@ -754,6 +768,7 @@ where
         let mut scale = 1.0;
         let mut accepted = false;
         for _ in 0..=halvings {
+            report.line_search_trials += 1;
             let (d, gamma) = if gammas {
                 (durations, scale)
             } else {
@@ -761,15 +776,20 @@ where
             };
             let (a, b) = window(d);
             Self::blend(dt, &self.controls, &mut self.candidate, a, b, &u, gamma);
-            self.candidate_states[0] = *x0;
+            // Cells before the window are the default control's: start from its state
+            // and running cost there.
+            let first = ((a / dt).floor().max(0.0) as usize).min(n - 1);
+            self.candidate_states[first] = self.states[first];
             let trial = integrate::simulate(
                 &self.model,
                 &self.cost,
-                t0,
+                t0 + first as f64 * dt,
                 dt,
-                &self.candidate,
-                &mut self.candidate_states,
-            );
+                &self.candidate[first..],
+                &mut self.candidate_states[first..],
+                None,
+            )
+            .map(|tail| self.running_before[first] + tail);
             if let Ok(j) = trial {
                 let change = j - j0;
                 let sufficient = change <= armijo * (b - a) * gamma * mig.min(0.0);
@@ -861,6 +881,7 @@ where
             self.settings.horizon.dt(),
             &self.controls,
             &mut self.states,
+            None,
         )?;
         Ok(FixedHorizonRun {
             iterations: records,
@@ -959,6 +980,7 @@ where
                 dt,
                 &self.controls[..cells],
                 &mut plant_states,
+                None,
             )
             .map_err(|e| match e {
                 Error::Diverged { time, .. } => Error::Diverged {

@@ -82,7 +82,11 @@ fn validate_weight<const N: usize>(
 }
 
 /// Wraps an angle to (−π, π].
+#[inline]
 pub fn wrap_angle(a: f64) -> f64 {
+    if a > -PI && a <= PI {
+        return a;
+    }
     let w = a - 2.0 * PI * ((a + PI) / (2.0 * PI)).floor();
     // `w` is in [−π, π); move −π to π.
     if w <= -PI { w + 2.0 * PI } else { w }
@@ -172,6 +176,7 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     }
 
     /// x − x_d(t), with angle components wrapped to (−π, π].
+    #[inline]
     pub fn state_error(&self, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
         let mut e = x - self.reference(t);
         for (ek, is_angle) in e.iter_mut().zip(&self.angles) {

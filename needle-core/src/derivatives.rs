@@ -218,26 +218,86 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
         x: &SVector<f64, NX>,
         u: &SVector<f64, NU>,
     ) -> SMatrix<f64, NX, NX> {
-        let ud = u.map(HyperDual64::from);
         let mut hess = SMatrix::<f64, NX, NX>::zeros();
         for i in 0..NX {
             for j in i..NX {
-                let xd = SVector::<HyperDual64, NX>::from_fn(|k, _| {
-                    HyperDual64::new(
-                        x[k],
-                        if k == i { 1.0 } else { 0.0 },
-                        if k == j { 1.0 } else { 0.0 },
-                        0.0,
-                    )
-                });
-                let f = self.dynamics(&xd, &ud);
-                let mut s = 0.0;
-                for k in 0..NX {
-                    s += f[k].eps1eps2 * rho[k];
-                }
+                let s = self.weighted_second_derivative(rho, x, u, i, j);
                 hess[(i, j)] = s;
                 hess[(j, i)] = s;
             }
+        }
+        hess
+    }
+
+    /// Σ_c ρ_c ∂²f^c/∂xᵢ∂xⱼ(x, u): one entry of the weighted Hessian, from one
+    /// evaluation with scalar hyper-dual numbers.
+    fn weighted_second_derivative(
+        &self,
+        rho: &SVector<f64, NX>,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        i: usize,
+        j: usize,
+    ) -> f64 {
+        let xd = SVector::<HyperDual64, NX>::from_fn(|k, _| {
+            HyperDual64::new(
+                x[k],
+                if k == i { 1.0 } else { 0.0 },
+                if k == j { 1.0 } else { 0.0 },
+                0.0,
+            )
+        });
+        let f = self.dynamics(&xd, &u.map(HyperDual64::from));
+        (0..NX).map(|c| f[c].eps1eps2 * rho[c]).sum()
+    }
+
+    /// The pairs (i, j), i ≤ j, for which some second derivative ∂²F^c/∂xᵢ∂xⱼ of g or of
+    /// an hₖ is nonzero at any of `probes` — the structural sparsity of the model's
+    /// Hessians, found by evaluating them at a few generic states.
+    ///
+    /// The DSL's expressions are analytic (or, like `abs`, piecewise analytic with the
+    /// same derivatives on each piece), so a second derivative that vanishes at generic
+    /// probe states vanishes everywhere; a hand-written model with branches on the
+    /// state may not satisfy this, and should use dense Hessians.
+    fn hessian_pairs(&self, probes: &[SVector<f64, NX>]) -> Vec<(usize, usize)> {
+        let mut pairs = Vec::new();
+        for i in 0..NX {
+            for j in i..NX {
+                let nonzero = probes.iter().any(|x| {
+                    let xd = SVector::<HyperDual64, NX>::from_fn(|k, _| {
+                        HyperDual64::new(
+                            x[k],
+                            if k == i { 1.0 } else { 0.0 },
+                            if k == j { 1.0 } else { 0.0 },
+                            0.0,
+                        )
+                    });
+                    let g = self.drift(&xd);
+                    let h = self.fields(&xd);
+                    g.iter().chain(h.iter()).any(|d| d.eps1eps2 != 0.0)
+                });
+                if nonzero {
+                    pairs.push((i, j));
+                }
+            }
+        }
+        pairs
+    }
+
+    /// [`weighted_hessian`](Self::weighted_hessian) evaluated only on `pairs` (from
+    /// [`hessian_pairs`](Self::hessian_pairs)); every other entry is zero.
+    fn weighted_hessian_on_pairs(
+        &self,
+        rho: &SVector<f64, NX>,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        pairs: &[(usize, usize)],
+    ) -> SMatrix<f64, NX, NX> {
+        let mut hess = SMatrix::<f64, NX, NX>::zeros();
+        for &(i, j) in pairs {
+            let s = self.weighted_second_derivative(rho, x, u, i, j);
+            hess[(i, j)] = s;
+            hess[(j, i)] = s;
         }
         hess
     }
@@ -260,6 +320,15 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
 }
 
 impl<T: ControlAffine<NX, NU>, const NX: usize, const NU: usize> Derivatives<NX, NU> for T {}
+
+/// Generic probe states for [`Derivatives::hessian_pairs`]: four deterministic states
+/// with irrational-looking components in (−2, 2), none on a symmetry of the usual
+/// trigonometric models.
+pub fn probe_states<const NX: usize>() -> [SVector<f64, NX>; 4] {
+    std::array::from_fn(|p| {
+        SVector::from_fn(|k, _| 1.9 * ((k as f64 + 1.0) * 1.618_034 + p as f64 * 2.414_213_6).sin())
+    })
+}
 
 /// One RK4 step of ẋ = f(x, u) with u held constant, over any scalar.
 pub fn rk4_step<M, S, const NX: usize, const NU: usize>(

@@ -17,6 +17,8 @@ fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
 /// cost J = ∫ l dt + m(x(t_f)), the running cost integrated by RK4 alongside the state.
 ///
 /// `states` has one more entry than `controls`; `t0` is the absolute time of node 0.
+/// If `cumulative` is given (one more entry than `controls`), `cumulative[k]` receives
+/// the running cost accumulated before step k.
 pub(crate) fn simulate<S, const NX: usize, const NU: usize>(
     model: &S,
     cost: &QuadraticCost<NX, NU>,
@@ -24,11 +26,12 @@ pub(crate) fn simulate<S, const NX: usize, const NU: usize>(
     dt: f64,
     controls: &[SVector<f64, NU>],
     states: &mut [SVector<f64, NX>],
+    cumulative: Option<&mut [f64]>,
 ) -> Result<f64, Error>
 where
     S: ControlAffine<NX, NU>,
 {
-    let running = simulate_running(model, cost, t0, dt, controls, states)?;
+    let running = simulate_running(model, cost, t0, dt, controls, states, cumulative)?;
     let n = controls.len();
     let j = running + cost.terminal(t0 + n as f64 * dt, &states[n]);
     if !j.is_finite() {
@@ -48,12 +51,16 @@ pub(crate) fn simulate_running<S, const NX: usize, const NU: usize>(
     dt: f64,
     controls: &[SVector<f64, NU>],
     states: &mut [SVector<f64, NX>],
+    mut cumulative: Option<&mut [f64]>,
 ) -> Result<f64, Error>
 where
     S: ControlAffine<NX, NU>,
 {
     let mut running = 0.0;
     for (k, u) in controls.iter().enumerate() {
+        if let Some(c) = cumulative.as_deref_mut() {
+            c[k] = running;
+        }
         let t = t0 + k as f64 * dt;
         let x = states[k];
         let k1 = model.dynamics(&x, u);
@@ -77,6 +84,9 @@ where
         }
         states[k + 1] = next;
     }
+    if let Some(c) = cumulative {
+        c[controls.len()] = running;
+    }
     Ok(running)
 }
 
@@ -92,6 +102,7 @@ fn adjoint_rates<S, const NX: usize, const NU: usize>(
     v: &SVector<f64, NU>,
     rho: &SVector<f64, NX>,
     omega: Option<&SMatrix<f64, NX, NX>>,
+    hessian_pairs: &[(usize, usize)],
 ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>)
 where
     S: ControlAffine<NX, NU>,
@@ -100,7 +111,7 @@ where
     let rho_dot = -cost.running_gradient(t, x) - a.tr_mul(rho);
     let omega_dot = match omega {
         Some(omega) => {
-            let weighted = model.weighted_hessian_by_pairs(rho, x, v);
+            let weighted = model.weighted_hessian_on_pairs(rho, x, v, hessian_pairs);
             let a_t_omega = a.tr_mul(omega);
             -(a_t_omega + a_t_omega.transpose()) - cost.q() - weighted
         }
@@ -123,7 +134,9 @@ fn hermite_midpoint<const NX: usize>(
 
 /// Integrates ρ (and, if `omega` is given, Ω) backward with RK4 from
 /// ρ(t_f) = Dₓmᵀ, Ω(t_f) = D²ₓm = P₁ on the grid of `states`, filling `rho[k]` (and
-/// `omega[k]`) and `node_derivatives[k]` for every node.
+/// `omega[k]`) and `node_derivatives[k]` for every node. The weighted Hessians of the
+/// Ω equation are evaluated on `hessian_pairs` only (the model's structural sparsity,
+/// [`Derivatives::hessian_pairs`]).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn adjoints<S, const NX: usize, const NU: usize>(
     model: &S,
@@ -135,6 +148,7 @@ pub(crate) fn adjoints<S, const NX: usize, const NU: usize>(
     node_derivatives: &mut [PointDerivatives<NX, NU>],
     rho: &mut [SVector<f64, NX>],
     mut omega: Option<&mut [SMatrix<f64, NX, NX>]>,
+    hessian_pairs: &[(usize, usize)],
 ) -> Result<(), Error>
 where
     S: ControlAffine<NX, NU>,
@@ -175,6 +189,7 @@ where
             v,
             &rho1,
             om(omega1).as_ref(),
+            hessian_pairs,
         );
         let (rho2, omega2) = (rho1 - r1 * (dt / 2.0), omega1 - o1 * (dt / 2.0));
         let (r2, o2) = adjoint_rates(
@@ -186,6 +201,7 @@ where
             v,
             &rho2,
             om(omega2).as_ref(),
+            hessian_pairs,
         );
         let (rho3, omega3) = (rho1 - r2 * (dt / 2.0), omega1 - o2 * (dt / 2.0));
         let (r3, o3) = adjoint_rates(
@@ -197,9 +213,20 @@ where
             v,
             &rho3,
             om(omega3).as_ref(),
+            hessian_pairs,
         );
         let (rho4, omega4) = (rho1 - r3 * dt, omega1 - o3 * dt);
-        let (r4, o4) = adjoint_rates(model, cost, t_k, x_k, pd_k, v, &rho4, om(omega4).as_ref());
+        let (r4, o4) = adjoint_rates(
+            model,
+            cost,
+            t_k,
+            x_k,
+            pd_k,
+            v,
+            &rho4,
+            om(omega4).as_ref(),
+            hessian_pairs,
+        );
         let rho_k = rho1 - (r1 + (r2 + r3) * 2.0 + r4) * (dt / 6.0);
         if !all_finite(&rho_k) {
             return Err(Error::Diverged {

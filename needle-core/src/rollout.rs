@@ -89,7 +89,7 @@ where
         }
         let mut states = vec![x0; n + 1];
         let total_cost =
-            integrate::simulate(model, cost, 0.0, horizon.dt(), &controls, &mut states)?;
+            integrate::simulate(model, cost, 0.0, horizon.dt(), &controls, &mut states, None)?;
         let mut rho = vec![SVector::zeros(); n + 1];
         let mut omega = vec![SMatrix::zeros(); n + 1];
         let mut node_derivatives = vec![model.point_derivatives(&x0); n + 1];
@@ -103,6 +103,7 @@ where
             &mut node_derivatives,
             &mut rho,
             Some(&mut omega),
+            &model.hessian_pairs(&crate::derivatives::probe_states()),
         )?;
         Ok(Rollout {
             model,

@@ -470,3 +470,27 @@ fn clipped_newton_clips_the_closed_form_action() {
         "the case must clip at 1 and not at 100: {newton}"
     );
 }
+
+mod wrap {
+    use needle::core::cost::wrap_angle;
+    use proptest::prelude::*;
+    use std::f64::consts::PI;
+
+    proptest! {
+        #[test]
+        fn wraps_to_the_half_open_interval_by_whole_turns(a in -1e3..1e3f64) {
+            let w = wrap_angle(a);
+            prop_assert!(w > -PI && w <= PI, "{a} → {w}");
+            let turns = (a - w) / (2.0 * PI);
+            prop_assert!((turns - turns.round()).abs() < 1e-9, "{a} → {w}");
+        }
+    }
+
+    #[test]
+    fn edges() {
+        assert_eq!(wrap_angle(PI), PI);
+        assert_eq!(wrap_angle(-PI), PI);
+        assert!((wrap_angle(3.0 * PI) - PI).abs() < 1e-12);
+        assert!(wrap_angle(f64::NAN).is_nan());
+    }
+}

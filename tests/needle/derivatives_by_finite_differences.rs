@@ -51,6 +51,10 @@ where
         &fd_hessian(phi, &x, HESSIAN_STEP),
     );
     prop_assert!(err < HESSIAN_TOL, "weighted_hessian_by_pairs error {err:e}");
+    // The structural sparsity found at the probe states loses nothing at this state.
+    let pairs = model.hessian_pairs(&needle::core::derivatives::probe_states());
+    let sparse = model.weighted_hessian_on_pairs(&rho, &x, &u, &pairs);
+    prop_assert_eq!(sparse, model.weighted_hessian_by_pairs(&rho, &x, &u));
 
     let g = model.drift(&x);
     for i in 0..NU {

@@ -129,3 +129,12 @@ fn bundle_agrees_with_single_methods() {
         model.lie_bracket_drift(0, &x)
     );
 }
+
+#[test]
+fn structural_hessian_sparsity_of_the_cart_pendulum_is_theta_theta_only() {
+    let pairs = CartPendulum::default().hessian_pairs(&needle::core::derivatives::probe_states());
+    // Only sin θ and cos θ are nonlinear, and in θ alone.
+    assert_eq!(pairs, vec![(0, 0)]);
+    let pairs = DiffDrive::default().hessian_pairs(&needle::core::derivatives::probe_states());
+    assert_eq!(pairs, vec![(2, 2)]);
+}

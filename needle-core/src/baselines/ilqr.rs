@@ -275,6 +275,7 @@ where
             self.horizon.dt(),
             &self.controls,
             &mut states,
+            None,
         )?;
         Ok(IlqrSolution {
             controls: self.controls.clone(),
@@ -587,6 +588,7 @@ where
                 dt,
                 &self.controls[..cells],
                 &mut plant_states,
+                None,
             )
             .map_err(|e| match e {
                 Error::Diverged { time, .. } => Error::Diverged {
