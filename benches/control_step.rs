@@ -5,7 +5,11 @@
 //!
 //! `cargo bench --bench control_step`
 
-use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
+mod chains;
+
+use criterion::{BatchSize, BenchmarkId, Criterion, criterion_group, criterion_main};
+use needle::core::PointDerivatives;
+use needle::core::baselines::{Ilqr, IlqrSettings};
 use needle::models::{CartPendulum, DiffDrive};
 use needle::nalgebra::{SMatrix, SVector, Vector3, Vector4};
 use needle::prelude::*;
@@ -55,6 +59,202 @@ fn cart_forward_by_hand(x0: Vector4<f64>, u: &[f64], dt: f64) -> Vector4<f64> {
         x += (k1 + (k2 + k3) * 2.0 + k4) * (dt / 6.0);
     }
     x
+}
+
+/// The cart pendulum with hand-written derivatives (benchmark only): the same dynamics
+/// as `needle::models::CartPendulum`, and `derivatives_at` / `weighted_hessian_at`
+/// written out, so the control step runs without num-dual.
+#[derive(Clone)]
+struct CartPendulumByHand(CartPendulum);
+
+impl ControlAffine<4, 1> for CartPendulumByHand {
+    const STATE_NAMES: [&'static str; 4] = CartPendulum::STATE_NAMES;
+    const INPUT_NAMES: [&'static str; 1] = CartPendulum::INPUT_NAMES;
+    fn drift<S: Scalar>(&self, x: &SVector<S, 4>) -> SVector<S, 4> {
+        self.0.drift(x)
+    }
+    fn fields<S: Scalar>(&self, x: &SVector<S, 4>) -> SMatrix<S, 4, 1> {
+        self.0.fields(x)
+    }
+    fn derivatives_at(&self, x: &SVector<f64, 4>) -> PointDerivatives<4, 1> {
+        let CartPendulum { m, l, b, g } = self.0;
+        let (s, c) = x[0].sin_cos();
+        let damping = b / (m * l * l);
+        let mut dg = SMatrix::<f64, 4, 4>::zeros();
+        dg[(0, 1)] = 1.0;
+        dg[(1, 0)] = g * c / l;
+        dg[(1, 1)] = -damping;
+        dg[(2, 3)] = 1.0;
+        let mut dh = SMatrix::<f64, 4, 4>::zeros();
+        dh[(1, 0)] = -s / l;
+        PointDerivatives {
+            drift: Vector4::new(x[1], g * s / l - damping * x[1], x[3], 0.0),
+            fields: SMatrix::<f64, 4, 1>::new(0.0, c / l, 0.0, 1.0),
+            drift_jacobian: dg,
+            field_jacobians: [dh],
+        }
+    }
+    fn weighted_hessian_at(
+        &self,
+        rho: &SVector<f64, 4>,
+        x: &SVector<f64, 4>,
+        u: &SVector<f64, 1>,
+        _pairs: &[(usize, usize)],
+    ) -> SMatrix<f64, 4, 4> {
+        let (s, c) = x[0].sin_cos();
+        let mut h = SMatrix::<f64, 4, 4>::zeros();
+        h[(0, 0)] = -rho[1] * (self.0.g * s + u[0] * c) / self.0.l;
+        h
+    }
+}
+
+fn warmed<S: ControlAffine<NX, NU> + Clone, const NX: usize, const NU: usize>(
+    mut controller: NeedleController<S, NX, NU>,
+    x0: SVector<f64, NX>,
+    seconds: f64,
+) -> (NeedleController<S, NX, NU>, SVector<f64, NX>) {
+    let run = controller.run(x0, seconds).unwrap();
+    let x = *run.states.last().unwrap();
+    (controller, x)
+}
+
+fn second_order_cart<S: ControlAffine<4, 1>>(model: S) -> NeedleController<S, 4, 1> {
+    NeedleController::builder(model, cart_cost())
+        .order(Order::Second)
+        .horizon(1.2)
+        .dt(0.01)
+        .lambda(1e-3)
+        .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+        .build()
+        .unwrap()
+}
+
+fn ad_overhead(c: &mut Criterion) {
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let (ad, x) = warmed(second_order_cart(CartPendulum::default()), x0, 1.0);
+    let (by_hand, x_hand) = warmed(
+        second_order_cart(CartPendulumByHand(CartPendulum::default())),
+        x0,
+        1.0,
+    );
+    assert_eq!(x, x_hand, "the twin must follow the same trajectory");
+    let mut group = c.benchmark_group("ad_overhead_cart_pendulum_step_Second");
+    group.bench_function("num_dual", |b| {
+        b.iter_batched_ref(
+            || ad.clone(),
+            |c| c.step(1.0, black_box(&x)).unwrap(),
+            BatchSize::SmallInput,
+        )
+    });
+    group.bench_function("hand_written_twin", |b| {
+        b.iter_batched_ref(
+            || by_hand.clone(),
+            |c| c.step(1.0, black_box(&x)).unwrap(),
+            BatchSize::SmallInput,
+        )
+    });
+    group.finish();
+}
+
+fn ilqr(c: &mut Criterion) {
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let (_, x) = warmed(cart_controller(Order::Second), x0, 1.0);
+    let bounds = Some((SVector::from([-20.0]), SVector::from([20.0])));
+    let mut warm = Ilqr::new(
+        CartPendulum::default(),
+        cart_cost(),
+        needle::core::Horizon::new(1.2, 0.01).unwrap(),
+        bounds,
+    )
+    .unwrap()
+    .with_settings(IlqrSettings {
+        max_iterations: 5,
+        ..IlqrSettings::default()
+    })
+    .unwrap();
+    warm.solve(&x, None).unwrap();
+    let mut group = c.benchmark_group("cart_pendulum_T1.2_dt0.01");
+    for iterations in [1usize, 2] {
+        let name = if iterations == 1 {
+            "ilqr_iteration".to_owned()
+        } else {
+            format!("ilqr_mpc_step_{iterations}_iterations")
+        };
+        group.bench_function(name, |b| {
+            b.iter_batched_ref(
+                || (warm.clone(), Vec::with_capacity(8)),
+                |(solver, log)| {
+                    solver
+                        .mpc_step(1.0, black_box(&x), iterations, log)
+                        .unwrap()
+                },
+                BatchSize::SmallInput,
+            )
+        });
+    }
+    group.finish();
+}
+
+fn scaling_in_steps(c: &mut Criterion) {
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let mut group = c.benchmark_group("scaling_steps_cart_pendulum_Second");
+    for steps in [60usize, 120, 240, 480, 960] {
+        let controller = NeedleController::builder(CartPendulum::default(), cart_cost())
+            .horizon(steps as f64 * 0.01)
+            .dt(0.01)
+            .lambda(1e-3)
+            .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+            .build()
+            .unwrap();
+        let (warm, x) = warmed(controller, x0, 1.0);
+        group.bench_with_input(BenchmarkId::from_parameter(steps), &steps, |b, _| {
+            b.iter_batched_ref(
+                || warm.clone(),
+                |c| c.step(1.0, black_box(&x)).unwrap(),
+                BatchSize::SmallInput,
+            )
+        });
+    }
+    group.finish();
+}
+
+fn chain_step<S: ControlAffine<NX, 1> + Clone, const NX: usize>(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    model: S,
+) {
+    let cost = QuadraticCost::new(
+        SMatrix::<f64, NX, NX>::identity(),
+        SMatrix::<f64, 1, 1>::new(0.1),
+        SMatrix::<f64, NX, NX>::identity(),
+        SVector::zeros(),
+    )
+    .unwrap();
+    let controller = NeedleController::builder(model, cost)
+        .horizon(1.2)
+        .dt(0.01)
+        .lambda(1e-3)
+        .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+        .build()
+        .unwrap();
+    let x0 = SVector::<f64, NX>::from_fn(|k, _| if k < NX / 2 { 0.5 } else { 0.0 });
+    let (warm, x) = warmed(controller, x0, 0.2);
+    group.bench_with_input(BenchmarkId::from_parameter(NX), &NX, |b, _| {
+        b.iter_batched_ref(
+            || warm.clone(),
+            |c| c.step(1.0, black_box(&x)).unwrap(),
+            BatchSize::SmallInput,
+        )
+    });
+}
+
+fn scaling_in_states(c: &mut Criterion) {
+    let mut group = c.benchmark_group("scaling_states_chain_Second_T1.2");
+    chain_step(&mut group, chains::Chain2::default());
+    chain_step(&mut group, chains::Chain4::default());
+    chain_step(&mut group, chains::Chain8::default());
+    chain_step(&mut group, chains::Chain16::default());
+    chain_step(&mut group, chains::Chain32::default());
+    group.finish();
 }
 
 fn bench(c: &mut Criterion) {
@@ -117,5 +317,12 @@ fn bench(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench);
+criterion_group!(
+    benches,
+    bench,
+    ad_overhead,
+    ilqr,
+    scaling_in_steps,
+    scaling_in_states
+);
 criterion_main!(benches);

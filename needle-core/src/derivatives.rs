@@ -103,36 +103,10 @@ impl<const NX: usize, const NU: usize> PointDerivatives<NX, NU> {
 /// assert_eq!(bracket, SVector::from([0.0, -1.0, 0.0]));
 /// ```
 pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
-    /// g, h, Dₓg and every Dₓhᵢ at `x`, in one forward-mode pass.
+    /// g, h, Dₓg and every Dₓhᵢ at `x`, in one forward-mode pass (or by the model's
+    /// own [`ControlAffine::derivatives_at`], if it overrides it).
     fn point_derivatives(&self, x: &SVector<f64, NX>) -> PointDerivatives<NX, NU> {
-        let seeded: SVector<DualSVec64<NX>, NX> = SVector::from_fn(|k, _| {
-            DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NX>, U1, k))
-        });
-        let g = self.drift(&seeded);
-        let h = self.fields(&seeded);
-        let unpack_row = |d: &DualSVec64<NX>| -> [f64; NX] {
-            let mut row = [0.0; NX];
-            if let Some(eps) = &d.eps.0 {
-                row.copy_from_slice(eps.as_slice());
-            }
-            row
-        };
-        let mut drift_jacobian = SMatrix::<f64, NX, NX>::zeros();
-        for (k, gk) in g.iter().enumerate() {
-            drift_jacobian.row_mut(k).copy_from_slice(&unpack_row(gk));
-        }
-        let mut field_jacobians = [SMatrix::<f64, NX, NX>::zeros(); NU];
-        for (i, jac) in field_jacobians.iter_mut().enumerate() {
-            for k in 0..NX {
-                jac.row_mut(k).copy_from_slice(&unpack_row(&h[(k, i)]));
-            }
-        }
-        PointDerivatives {
-            drift: g.map(|d| d.re),
-            fields: h.map(|d| d.re),
-            drift_jacobian,
-            field_jacobians,
-        }
+        self.derivatives_at(x)
     }
 
     /// One fixed RK4 step x⁺ = F(x, u) of duration `dt` with u held constant, and its
@@ -285,7 +259,9 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
     }
 
     /// [`weighted_hessian`](Self::weighted_hessian) evaluated only on `pairs` (from
-    /// [`hessian_pairs`](Self::hessian_pairs)); every other entry is zero.
+    /// [`hessian_pairs`](Self::hessian_pairs)); every other entry is zero. Goes through
+    /// [`ControlAffine::weighted_hessian_at`], so a hand-written twin is used if the
+    /// model has one.
     fn weighted_hessian_on_pairs(
         &self,
         rho: &SVector<f64, NX>,
@@ -293,13 +269,7 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
         u: &SVector<f64, NU>,
         pairs: &[(usize, usize)],
     ) -> SMatrix<f64, NX, NX> {
-        let mut hess = SMatrix::<f64, NX, NX>::zeros();
-        for &(i, j) in pairs {
-            let s = self.weighted_second_derivative(rho, x, u, i, j);
-            hess[(i, j)] = s;
-            hess[(j, i)] = s;
-        }
-        hess
+        self.weighted_hessian_at(rho, x, u, pairs)
     }
 
     /// [g, hᵢ](x) = (Dₓhᵢ)·g − (Dₓg)·hᵢ.
@@ -320,6 +290,77 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
 }
 
 impl<T: ControlAffine<NX, NU>, const NX: usize, const NU: usize> Derivatives<NX, NU> for T {}
+
+/// g, h, Dₓg and every Dₓhᵢ of `model` at `x` by one forward-mode num-dual pass: the
+/// default of [`ControlAffine::derivatives_at`].
+pub fn point_derivatives_by_ad<M, const NX: usize, const NU: usize>(
+    model: &M,
+    x: &SVector<f64, NX>,
+) -> PointDerivatives<NX, NU>
+where
+    M: ControlAffine<NX, NU> + ?Sized,
+{
+    let seeded: SVector<DualSVec64<NX>, NX> = SVector::from_fn(|k, _| {
+        DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NX>, U1, k))
+    });
+    let g = model.drift(&seeded);
+    let h = model.fields(&seeded);
+    let unpack_row = |d: &DualSVec64<NX>| -> [f64; NX] {
+        let mut row = [0.0; NX];
+        if let Some(eps) = &d.eps.0 {
+            row.copy_from_slice(eps.as_slice());
+        }
+        row
+    };
+    let mut drift_jacobian = SMatrix::<f64, NX, NX>::zeros();
+    for (k, gk) in g.iter().enumerate() {
+        drift_jacobian.row_mut(k).copy_from_slice(&unpack_row(gk));
+    }
+    let mut field_jacobians = [SMatrix::<f64, NX, NX>::zeros(); NU];
+    for (i, jac) in field_jacobians.iter_mut().enumerate() {
+        for k in 0..NX {
+            jac.row_mut(k).copy_from_slice(&unpack_row(&h[(k, i)]));
+        }
+    }
+    PointDerivatives {
+        drift: g.map(|d| d.re),
+        fields: h.map(|d| d.re),
+        drift_jacobian,
+        field_jacobians,
+    }
+}
+
+/// Σ_c ρ_c D²ₓf^c(x, u) of `model` on `pairs` only, each entry from one evaluation
+/// with scalar hyper-dual numbers: the default of
+/// [`ControlAffine::weighted_hessian_at`].
+pub fn weighted_hessian_on_pairs_by_ad<M, const NX: usize, const NU: usize>(
+    model: &M,
+    rho: &SVector<f64, NX>,
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+    pairs: &[(usize, usize)],
+) -> SMatrix<f64, NX, NX>
+where
+    M: ControlAffine<NX, NU> + ?Sized,
+{
+    let ud = u.map(HyperDual64::from);
+    let mut hess = SMatrix::<f64, NX, NX>::zeros();
+    for &(i, j) in pairs {
+        let xd = SVector::<HyperDual64, NX>::from_fn(|k, _| {
+            HyperDual64::new(
+                x[k],
+                if k == i { 1.0 } else { 0.0 },
+                if k == j { 1.0 } else { 0.0 },
+                0.0,
+            )
+        });
+        let f = model.dynamics(&xd, &ud);
+        let s: f64 = (0..NX).map(|c| f[c].eps1eps2 * rho[c]).sum();
+        hess[(i, j)] = s;
+        hess[(j, i)] = s;
+    }
+    hess
+}
 
 /// Generic probe states for [`Derivatives::hessian_pairs`]: four deterministic states
 /// with irrational-looking components in (−2, 2), none on a symmetry of the usual

@@ -68,6 +68,31 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
         f
     }
 
+    /// g, h, Dₓg and every Dₓhᵢ at x, as the solvers use them. The default computes
+    /// them exactly with num-dual ([`point_derivatives_by_ad`]); override it only with
+    /// a hand-written twin of the same quantities (a benchmark does, to measure the
+    /// cost of automatic differentiation).
+    ///
+    /// [`point_derivatives_by_ad`]: crate::derivatives::point_derivatives_by_ad
+    fn derivatives_at(&self, x: &SVector<f64, NX>) -> crate::derivatives::PointDerivatives<NX, NU> {
+        crate::derivatives::point_derivatives_by_ad(self, x)
+    }
+
+    /// Σ_c ρ_c D²ₓf^c(x, u) on the (i, j) in `pairs` (other entries zero), as the Ω
+    /// equation uses it. The default uses num-dual
+    /// ([`weighted_hessian_on_pairs_by_ad`]); override it only with a hand-written twin.
+    ///
+    /// [`weighted_hessian_on_pairs_by_ad`]: crate::derivatives::weighted_hessian_on_pairs_by_ad
+    fn weighted_hessian_at(
+        &self,
+        rho: &SVector<f64, NX>,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        pairs: &[(usize, usize)],
+    ) -> SMatrix<f64, NX, NX> {
+        crate::derivatives::weighted_hessian_on_pairs_by_ad(self, rho, x, u, pairs)
+    }
+
     /// Index of the state called `name`, if there is one.
     fn state_index(name: &str) -> Option<usize> {
         Self::STATE_NAMES.iter().position(|n| *n == name)

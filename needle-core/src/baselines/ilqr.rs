@@ -528,6 +528,37 @@ where
         out
     }
 
+    /// One MPC step: `iterations` iterations on the horizon that starts at absolute
+    /// time `t0` in state `x`, warm-started from the current controls; returns the
+    /// horizon cost before the iterations. The caller applies `controls()[..]` and
+    /// shifts with [`shift`](Self::shift).
+    ///
+    /// # Errors
+    /// As [`solve`](Self::solve).
+    pub fn mpc_step(
+        &mut self,
+        t0: f64,
+        x: &SVector<f64, NX>,
+        iterations: usize,
+        log: &mut Vec<IlqrIteration>,
+    ) -> Result<f64, Error> {
+        log.clear();
+        self.solve_at(t0, x, None, iterations, log)?;
+        Ok(log.first().map_or(f64::NAN, |r| r.cost))
+    }
+
+    /// Drops the first `cells` controls of the warm start and repeats the last one.
+    pub fn shift(&mut self, cells: usize) {
+        let n = self.controls.len();
+        let cells = cells.min(n);
+        if cells == 0 {
+            return;
+        }
+        let last = self.controls[n - 1];
+        self.controls.rotate_left(cells);
+        self.controls[n - cells..].fill(last);
+    }
+
     /// Receding-horizon iLQR (MPC): every sample time, `iterations` iterations
     /// warm-started from the previous solution shifted by one sample, then the plant
     /// advances one sample under the first controls.
@@ -575,10 +606,8 @@ where
         let mut plant_states = vec![x0; cells + 1];
         for i in 0..samples {
             let t = i as f64 * sample_time;
-            log.clear();
-            self.solve_at(t, &x, None, iterations, &mut log)?;
-            run.horizon_costs
-                .push(log.first().map_or(f64::NAN, |r| r.cost));
+            let horizon_cost = self.mpc_step(t, &x, iterations, &mut log)?;
+            run.horizon_costs.push(horizon_cost);
             run.controls.push(self.controls[0]);
             plant_states[0] = x;
             running += integrate::simulate_running(
@@ -598,10 +627,7 @@ where
                 other => other,
             })?;
             x = plant_states[cells];
-            let n = self.controls.len();
-            self.controls.rotate_left(cells);
-            let last = self.controls[n - cells - 1];
-            self.controls[n - cells..].fill(last);
+            self.shift(cells);
             run.times.push((i + 1) as f64 * sample_time);
             run.states.push(x);
         }
