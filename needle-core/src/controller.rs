@@ -83,6 +83,16 @@ pub enum NonConvexPolicy {
     Error,
 }
 
+/// What a receding-horizon run does when a step fails on a non-finite value.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FailurePolicy {
+    /// The run returns the step's error.
+    Error,
+    /// The plant receives the stored default control for that sample; the failure is
+    /// reported to the observer and listed in [`ClosedLoop::fallbacks`].
+    KeepDefaultControl,
+}
+
 /// Which formula produced an action.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ActionKind {
@@ -164,9 +174,15 @@ pub struct ClosedLoop<const NX: usize, const NU: usize> {
     pub horizon_costs: Vec<f64>,
     /// ∫₀ᵈ l dt + m(x(d)) along the closed loop, d the duration.
     pub total_cost: f64,
-    /// What each step did.
+    /// What each step did (one per sample, except the fallbacks).
     pub reports: Vec<StepReport<NU>>,
+    /// Steps that failed on a non-finite value and fell back to the default control
+    /// (time, error), under [`FailurePolicy::KeepDefaultControl`].
+    pub fallbacks: Vec<(f64, Error)>,
 }
+
+/// The most sample times one run may have.
+pub const MAX_SAMPLES: usize = 100_000_000;
 
 /// Reports what a controller does; every method has a default that does nothing.
 pub trait Observer<const NU: usize> {
@@ -174,6 +190,9 @@ pub trait Observer<const NU: usize> {
     fn on_step(&mut self, _report: &StepReport<NU>) {}
     /// Called after every iteration of the fixed-horizon mode.
     fn on_iteration(&mut self, _record: &IterationRecord<NU>) {}
+    /// Called when a step failed on a non-finite value and the plant got the default
+    /// control instead ([`FailurePolicy::KeepDefaultControl`]).
+    fn on_fallback(&mut self, _time: f64, _error: &Error) {}
 }
 
 /// An observer that ignores everything.
@@ -262,6 +281,7 @@ struct Options<const NU: usize> {
     clipped_newton: bool,
     non_convex: NonConvexPolicy,
     tolerance: f64,
+    failure: FailurePolicy,
 }
 
 /// The validated settings of a built controller: the builder's options plus the grid.
@@ -343,6 +363,12 @@ where
     /// [`NonConvexPolicy::FirstOrderFallback`]).
     pub fn non_convex(mut self, policy: NonConvexPolicy) -> Self {
         self.options.non_convex = policy;
+        self
+    }
+    /// What a run does when a step fails on a non-finite value (default
+    /// [`FailurePolicy::Error`]).
+    pub fn on_failure(mut self, policy: FailurePolicy) -> Self {
+        self.options.failure = policy;
         self
     }
     /// The fixed-horizon mode stops once ‖∇ᵤJ̃‖ ≤ tolerance (default 0: never early).
@@ -547,6 +573,7 @@ where
                 clipped_newton: false,
                 non_convex: NonConvexPolicy::FirstOrderFallback,
                 tolerance: 0.0,
+                failure: FailurePolicy::Error,
             },
         }
     }
@@ -937,48 +964,109 @@ where
     where
         P: ControlAffine<NX, NU>,
     {
+        self.run_measured(plant, x0, duration, |_, x| *x, 0, observer)
+    }
+
+    /// The receding-horizon loop against `plant` with what a real loop has: each step
+    /// sees `measure(t, x)` instead of the plant's state x (noise, quantization,
+    /// faults), and the plant receives the control `delay` samples late (the first
+    /// `delay` samples get zero).
+    ///
+    /// With [`FailurePolicy::KeepDefaultControl`], a step that fails on a non-finite
+    /// value (a NaN measurement, a diverging rollout) is reported to
+    /// [`Observer::on_fallback`] and listed in [`ClosedLoop::fallbacks`], and the plant
+    /// receives the stored default control instead; it is never sent a non-finite
+    /// control.
+    ///
+    /// # Errors
+    /// As [`run_with_plant`](Self::run_with_plant); with [`FailurePolicy::Error`], the
+    /// first failed step's error.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run_measured<P>(
+        &mut self,
+        plant: &P,
+        x0: SVector<f64, NX>,
+        duration: f64,
+        mut measure: impl FnMut(f64, &SVector<f64, NX>) -> SVector<f64, NX>,
+        delay: usize,
+        observer: &mut impl Observer<NU>,
+    ) -> Result<ClosedLoop<NX, NU>, Error>
+    where
+        P: ControlAffine<NX, NU>,
+    {
         check_finite("initial state", &x0)?;
         let ts = self.settings.sample_time;
         let samples = duration / ts;
         if !duration.is_finite()
             || duration <= 0.0
             || (samples - samples.round()).abs() > 1e-9 * samples.max(1.0)
+            || samples.round() > MAX_SAMPLES as f64
         {
             return Err(Error::InvalidArgument {
                 what: "duration",
-                reason: format!("{duration} must be a positive whole number of sample times {ts}"),
+                reason: format!(
+                    "{duration} must be a positive whole number of sample times {ts}, at most {MAX_SAMPLES} of them"
+                ),
             });
         }
         let samples = samples.round() as usize;
         let dt = self.settings.horizon.dt();
         let cells = (ts / dt).round() as usize;
+        let capacity = samples.min(1 << 16);
         let mut run = ClosedLoop {
-            times: Vec::with_capacity(samples + 1),
-            states: Vec::with_capacity(samples + 1),
-            controls: Vec::with_capacity(samples),
-            horizon_costs: Vec::with_capacity(samples),
+            times: Vec::with_capacity(capacity + 1),
+            states: Vec::with_capacity(capacity + 1),
+            controls: Vec::with_capacity(capacity),
+            horizon_costs: Vec::with_capacity(capacity),
             total_cost: 0.0,
-            reports: Vec::with_capacity(samples),
+            reports: Vec::with_capacity(capacity),
+            fallbacks: Vec::new(),
         };
         let mut plant_states = vec![x0; cells + 1];
+        // Controls on their way to the plant: `delay` samples of `cells` cells.
+        let mut pipeline = vec![SVector::<f64, NU>::zeros(); (delay + 1) * cells];
         let mut x = x0;
         let mut running = 0.0;
         run.times.push(0.0);
         run.states.push(x);
         for i in 0..samples {
             let t = i as f64 * ts;
-            let report = self.step(t, &x)?;
-            observer.on_step(&report);
-            run.horizon_costs.push(report.cost_before);
-            run.reports.push(report);
-            run.controls.push(self.controls[0]);
+            let measured = measure(t, &x);
+            match self.step(t, &measured) {
+                Ok(report) => {
+                    observer.on_step(&report);
+                    run.horizon_costs.push(report.cost_before);
+                    run.reports.push(report);
+                }
+                Err(error @ (Error::Diverged { .. } | Error::NonFinite { .. }))
+                    if self.settings.options.failure == FailurePolicy::KeepDefaultControl =>
+                {
+                    observer.on_fallback(t, &error);
+                    run.fallbacks.push((t, error));
+                }
+                Err(error) => return Err(error),
+            }
+            if self.controls[..cells]
+                .iter()
+                .any(|u| u.iter().any(|v| !v.is_finite()))
+            {
+                return Err(Error::Diverged {
+                    what: "control",
+                    time: t,
+                });
+            }
+            pipeline.rotate_left(cells);
+            let end = pipeline.len();
+            pipeline[end - cells..].copy_from_slice(&self.controls[..cells]);
+            let applied = &pipeline[..cells];
+            run.controls.push(applied[0]);
             plant_states[0] = x;
             running += integrate::simulate_running(
                 plant,
                 &self.cost,
                 t,
                 dt,
-                &self.controls[..cells],
+                applied,
                 &mut plant_states,
                 None,
             )
@@ -990,13 +1078,26 @@ where
                 other => other,
             })?;
             x = plant_states[cells];
-            self.controls.rotate_left(cells);
-            let n = self.controls.len();
-            self.controls[n - cells..].fill(SVector::zeros());
+            self.advance();
             run.times.push((i + 1) as f64 * ts);
             run.states.push(x);
         }
         run.total_cost = running + self.cost.terminal(samples as f64 * ts, &x);
         Ok(run)
+    }
+
+    /// Moves the stored default control on by one sample time (the receding of the
+    /// horizon), filling the end with zero. [`run`](Self::run) does this after every
+    /// step; a hand-written loop calls it after applying `controls()[..cells]`.
+    pub fn advance(&mut self) {
+        let cells = self.sample_cells();
+        self.controls.rotate_left(cells);
+        let n = self.controls.len();
+        self.controls[n - cells..].fill(SVector::zeros());
+    }
+
+    /// How many control cells (steps of dt) one sample time spans.
+    pub fn sample_cells(&self) -> usize {
+        ((self.settings.sample_time / self.settings.horizon.dt()).round() as usize).max(1)
     }
 }

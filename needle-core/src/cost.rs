@@ -63,19 +63,27 @@ fn validate_weight<const N: usize>(
             reason: "has a non-finite entry".into(),
         });
     }
-    let scale = w.abs().max().max(f64::MIN_POSITIVE);
+    let scale = w.abs().max();
+    if scale == 0.0 {
+        return Ok(());
+    }
+    // Checked on W / max|Wᵢⱼ| so that no entry can overflow in the decomposition.
+    let w = w / scale;
     let asym = (w - w.transpose()).abs().max();
-    if asym > 1e-12 * scale {
+    if asym > 1e-12 {
         return Err(Error::InvalidWeight {
             which,
             reason: format!("is not symmetric (largest |W − Wᵀ| entry {asym:e})"),
         });
     }
-    let min_eig = crate::mode_insertion::min_symmetric_eigenvalue(w);
-    if min_eig < -1e-12 * scale {
+    let min_eig = crate::mode_insertion::min_symmetric_eigenvalue(&((w + w.transpose()) * 0.5));
+    if min_eig.is_nan() || min_eig < -1e-12 {
         return Err(Error::InvalidWeight {
             which,
-            reason: format!("is not positive semidefinite (eigenvalue {min_eig:e})"),
+            reason: format!(
+                "is not positive semidefinite (eigenvalue {:e})",
+                min_eig * scale
+            ),
         });
     }
     Ok(())

@@ -3,6 +3,9 @@
 use crate::error::Error;
 use nalgebra::SVector;
 
+/// The most steps a [`Horizon`] may have: its buffers are allocated up front.
+pub const MAX_STEPS: usize = 1_000_000;
+
 /// A horizon [0, T] divided into steps of length dt.
 ///
 /// # Example
@@ -23,8 +26,9 @@ impl Horizon {
     /// A horizon of `length` seconds with step `dt`.
     ///
     /// # Errors
-    /// [`Error::InvalidArgument`] if either is non-finite or ≤ 0, if dt > length, or if
-    /// length/dt is not a whole number within a relative 1e-9.
+    /// [`Error::InvalidArgument`] if either is non-finite or ≤ 0, if dt > length, if
+    /// length/dt is not a whole number within a relative 1e-9, or if it is more than
+    /// [`MAX_STEPS`].
     pub fn new(length: f64, dt: f64) -> Result<Self, Error> {
         let invalid = |reason: String| Error::InvalidArgument {
             what: "horizon",
@@ -48,9 +52,14 @@ impl Horizon {
         }
         let ratio = length / dt;
         let steps = ratio.round();
-        if (ratio - steps).abs() > 1e-9 * ratio || steps > u32::MAX as f64 {
+        if (ratio - steps).abs() > 1e-9 * ratio {
             return Err(invalid(format!(
                 "length {length} is not a whole number of steps dt = {dt} ({ratio} steps)"
+            )));
+        }
+        if steps > MAX_STEPS as f64 {
+            return Err(invalid(format!(
+                "{steps} steps is more than the {MAX_STEPS} a horizon may have"
             )));
         }
         Ok(Horizon {

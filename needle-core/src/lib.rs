@@ -25,9 +25,9 @@ pub mod rollout;
 pub mod system;
 
 pub use controller::{
-    ActionKind, ApplicationTime, ClosedLoop, CsvObserver, FixedHorizonRun, IterationRecord,
-    LineSearch, NeedleController, NeedleControllerBuilder, NonConvexPolicy, Observer, Order,
-    StepReport, Window,
+    ActionKind, ApplicationTime, ClosedLoop, CsvObserver, FailurePolicy, FixedHorizonRun,
+    IterationRecord, LineSearch, NeedleController, NeedleControllerBuilder, NonConvexPolicy,
+    Observer, Order, StepReport, Window,
 };
 pub use cost::QuadraticCost;
 pub use derivatives::{Derivatives, PointDerivatives};
@@ -45,8 +45,8 @@ extern crate self as needle_core;
 /// The items a user of needle-core imports.
 pub mod prelude {
     pub use crate::controller::{
-        ActionKind, ApplicationTime, ClosedLoop, CsvObserver, LineSearch, NeedleController,
-        NonConvexPolicy, Observer, Order, StepReport, Window,
+        ActionKind, ApplicationTime, ClosedLoop, CsvObserver, FailurePolicy, LineSearch,
+        NeedleController, NonConvexPolicy, Observer, Order, StepReport, Window,
     };
     pub use crate::cost::QuadraticCost;
     pub use crate::derivatives::{Derivatives, PointDerivatives};

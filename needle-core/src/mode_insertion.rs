@@ -82,6 +82,12 @@ impl<const NU: usize> QuadraticModel<NU> {
                 *f = (code % 3) as u8;
                 code /= 3;
             }
+            // A face on an infinite bound does not exist.
+            if (0..NU).any(|i| {
+                (fixed[i] == 1 && !lo[i].is_finite()) || (fixed[i] == 2 && !hi[i].is_finite())
+            }) {
+                continue;
+            }
             let mut delta = SVector::<f64, NU>::zeros();
             for i in 0..NU {
                 match fixed[i] {
@@ -270,7 +276,8 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
     ///
     /// # Errors
     /// [`Error::NotConvex`] where R + λ/2·H₂ is not positive definite, so the quadratic
-    /// has no minimizer; [`Error::InvalidArgument`] for λ not finite and > 0.
+    /// has no minimizer; [`Error::InvalidArgument`] for λ not finite and > 0;
+    /// [`Error::Diverged`] (at τ) if the action overflows.
     pub fn second_order_action(&self, lambda: f64) -> Result<SVector<f64, NU>, Error> {
         if !lambda.is_finite() || lambda <= 0.0 {
             return Err(Error::InvalidArgument {
@@ -282,7 +289,17 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
         let k = self.r + h2 * (0.5 * lambda);
         let rhs = self.mig_gradient_at_default() + b * (0.5 * lambda);
         match k.cholesky() {
-            Some(chol) => Ok(self.v - chol.solve(&rhs)),
+            Some(chol) => {
+                let u = self.v - chol.solve(&rhs);
+                if u.iter().all(|c| c.is_finite()) {
+                    Ok(u)
+                } else {
+                    Err(Error::Diverged {
+                        what: "second-order action",
+                        time: self.tau,
+                    })
+                }
+            }
             None => Err(Error::NotConvex {
                 tau: self.tau,
                 lambda,

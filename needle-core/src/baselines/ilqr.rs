@@ -471,6 +471,9 @@ where
                 rhs.set_row(i, &(-qux.row(i)));
             }
             let gain = masked.cholesky()?.solve(&rhs);
+            if kff.iter().chain(gain.iter()).any(|v| !v.is_finite()) {
+                return None;
+            }
             self.feedforward[k] = kff;
             self.gains[k] = gain;
             d1 += kff.dot(&qu);
@@ -479,7 +482,7 @@ where
             vxx = qxx + gain.tr_mul(&(quu * gain)) + gain.tr_mul(&qux) + qux.tr_mul(&gain);
             vxx = (vxx + vxx.transpose()) * 0.5;
         }
-        Some((d1, d2))
+        (d1.is_finite() && d2.is_finite()).then_some((d1, d2))
     }
 
     /// ‖∇ᵤJ‖ of the discretized objective by the discrete adjoint
@@ -582,7 +585,11 @@ where
         let cells = sample_time / dt;
         let samples = duration / sample_time;
         let whole = |v: f64| v.is_finite() && v >= 1.0 - 1e-9 && (v - v.round()).abs() <= 1e-9 * v;
-        if !whole(cells) || !whole(samples) || cells.round() as usize > self.horizon.steps() {
+        if !whole(cells)
+            || !whole(samples)
+            || cells.round() as usize > self.horizon.steps()
+            || samples.round() > crate::controller::MAX_SAMPLES as f64
+        {
             return Err(Error::InvalidArgument {
                 what: "MPC timing",
                 reason: format!(
@@ -595,10 +602,11 @@ where
         let mut run = crate::controller::ClosedLoop {
             times: vec![0.0],
             states: vec![x0],
-            controls: Vec::with_capacity(samples),
-            horizon_costs: Vec::with_capacity(samples),
+            controls: Vec::with_capacity(samples.min(1 << 16)),
+            horizon_costs: Vec::with_capacity(samples.min(1 << 16)),
             total_cost: 0.0,
             reports: Vec::new(),
+            fallbacks: Vec::new(),
         };
         let mut x = x0;
         let mut running = 0.0;
