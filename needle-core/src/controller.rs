@@ -757,6 +757,12 @@ where
         let mig = insertion.mig(&u);
         let mih = if with_omega { insertion.mih(&u) } else { 0.0 };
         let tau = horizon.time(k);
+        if !(mig.is_finite() && mih.is_finite() && gradient_norm.is_finite()) {
+            return Err(Error::Diverged {
+                what: "mode insertion gradient or Hessian",
+                time: t0 + tau,
+            });
+        }
         let mut report = StepReport {
             time: t0,
             tau: t0 + tau,
@@ -1083,6 +1089,12 @@ where
             run.states.push(x);
         }
         run.total_cost = running + self.cost.terminal(samples as f64 * ts, &x);
+        if !run.total_cost.is_finite() {
+            return Err(Error::Diverged {
+                what: "closed-loop cost",
+                time: samples as f64 * ts,
+            });
+        }
         Ok(run)
     }
 

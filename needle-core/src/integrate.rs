@@ -87,6 +87,12 @@ where
     if let Some(c) = cumulative {
         c[controls.len()] = running;
     }
+    if !running.is_finite() {
+        return Err(Error::Diverged {
+            what: "running cost",
+            time: t0 + controls.len() as f64 * dt,
+        });
+    }
     Ok(running)
 }
 

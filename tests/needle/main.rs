@@ -8,4 +8,5 @@ mod ilqr;
 mod mode_insertion;
 mod paper_claims;
 mod physics;
+mod reproducibility;
 mod support;

@@ -340,6 +340,12 @@ where
                 self.b[k] = b;
             }
             let gradient_norm = self.projected_gradient_norm(t0);
+            if !gradient_norm.is_finite() {
+                return Err(Error::Diverged {
+                    what: "iLQR gradient",
+                    time: t0,
+                });
+            }
             // Backward pass, raising μ until every control QP is convex.
             let expected = loop {
                 match self.backward(t0, mu) {
@@ -640,6 +646,12 @@ where
             run.states.push(x);
         }
         run.total_cost = running + self.cost.terminal(samples as f64 * sample_time, &x);
+        if !run.total_cost.is_finite() {
+            return Err(Error::Diverged {
+                what: "closed-loop cost",
+                time: samples as f64 * sample_time,
+            });
+        }
         Ok(run)
     }
 }
