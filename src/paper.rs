@@ -424,3 +424,120 @@ where
 pub fn distance_from_upright(x: &Vector4<f64>) -> f64 {
     wrap_angle(x[0] - PI).abs().max(wrap_angle(x[1]).abs())
 }
+
+/// The methods compared in the robustness study.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// First-order needle variations.
+    First,
+    /// Second-order needle variations.
+    Second,
+    /// iLQR as MPC, [`ILQR_MPC_ITERATIONS`] iterations per sample.
+    IlqrMpc,
+}
+
+/// iLQR iterations per sample in the robustness study.
+pub const ILQR_MPC_ITERATIONS: usize = 2;
+
+/// One cell of the robustness grid: the plant's pendulum mass and length as multiples
+/// of the model's, the σ of Gaussian noise on the measured θ (rad), and the actuator
+/// delay in samples.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RobustnessCase {
+    /// Plant mass / model mass.
+    pub mass_scale: f64,
+    /// Plant length / model length.
+    pub length_scale: f64,
+    /// σ of the noise added to the measured θ (rad).
+    pub noise: f64,
+    /// Samples between computing a control and the plant receiving it.
+    pub delay: usize,
+}
+
+/// The band |θ| must stay in, from the time of inversion to the end, for a swing-up to
+/// count as a success in the robustness study (rad; wider than [`INVERTED_BAND`] so that
+/// measurement noise alone does not fail a balanced pendulum).
+pub const ROBUST_BAND: f64 = 0.3;
+
+/// The time from which |θ| (wrapped) stays within `band` to the end, or `None`.
+pub fn time_to_invert_within(run: &ClosedLoop<4, 1>, band: f64) -> Option<f64> {
+    let outside = run
+        .states
+        .iter()
+        .rposition(|x| wrap_angle(x[0]).abs() > band);
+    match outside {
+        None => Some(0.0),
+        Some(i) if i + 1 < run.states.len() => Some(run.times[i + 1]),
+        Some(_) => None,
+    }
+}
+
+/// One robustness trial: the Fig. 8 swing-up (10 s from θ = π, model with the paper's
+/// parameters) against a mismatched plant, with noise seeded by `seed`. Returns the
+/// time to invert within [`ROBUST_BAND`], or `None` if the swing-up failed (including a
+/// diverging plant).
+pub fn cart_pendulum_robustness_trial(
+    method: Method,
+    case: RobustnessCase,
+    seed: u64,
+) -> Result<Option<f64>, Error> {
+    use rand::SeedableRng;
+    let nominal = CartPendulum::default();
+    let plant = CartPendulum {
+        m: nominal.m * case.mass_scale,
+        l: nominal.l * case.length_scale,
+        ..nominal.clone()
+    };
+    let normal = rand_distr::Normal::new(0.0, case.noise).map_err(|e| Error::InvalidArgument {
+        what: "noise",
+        reason: e.to_string(),
+    })?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let measure = |_: f64, x: &Vector4<f64>| {
+        use rand_distr::Distribution;
+        let mut m = *x;
+        m[0] += normal.sample(&mut rng);
+        m
+    };
+    let x0 = Vector4::new(PI, 0.0, 0.0, 0.0);
+    let run = match method {
+        Method::First | Method::Second => {
+            let order = if method == Method::First {
+                Order::First
+            } else {
+                Order::Second
+            };
+            let mut controller =
+                NeedleController::builder(nominal, cart_pendulum_swing_up_cost(0.3))
+                    .order(order)
+                    .horizon(1.2)
+                    .dt(DT)
+                    .sample_time(DT)
+                    .lambda(1e-3)
+                    .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+                    .on_failure(crate::core::FailurePolicy::KeepDefaultControl)
+                    .build()?;
+            controller.run_measured(&plant, x0, INVERSION_DURATION, measure, case.delay, &mut ())
+        }
+        Method::IlqrMpc => Ilqr::new(
+            nominal,
+            cart_pendulum_swing_up_cost(0.3),
+            Horizon::new(1.2, DT)?,
+            Some((SVector::from([-20.0]), SVector::from([20.0]))),
+        )?
+        .run_mpc_measured(
+            &plant,
+            x0,
+            INVERSION_DURATION,
+            DT,
+            ILQR_MPC_ITERATIONS,
+            measure,
+            case.delay,
+        ),
+    };
+    match run {
+        Ok(run) => Ok(time_to_invert_within(&run, ROBUST_BAND)),
+        Err(Error::Diverged { .. }) => Ok(None),
+        Err(e) => Err(e),
+    }
+}

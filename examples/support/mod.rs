@@ -338,3 +338,71 @@ pub fn path_plot(
         .map_err(plot_error)?;
     root.present().map_err(plot_error)
 }
+
+/// A heat map of `values[row][column]` in [0, 1] (white to dark blue), each cell
+/// labelled with its value in percent.
+pub fn heat_map(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    x_values: &[f64],
+    y_values: &[f64],
+    values: &[Vec<f64>],
+) -> io::Result<()> {
+    let root = SVGBackend::new(path, (700, 620)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    let (nx, ny) = (x_values.len(), y_values.len());
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..nx as f64, 0.0..ny as f64)
+        .map_err(plot_error)?;
+    let xs = x_values.to_vec();
+    let ys = y_values.to_vec();
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_labels(nx)
+        .y_labels(ny)
+        .x_label_formatter(&|v| {
+            xs.get(v.floor() as usize)
+                .map_or(String::new(), |x| format!("{x:.1}"))
+        })
+        .y_label_formatter(&|v| {
+            ys.get(v.floor() as usize)
+                .map_or(String::new(), |y| format!("{y:.1}"))
+        })
+        .x_desc(x_label)
+        .y_desc(y_label)
+        .draw()
+        .map_err(plot_error)?;
+    for (r, row) in values.iter().enumerate() {
+        for (c, value) in row.iter().enumerate() {
+            let v = value.clamp(0.0, 1.0);
+            let shade = RGBColor(
+                (255.0 * (1.0 - 0.85 * v)) as u8,
+                (255.0 * (1.0 - 0.65 * v)) as u8,
+                (255.0 * (1.0 - 0.25 * v)) as u8,
+            );
+            let (x0, y0) = (c as f64, r as f64);
+            chart
+                .draw_series([Rectangle::new(
+                    [(x0, y0), (x0 + 1.0, y0 + 1.0)],
+                    shade.filled(),
+                )])
+                .map_err(plot_error)?;
+            let text_colour = if v > 0.6 { WHITE } else { BLACK };
+            chart
+                .draw_series([Text::new(
+                    format!("{:.0}", 100.0 * value),
+                    (x0 + 0.35, y0 + 0.6),
+                    ("sans-serif", 15).into_font().color(&text_colour),
+                )])
+                .map_err(plot_error)?;
+        }
+    }
+    root.present().map_err(plot_error)
+}

@@ -587,6 +587,29 @@ where
     where
         P: ControlAffine<NX, NU>,
     {
+        self.run_mpc_measured(plant, x0, duration, sample_time, iterations, |_, x| *x, 0)
+    }
+
+    /// [`run_mpc`](Self::run_mpc) where each step sees `measure(t, x)` instead of the
+    /// plant's state and the plant receives the control `delay` samples late (as
+    /// [`NeedleController::run_measured`](crate::NeedleController::run_measured)).
+    ///
+    /// # Errors
+    /// As [`run_mpc`](Self::run_mpc); [`Error::NonFinite`] for a non-finite measurement.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run_mpc_measured<P>(
+        &mut self,
+        plant: &P,
+        x0: SVector<f64, NX>,
+        duration: f64,
+        sample_time: f64,
+        iterations: usize,
+        mut measure: impl FnMut(f64, &SVector<f64, NX>) -> SVector<f64, NX>,
+        delay: usize,
+    ) -> Result<crate::controller::ClosedLoop<NX, NU>, Error>
+    where
+        P: ControlAffine<NX, NU>,
+    {
         let dt = self.horizon.dt();
         let cells = sample_time / dt;
         let samples = duration / sample_time;
@@ -618,18 +641,23 @@ where
         let mut running = 0.0;
         let mut log = Vec::with_capacity(iterations);
         let mut plant_states = vec![x0; cells + 1];
+        let mut pipeline = vec![SVector::<f64, NU>::zeros(); (delay + 1) * cells];
         for i in 0..samples {
             let t = i as f64 * sample_time;
-            let horizon_cost = self.mpc_step(t, &x, iterations, &mut log)?;
+            let measured = measure(t, &x);
+            let horizon_cost = self.mpc_step(t, &measured, iterations, &mut log)?;
             run.horizon_costs.push(horizon_cost);
-            run.controls.push(self.controls[0]);
+            pipeline.rotate_left(cells);
+            let end = pipeline.len();
+            pipeline[end - cells..].copy_from_slice(&self.controls[..cells]);
+            run.controls.push(pipeline[0]);
             plant_states[0] = x;
             running += integrate::simulate_running(
                 plant,
                 &self.cost,
                 t,
                 dt,
-                &self.controls[..cells],
+                &pipeline[..cells],
                 &mut plant_states,
                 None,
             )
