@@ -536,7 +536,7 @@ fn robustness(out: &Output, quick: bool) -> Result<(), Box<dyn std::error::Error
     let scales: Vec<f64> = if quick {
         vec![0.7, 1.0, 1.3]
     } else {
-        (0..7).map(|k| 0.7 + 0.1 * k as f64).collect()
+        (7..=13).map(|k| f64::from(k) / 10.0).collect()
     };
     let noises = [0.0, 0.01, 0.05];
     let delays = [0usize, 1];

@@ -339,6 +339,17 @@ pub fn path_plot(
     root.present().map_err(plot_error)
 }
 
+/// The grid value at an integer tick, or nothing between ticks.
+fn label(values: &[f64], tick: f64) -> String {
+    let k = tick.round();
+    if (tick - k).abs() > 1e-6 || k < 0.0 {
+        return String::new();
+    }
+    values
+        .get(k as usize)
+        .map_or(String::new(), |v| format!("{v:.1}"))
+}
+
 /// A heat map of `values[row][column]` in [0, 1] (white to dark blue), each cell
 /// labelled with its value in percent.
 pub fn heat_map(
@@ -358,7 +369,7 @@ pub fn heat_map(
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(60)
-        .build_cartesian_2d(0.0..nx as f64, 0.0..ny as f64)
+        .build_cartesian_2d(-0.5..nx as f64 - 0.5, -0.5..ny as f64 - 0.5)
         .map_err(plot_error)?;
     let xs = x_values.to_vec();
     let ys = y_values.to_vec();
@@ -387,7 +398,7 @@ pub fn heat_map(
                 (255.0 * (1.0 - 0.65 * v)) as u8,
                 (255.0 * (1.0 - 0.25 * v)) as u8,
             );
-            let (x0, y0) = (c as f64, r as f64);
+            let (x0, y0) = (c as f64 - 0.5, r as f64 - 0.5);
             chart
                 .draw_series([Rectangle::new(
                     [(x0, y0), (x0 + 1.0, y0 + 1.0)],
