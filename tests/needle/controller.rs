@@ -494,3 +494,56 @@ mod wrap {
         assert!(wrap_angle(f64::NAN).is_nan());
     }
 }
+
+#[derive(Default)]
+struct Fallbacks(Vec<f64>);
+
+impl Observer<1> for Fallbacks {
+    fn on_fallback(&mut self, time: f64, error: &Error) {
+        assert!(
+            matches!(error, Error::NonFinite { what: "state" }),
+            "{error}"
+        );
+        self.0.push(time);
+    }
+}
+
+#[test]
+fn a_nan_measurement_falls_back_to_the_default_control_and_is_reported() {
+    let build = |policy| {
+        NeedleController::builder(CartPendulum::default(), paper_cart_cost())
+            .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+            .on_failure(policy)
+            .build()
+            .unwrap()
+    };
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let glitch = |t: f64, x: &Vector4<f64>| {
+        if (t - 0.5).abs() < 1e-9 {
+            x.map(|_| f64::NAN)
+        } else {
+            *x
+        }
+    };
+    let mut observer = Fallbacks::default();
+    let run = build(FailurePolicy::KeepDefaultControl)
+        .run_measured(&CartPendulum::default(), x0, 3.0, glitch, 0, &mut observer)
+        .unwrap();
+    assert_eq!(observer.0, vec![0.5]);
+    assert_eq!(run.fallbacks.len(), 1);
+    assert_eq!(run.reports.len(), 299);
+    assert!(
+        run.controls.iter().all(|u| u[0].is_finite())
+            && run.states.iter().all(|x| x.iter().all(|v| v.is_finite()))
+    );
+    // Without the opt-in the run stops with the error, naming what was not finite.
+    let stopped = build(FailurePolicy::Error).run_measured(
+        &CartPendulum::default(),
+        x0,
+        3.0,
+        glitch,
+        0,
+        &mut (),
+    );
+    assert!(matches!(stopped, Err(Error::NonFinite { what: "state" })));
+}
