@@ -94,17 +94,21 @@ impl ControlAffine<4, 1> for CartPendulumByHand {
             field_jacobians: [dh],
         }
     }
-    fn weighted_hessian_at(
+    fn pair_second_derivatives_at(
         &self,
-        rho: &SVector<f64, 4>,
         x: &SVector<f64, 4>,
-        u: &SVector<f64, 1>,
-        _pairs: &[(usize, usize)],
-    ) -> SMatrix<f64, 4, 4> {
+        pairs: &[(usize, usize)],
+        out: &mut [f64],
+    ) {
         let (s, c) = x[0].sin_cos();
-        let mut h = SMatrix::<f64, 4, 4>::zeros();
-        h[(0, 0)] = -rho[1] * (self.0.g * s + u[0] * c) / self.0.l;
-        h
+        out.fill(0.0);
+        for (p, &pair) in pairs.iter().enumerate() {
+            if pair == (0, 0) {
+                // ∂²/∂θ² of g₁ = g·sin θ/l and of h₁ = cos θ/l.
+                out[p * 8 + 1] = -self.0.g * s / self.0.l;
+                out[p * 8 + 4 + 1] = -c / self.0.l;
+            }
+        }
     }
 }
 

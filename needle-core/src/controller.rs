@@ -480,6 +480,7 @@ where
             omega: vec![SMatrix::zeros(); n + 1],
             node_derivatives: vec![pd; n + 1],
             running_before: vec![0.0; n + 1],
+            adjoint_workspace: integrate::AdjointWorkspace::new(hessian_pairs.len(), NX, NU),
             hessian_pairs,
         })
     }
@@ -537,6 +538,7 @@ pub struct NeedleController<S, const NX: usize, const NU: usize> {
     running_before: Vec<f64>,
     /// The (i, j) whose second derivatives are not structurally zero.
     hessian_pairs: Vec<(usize, usize)>,
+    adjoint_workspace: integrate::AdjointWorkspace,
 }
 
 fn check_finite<const N: usize>(what: &'static str, x: &SVector<f64, N>) -> Result<(), Error> {
@@ -724,6 +726,7 @@ where
                 None
             },
             &self.hessian_pairs,
+            &mut self.adjoint_workspace,
         )?;
 
         let nodes = match self.settings.options.application_time {

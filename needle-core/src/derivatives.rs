@@ -260,8 +260,8 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
 
     /// [`weighted_hessian`](Self::weighted_hessian) evaluated only on `pairs` (from
     /// [`hessian_pairs`](Self::hessian_pairs)); every other entry is zero. Goes through
-    /// [`ControlAffine::weighted_hessian_at`], so a hand-written twin is used if the
-    /// model has one.
+    /// [`ControlAffine::pair_second_derivatives_at`], so a hand-written twin is used if
+    /// the model has one. Allocates a small buffer (the solvers keep theirs).
     fn weighted_hessian_on_pairs(
         &self,
         rho: &SVector<f64, NX>,
@@ -269,7 +269,9 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
         u: &SVector<f64, NU>,
         pairs: &[(usize, usize)],
     ) -> SMatrix<f64, NX, NX> {
-        self.weighted_hessian_at(rho, x, u, pairs)
+        let mut values = vec![0.0; pairs.len() * (1 + NU) * NX];
+        self.pair_second_derivatives_at(x, pairs, &mut values);
+        weighted_hessian_from_pairs(pairs, &values, rho, u)
     }
 
     /// [g, hᵢ](x) = (Dₓhᵢ)·g − (Dₓg)·hᵢ.
@@ -330,22 +332,22 @@ where
     }
 }
 
-/// Σ_c ρ_c D²ₓf^c(x, u) of `model` on `pairs` only, each entry from one evaluation
-/// with scalar hyper-dual numbers: the default of
-/// [`ControlAffine::weighted_hessian_at`].
-pub fn weighted_hessian_on_pairs_by_ad<M, const NX: usize, const NU: usize>(
+/// The second derivatives of g and of every hₖ of `model` at `x` on `pairs`, one
+/// evaluation with scalar hyper-dual numbers per pair: the default of
+/// [`ControlAffine::pair_second_derivatives_at`]. `out[(p·(1 + NU) + f)·NX + c]` is
+/// ∂²F_f^c/∂xᵢ∂xⱼ for pair p = (i, j), F₀ = g, F₁₊ₖ = hₖ.
+///
+/// # Panics
+/// If `out` is shorter than `pairs.len()·(1 + NU)·NX`.
+pub fn pair_second_derivatives_by_ad<M, const NX: usize, const NU: usize>(
     model: &M,
-    rho: &SVector<f64, NX>,
     x: &SVector<f64, NX>,
-    u: &SVector<f64, NU>,
     pairs: &[(usize, usize)],
-) -> SMatrix<f64, NX, NX>
-where
+    out: &mut [f64],
+) where
     M: ControlAffine<NX, NU> + ?Sized,
 {
-    let ud = u.map(HyperDual64::from);
-    let mut hess = SMatrix::<f64, NX, NX>::zeros();
-    for &(i, j) in pairs {
+    for (p, &(i, j)) in pairs.iter().enumerate() {
         let xd = SVector::<HyperDual64, NX>::from_fn(|k, _| {
             HyperDual64::new(
                 x[k],
@@ -354,8 +356,37 @@ where
                 0.0,
             )
         });
-        let f = model.dynamics(&xd, &ud);
-        let s: f64 = (0..NX).map(|c| f[c].eps1eps2 * rho[c]).sum();
+        let g = model.drift(&xd);
+        let h = model.fields(&xd);
+        let base = p * (1 + NU) * NX;
+        for c in 0..NX {
+            out[base + c] = g[c].eps1eps2;
+            for k in 0..NU {
+                out[base + (1 + k) * NX + c] = h[(c, k)].eps1eps2;
+            }
+        }
+    }
+}
+
+/// Σ_c ρ_c D²ₓf^c for f = g + h·u, from second derivatives on `pairs` laid out as by
+/// [`pair_second_derivatives_by_ad`]; entries off the pairs are zero.
+pub fn weighted_hessian_from_pairs<const NX: usize, const NU: usize>(
+    pairs: &[(usize, usize)],
+    values: &[f64],
+    rho: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+) -> SMatrix<f64, NX, NX> {
+    let mut hess = SMatrix::<f64, NX, NX>::zeros();
+    for (p, &(i, j)) in pairs.iter().enumerate() {
+        let base = p * (1 + NU) * NX;
+        let mut s = 0.0;
+        for c in 0..NX {
+            let mut d = values[base + c];
+            for k in 0..NU {
+                d += u[k] * values[base + (1 + k) * NX + c];
+            }
+            s += rho[c] * d;
+        }
         hess[(i, j)] = s;
         hess[(j, i)] = s;
     }

@@ -4,7 +4,7 @@
 //! performs no allocation.
 
 use crate::cost::QuadraticCost;
-use crate::derivatives::{Derivatives, PointDerivatives};
+use crate::derivatives::{Derivatives, PointDerivatives, weighted_hessian_from_pairs};
 use crate::error::Error;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
@@ -96,29 +96,51 @@ where
     Ok(running)
 }
 
+/// Buffers of the backward pass: the second derivatives on the Hessian pairs at the
+/// two ends and the midpoint of the current step, allocated once.
+#[derive(Clone, Debug)]
+pub(crate) struct AdjointWorkspace {
+    next: Vec<f64>,
+    current: Vec<f64>,
+    mid: Vec<f64>,
+}
+
+impl AdjointWorkspace {
+    pub(crate) fn new(pairs: usize, nx: usize, nu: usize) -> Self {
+        let len = pairs * (1 + nu) * nx;
+        AdjointWorkspace {
+            next: vec![0.0; len],
+            current: vec![0.0; len],
+            mid: vec![0.0; len],
+        }
+    }
+}
+
+/// What the adjoint rates need at one point of a step, computed once for all the RK4
+/// stages that use the point: Dₓf₁ (with the step's control) and Dₓlᵀ.
+struct StagePoint<const NX: usize> {
+    a: SMatrix<f64, NX, NX>,
+    running_gradient: SVector<f64, NX>,
+}
+
 /// The right-hand side of the adjoint equations at one point:
-/// ρ̇ = −Dₓlᵀ − Dₓf₁ᵀρ and Ω̇ = −Dₓf₁ᵀΩ − ΩDₓf₁ − Q − Σᵢ ρᵢ D²ₓf₁ⁱ.
+/// ρ̇ = −Dₓlᵀ − Dₓf₁ᵀρ and Ω̇ = −Dₓf₁ᵀΩ − ΩDₓf₁ − Q − Σᵢ ρᵢ D²ₓf₁ⁱ, the last term
+/// contracted from the point's second derivatives on the Hessian pairs.
 #[allow(clippy::too_many_arguments)]
-fn adjoint_rates<S, const NX: usize, const NU: usize>(
-    model: &S,
+fn adjoint_rates<const NX: usize, const NU: usize>(
     cost: &QuadraticCost<NX, NU>,
-    t: f64,
-    x: &SVector<f64, NX>,
-    derivatives: &PointDerivatives<NX, NU>,
+    point: &StagePoint<NX>,
+    second: &[f64],
+    pairs: &[(usize, usize)],
     v: &SVector<f64, NU>,
     rho: &SVector<f64, NX>,
     omega: Option<&SMatrix<f64, NX, NX>>,
-    hessian_pairs: &[(usize, usize)],
-) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>)
-where
-    S: ControlAffine<NX, NU>,
-{
-    let a = derivatives.dynamics_jacobian(v);
-    let rho_dot = -cost.running_gradient(t, x) - a.tr_mul(rho);
+) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>) {
+    let rho_dot = -point.running_gradient - point.a.tr_mul(rho);
     let omega_dot = match omega {
         Some(omega) => {
-            let weighted = model.weighted_hessian_on_pairs(rho, x, v, hessian_pairs);
-            let a_t_omega = a.tr_mul(omega);
+            let weighted = weighted_hessian_from_pairs(pairs, second, rho, v);
+            let a_t_omega = point.a.tr_mul(omega);
             -(a_t_omega + a_t_omega.transpose()) - cost.q() - weighted
         }
         None => SMatrix::zeros(),
@@ -140,9 +162,12 @@ fn hermite_midpoint<const NX: usize>(
 
 /// Integrates ρ (and, if `omega` is given, Ω) backward with RK4 from
 /// ρ(t_f) = Dₓmᵀ, Ω(t_f) = D²ₓm = P₁ on the grid of `states`, filling `rho[k]` (and
-/// `omega[k]`) and `node_derivatives[k]` for every node. The weighted Hessians of the
-/// Ω equation are evaluated on `hessian_pairs` only (the model's structural sparsity,
-/// [`Derivatives::hessian_pairs`]).
+/// `omega[k]`) and `node_derivatives[k]` for every node.
+///
+/// The model's derivatives are evaluated once per node and once per step midpoint:
+/// Jacobians, and for Ω the second derivatives on `hessian_pairs` (the model's
+/// structural sparsity, [`Derivatives::hessian_pairs`]) into `workspace`, contracted
+/// with each RK4 stage's ρ.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn adjoints<S, const NX: usize, const NU: usize>(
     model: &S,
@@ -155,83 +180,75 @@ pub(crate) fn adjoints<S, const NX: usize, const NU: usize>(
     rho: &mut [SVector<f64, NX>],
     mut omega: Option<&mut [SMatrix<f64, NX, NX>]>,
     hessian_pairs: &[(usize, usize)],
+    workspace: &mut AdjointWorkspace,
 ) -> Result<(), Error>
 where
     S: ControlAffine<NX, NU>,
 {
     let n = controls.len();
-    for (pd, x) in node_derivatives.iter_mut().zip(states) {
-        *pd = model.point_derivatives(x);
-    }
+    let with_omega = omega.is_some();
+    let pairs = if with_omega { hessian_pairs } else { &[] };
     let t_final = t0 + n as f64 * dt;
+    node_derivatives[n] = model.point_derivatives(&states[n]);
+    model.pair_second_derivatives_at(&states[n], pairs, &mut workspace.next);
+    let mut next_gradient = cost.running_gradient(t_final, &states[n]);
     rho[n] = cost.terminal_gradient(t_final, &states[n]);
     if let Some(omega) = omega.as_deref_mut() {
         omega[n] = *cost.p1();
     }
-    let with_omega = omega.is_some();
     for k in (0..n).rev() {
         let v = &controls[k];
-        let (t_k, t_mid, t_next) = (
-            t0 + k as f64 * dt,
-            t0 + (k as f64 + 0.5) * dt,
-            t0 + (k + 1) as f64 * dt,
-        );
+        let (t_k, t_mid) = (t0 + k as f64 * dt, t0 + (k as f64 + 0.5) * dt);
         let (x_k, x_next) = (&states[k], &states[k + 1]);
-        let (pd_k, pd_next) = (&node_derivatives[k], &node_derivatives[k + 1]);
+        node_derivatives[k] = model.point_derivatives(x_k);
+        model.pair_second_derivatives_at(x_k, pairs, &mut workspace.current);
+        let (pd_k, pd_next) = (node_derivatives[k], node_derivatives[k + 1]);
         let x_mid = hermite_midpoint(x_k, x_next, &pd_k.dynamics(v), &pd_next.dynamics(v), dt);
         let pd_mid = model.point_derivatives(&x_mid);
+        model.pair_second_derivatives_at(&x_mid, pairs, &mut workspace.mid);
+        let k_gradient = cost.running_gradient(t_k, x_k);
+        let next = StagePoint {
+            a: pd_next.dynamics_jacobian(v),
+            running_gradient: next_gradient,
+        };
+        let mid = StagePoint {
+            a: pd_mid.dynamics_jacobian(v),
+            running_gradient: cost.running_gradient(t_mid, &x_mid),
+        };
+        let here = StagePoint {
+            a: pd_k.dynamics_jacobian(v),
+            running_gradient: k_gradient,
+        };
         let rho1 = rho[k + 1];
         let omega1 = match omega.as_deref() {
             Some(o) => o[k + 1],
             None => SMatrix::zeros(),
         };
         let om = |o: SMatrix<f64, NX, NX>| if with_omega { Some(o) } else { None };
-        let (r1, o1) = adjoint_rates(
-            model,
-            cost,
-            t_next,
-            x_next,
-            pd_next,
-            v,
-            &rho1,
-            om(omega1).as_ref(),
-            hessian_pairs,
+        let rates = |point: &StagePoint<NX>,
+                     second: &[f64],
+                     r: &SVector<f64, NX>,
+                     o: SMatrix<f64, NX, NX>| {
+            adjoint_rates(cost, point, second, pairs, v, r, om(o).as_ref())
+        };
+        let (r1, o1) = rates(&next, &workspace.next, &rho1, omega1);
+        let (r2, o2) = rates(
+            &mid,
+            &workspace.mid,
+            &(rho1 - r1 * (dt / 2.0)),
+            omega1 - o1 * (dt / 2.0),
         );
-        let (rho2, omega2) = (rho1 - r1 * (dt / 2.0), omega1 - o1 * (dt / 2.0));
-        let (r2, o2) = adjoint_rates(
-            model,
-            cost,
-            t_mid,
-            &x_mid,
-            &pd_mid,
-            v,
-            &rho2,
-            om(omega2).as_ref(),
-            hessian_pairs,
+        let (r3, o3) = rates(
+            &mid,
+            &workspace.mid,
+            &(rho1 - r2 * (dt / 2.0)),
+            omega1 - o2 * (dt / 2.0),
         );
-        let (rho3, omega3) = (rho1 - r2 * (dt / 2.0), omega1 - o2 * (dt / 2.0));
-        let (r3, o3) = adjoint_rates(
-            model,
-            cost,
-            t_mid,
-            &x_mid,
-            &pd_mid,
-            v,
-            &rho3,
-            om(omega3).as_ref(),
-            hessian_pairs,
-        );
-        let (rho4, omega4) = (rho1 - r3 * dt, omega1 - o3 * dt);
-        let (r4, o4) = adjoint_rates(
-            model,
-            cost,
-            t_k,
-            x_k,
-            pd_k,
-            v,
-            &rho4,
-            om(omega4).as_ref(),
-            hessian_pairs,
+        let (r4, o4) = rates(
+            &here,
+            &workspace.current,
+            &(rho1 - r3 * dt),
+            omega1 - o3 * dt,
         );
         let rho_k = rho1 - (r1 + (r2 + r3) * 2.0 + r4) * (dt / 6.0);
         if !all_finite(&rho_k) {
@@ -252,6 +269,8 @@ where
             }
             omega[k] = o;
         }
+        next_gradient = k_gradient;
+        std::mem::swap(&mut workspace.next, &mut workspace.current);
     }
     Ok(())
 }

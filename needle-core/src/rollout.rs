@@ -93,6 +93,7 @@ where
         let mut rho = vec![SVector::zeros(); n + 1];
         let mut omega = vec![SMatrix::zeros(); n + 1];
         let mut node_derivatives = vec![model.point_derivatives(&x0); n + 1];
+        let pairs = model.hessian_pairs(&crate::derivatives::probe_states());
         integrate::adjoints(
             model,
             cost,
@@ -103,7 +104,8 @@ where
             &mut node_derivatives,
             &mut rho,
             Some(&mut omega),
-            &model.hessian_pairs(&crate::derivatives::probe_states()),
+            &pairs,
+            &mut integrate::AdjointWorkspace::new(pairs.len(), NX, NU),
         )?;
         Ok(Rollout {
             model,

@@ -78,19 +78,19 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
         crate::derivatives::point_derivatives_by_ad(self, x)
     }
 
-    /// Σ_c ρ_c D²ₓf^c(x, u) on the (i, j) in `pairs` (other entries zero), as the Ω
-    /// equation uses it. The default uses num-dual
-    /// ([`weighted_hessian_on_pairs_by_ad`]); override it only with a hand-written twin.
+    /// The second derivatives ∂²F^c/∂xᵢ∂xⱼ of F₀ = g and of every F₁₊ₖ = hₖ at x, for
+    /// each (i, j) in `pairs`, into `out[(p·(1 + NU) + f)·NX + c]` for pair p, as the Ω
+    /// equation uses them. The default uses num-dual
+    /// ([`pair_second_derivatives_by_ad`]); override it only with a hand-written twin.
     ///
-    /// [`weighted_hessian_on_pairs_by_ad`]: crate::derivatives::weighted_hessian_on_pairs_by_ad
-    fn weighted_hessian_at(
+    /// [`pair_second_derivatives_by_ad`]: crate::derivatives::pair_second_derivatives_by_ad
+    fn pair_second_derivatives_at(
         &self,
-        rho: &SVector<f64, NX>,
         x: &SVector<f64, NX>,
-        u: &SVector<f64, NU>,
         pairs: &[(usize, usize)],
-    ) -> SMatrix<f64, NX, NX> {
-        crate::derivatives::weighted_hessian_on_pairs_by_ad(self, rho, x, u, pairs)
+        out: &mut [f64],
+    ) {
+        crate::derivatives::pair_second_derivatives_by_ad(self, x, pairs, out)
     }
 
     /// Index of the state called `name`, if there is one.
