@@ -37,6 +37,9 @@ pub struct QuadraticCost<const NX: usize, const NU: usize> {
     x_desired: SVector<f64, NX>,
     reference: Option<ReferenceFn<NX>>,
     angles: [bool; NX],
+    /// Q's diagonal when Q is diagonal: Q·e is then an elementwise product (the same
+    /// values, a quarter of the work for four states).
+    q_diagonal: Option<SVector<f64, NX>>,
 }
 
 impl<const NX: usize, const NU: usize> fmt::Debug for QuadraticCost<NX, NU> {
@@ -48,7 +51,7 @@ impl<const NX: usize, const NU: usize> fmt::Debug for QuadraticCost<NX, NU> {
             .field("x_desired", &self.x_desired)
             .field("time_varying_reference", &self.reference.is_some())
             .field("angles", &self.angles)
-            .finish()
+            .finish_non_exhaustive()
     }
 }
 
@@ -121,6 +124,7 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
         if x_desired.iter().any(|v| !v.is_finite()) {
             return Err(Error::NonFinite { what: "x_desired" });
         }
+        let off_diagonal_zero = (0..NX).all(|i| (0..NX).all(|j| i == j || q[(i, j)] == 0.0));
         Ok(QuadraticCost {
             q,
             r,
@@ -128,6 +132,7 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
             x_desired,
             reference: None,
             angles: [false; NX],
+            q_diagonal: off_diagonal_zero.then(|| q.diagonal()),
         })
     }
 
@@ -204,7 +209,16 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     /// The state part of the running cost, ½‖x − x_d‖²_Q.
     pub fn running_state(&self, t: f64, x: &SVector<f64, NX>) -> f64 {
         let e = self.state_error(t, x);
-        0.5 * e.dot(&(self.q * e))
+        0.5 * e.dot(&self.q_times(&e))
+    }
+
+    /// Q·e, elementwise where Q is diagonal.
+    #[inline]
+    fn q_times(&self, e: &SVector<f64, NX>) -> SVector<f64, NX> {
+        match &self.q_diagonal {
+            Some(d) => d.component_mul(e),
+            None => self.q * e,
+        }
     }
 
     /// ½‖u‖²_R.
@@ -214,7 +228,7 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
 
     /// (Dₓl)ᵀ = Q·(x − x_d(t)).
     pub fn running_gradient(&self, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
-        self.q * self.state_error(t, x)
+        self.q_times(&self.state_error(t, x))
     }
 
     /// m(x) at the final time t_f.
