@@ -16,15 +16,7 @@ use needle::prelude::*;
 use std::hint::black_box;
 
 fn cart_cost() -> QuadraticCost<4, 1> {
-    QuadraticCost::new(
-        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 0.0, 5.0, 0.0)),
-        SMatrix::<f64, 1, 1>::new(0.3),
-        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(0.1, 0.0, 5.0, 0.0)),
-        Vector4::zeros(),
-    )
-    .unwrap()
-    .with_angles(&[0])
-    .unwrap()
+    needle::paper::cart_pendulum_swing_up_cost(0.3)
 }
 
 fn cart_controller(order: Order) -> NeedleController<CartPendulum, 4, 1> {

@@ -203,11 +203,16 @@ pub const INVERTED_BAND: f64 = 0.1;
 /// The time from which |θ| (wrapped) stays within [`INVERTED_BAND`] to the end of the
 /// run, or `None` if it is outside at the end.
 pub fn time_to_invert(run: &ClosedLoop<4, 1>) -> Option<f64> {
-    let outside = run
-        .states
-        .iter()
-        .rposition(|x| wrap_angle(x[0]).abs() > INVERTED_BAND);
-    match outside {
+    time_to_invert_within(run, INVERTED_BAND)
+}
+
+/// The time from which `settled` holds for every sample to the end of `run`, or `None`
+/// if it does not hold at the end.
+pub fn settled_from<const NX: usize, const NU: usize>(
+    run: &ClosedLoop<NX, NU>,
+    settled: impl Fn(&SVector<f64, NX>) -> bool,
+) -> Option<f64> {
+    match run.states.iter().rposition(|x| !settled(x)) {
         None => Some(0.0),
         Some(i) if i + 1 < run.states.len() => Some(run.times[i + 1]),
         Some(_) => None,
@@ -242,15 +247,9 @@ pub fn cart_pendulum_ilqr_offline(
 pub fn cart_pendulum_sweep_trial(theta0: f64, duration: f64) -> Result<Option<f64>, Error> {
     let run = cart_pendulum_controller(Order::Second, 1.4, 0.1, 0.01)?
         .run(Vector4::new(theta0, 0.0, 0.0, 0.0), duration)?;
-    let within = |x: &Vector4<f64>| {
+    Ok(settled_from(&run, |x| {
         wrap_angle(x[0]).abs() < 0.01 && x[1].abs() < 0.01 && x[2].abs() < 0.01 && x[3].abs() < 0.01
-    };
-    let outside = run.states.iter().rposition(|x| !within(x));
-    Ok(match outside {
-        None => Some(0.0),
-        Some(i) if i + 1 < run.states.len() => Some(run.times[i + 1]),
-        Some(_) => None,
-    })
+    }))
 }
 
 /// The cost of Figs. 11–12: the differential drive (mm) to (800 mm, 1100 mm, 0),
@@ -461,15 +460,7 @@ pub const ROBUST_BAND: f64 = 0.3;
 
 /// The time from which |θ| (wrapped) stays within `band` to the end, or `None`.
 pub fn time_to_invert_within(run: &ClosedLoop<4, 1>, band: f64) -> Option<f64> {
-    let outside = run
-        .states
-        .iter()
-        .rposition(|x| wrap_angle(x[0]).abs() > band);
-    match outside {
-        None => Some(0.0),
-        Some(i) if i + 1 < run.states.len() => Some(run.times[i + 1]),
-        Some(_) => None,
-    }
+    settled_from(run, |x| wrap_angle(x[0]).abs() <= band)
 }
 
 /// One robustness trial: the Fig. 8 swing-up (10 s from θ = π, model with the paper's

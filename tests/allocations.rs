@@ -3,7 +3,7 @@
 //! so that no other test allocates concurrently.
 
 use needle::models::CartPendulum;
-use needle::nalgebra::{SMatrix, SVector, Vector4};
+use needle::nalgebra::{SVector, Vector4};
 use needle::prelude::*;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -31,15 +31,7 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn a_control_step_does_not_allocate() {
-    let cost = QuadraticCost::new(
-        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 0.0, 5.0, 0.0)),
-        SMatrix::<f64, 1, 1>::new(0.3),
-        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(0.1, 0.0, 5.0, 0.0)),
-        Vector4::zeros(),
-    )
-    .unwrap()
-    .with_angles(&[0])
-    .unwrap();
+    let cost = needle::paper::cart_pendulum_swing_up_cost(0.3);
     for order in [Order::First, Order::Second] {
         let mut controller = NeedleController::builder(CartPendulum::default(), cost.clone())
             .order(order)

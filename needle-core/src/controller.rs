@@ -1070,22 +1070,8 @@ where
             let applied = &pipeline[..cells];
             run.controls.push(applied[0]);
             plant_states[0] = x;
-            running += integrate::simulate_running(
-                plant,
-                &self.cost,
-                t,
-                dt,
-                applied,
-                &mut plant_states,
-                None,
-            )
-            .map_err(|e| match e {
-                Error::Diverged { time, .. } => Error::Diverged {
-                    what: "plant state",
-                    time,
-                },
-                other => other,
-            })?;
+            running +=
+                integrate::advance_plant(plant, &self.cost, t, dt, applied, &mut plant_states)?;
             x = plant_states[cells];
             self.advance();
             run.times.push((i + 1) as f64 * ts);

@@ -213,14 +213,7 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
         i: usize,
         j: usize,
     ) -> f64 {
-        let xd = SVector::<HyperDual64, NX>::from_fn(|k, _| {
-            HyperDual64::new(
-                x[k],
-                if k == i { 1.0 } else { 0.0 },
-                if k == j { 1.0 } else { 0.0 },
-                0.0,
-            )
-        });
+        let xd = seeded_pair(x, i, j);
         let f = self.dynamics(&xd, &u.map(HyperDual64::from));
         (0..NX).map(|c| f[c].eps1eps2 * rho[c]).sum()
     }
@@ -238,14 +231,7 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
         for i in 0..NX {
             for j in i..NX {
                 let nonzero = probes.iter().any(|x| {
-                    let xd = SVector::<HyperDual64, NX>::from_fn(|k, _| {
-                        HyperDual64::new(
-                            x[k],
-                            if k == i { 1.0 } else { 0.0 },
-                            if k == j { 1.0 } else { 0.0 },
-                            0.0,
-                        )
-                    });
+                    let xd = seeded_pair(x, i, j);
                     let g = self.drift(&xd);
                     let h = self.fields(&xd);
                     g.iter().chain(h.iter()).any(|d| d.eps1eps2 != 0.0)
@@ -348,14 +334,7 @@ pub fn pair_second_derivatives_by_ad<M, const NX: usize, const NU: usize>(
     M: ControlAffine<NX, NU> + ?Sized,
 {
     for (p, &(i, j)) in pairs.iter().enumerate() {
-        let xd = SVector::<HyperDual64, NX>::from_fn(|k, _| {
-            HyperDual64::new(
-                x[k],
-                if k == i { 1.0 } else { 0.0 },
-                if k == j { 1.0 } else { 0.0 },
-                0.0,
-            )
-        });
+        let xd = seeded_pair(x, i, j);
         let g = model.drift(&xd);
         let h = model.fields(&xd);
         let base = p * (1 + NU) * NX;
@@ -391,6 +370,22 @@ pub fn weighted_hessian_from_pairs<const NX: usize, const NU: usize>(
         hess[(j, i)] = s;
     }
     hess
+}
+
+/// x as hyper-dual numbers seeded for ∂²/∂xᵢ∂xⱼ (ε₁ on xᵢ, ε₂ on xⱼ).
+fn seeded_pair<const NX: usize>(
+    x: &SVector<f64, NX>,
+    i: usize,
+    j: usize,
+) -> SVector<HyperDual64, NX> {
+    SVector::from_fn(|k, _| {
+        HyperDual64::new(
+            x[k],
+            if k == i { 1.0 } else { 0.0 },
+            if k == j { 1.0 } else { 0.0 },
+            0.0,
+        )
+    })
 }
 
 /// Generic probe states for [`Derivatives::hessian_pairs`]: four deterministic states

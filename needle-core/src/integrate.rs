@@ -96,6 +96,28 @@ where
     Ok(running)
 }
 
+/// Advances a plant over one sample under `applied` (one control per dt), from
+/// `states[0]`, returning the running cost; a divergence is the plant's.
+pub(crate) fn advance_plant<P, const NX: usize, const NU: usize>(
+    plant: &P,
+    cost: &QuadraticCost<NX, NU>,
+    t: f64,
+    dt: f64,
+    applied: &[SVector<f64, NU>],
+    states: &mut [SVector<f64, NX>],
+) -> Result<f64, Error>
+where
+    P: ControlAffine<NX, NU>,
+{
+    simulate_running(plant, cost, t, dt, applied, states, None).map_err(|e| match e {
+        Error::Diverged { time, .. } => Error::Diverged {
+            what: "plant state",
+            time,
+        },
+        other => other,
+    })
+}
+
 /// Buffers of the backward pass: the second derivatives on the Hessian pairs at the
 /// two ends and the midpoint of the current step, allocated once.
 #[derive(Clone, Debug)]

@@ -81,15 +81,7 @@ fn second_order_contracts_far_faster_than_first_order_near_the_optimizer() {
 
 #[test]
 fn no_accepted_action_increases_the_cost() {
-    let cost = QuadraticCost::new(
-        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 0.0, 5.0, 0.0)),
-        SMatrix::<f64, 1, 1>::new(0.3),
-        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(0.1, 0.0, 5.0, 0.0)),
-        Vector4::zeros(),
-    )
-    .unwrap()
-    .with_angles(&[0])
-    .unwrap();
+    let cost = needle::paper::cart_pendulum_swing_up_cost(0.3);
     for order in [Order::First, Order::Second] {
         let mut controller = NeedleController::builder(CartPendulum::default(), cost.clone())
             .order(order)
@@ -316,15 +308,7 @@ fn every_error_is_reachable() {
 }
 
 fn paper_cart_cost() -> QuadraticCost<4, 1> {
-    QuadraticCost::new(
-        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 0.0, 5.0, 0.0)),
-        SMatrix::<f64, 1, 1>::new(0.3),
-        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(0.1, 0.0, 5.0, 0.0)),
-        Vector4::zeros(),
-    )
-    .unwrap()
-    .with_angles(&[0])
-    .unwrap()
+    needle::paper::cart_pendulum_swing_up_cost(0.3)
 }
 
 #[test]

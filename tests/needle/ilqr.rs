@@ -69,15 +69,7 @@ fn one_iteration_on_a_linear_quadratic_problem_is_the_lqr_solution() {
 
 #[test]
 fn cart_pendulum_cost_decreases_to_a_stationary_point() {
-    let cost = QuadraticCost::new(
-        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 0.0, 5.0, 0.0)),
-        SMatrix::<f64, 1, 1>::new(0.3),
-        SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(0.1, 0.0, 5.0, 0.0)),
-        Vector4::zeros(),
-    )
-    .unwrap()
-    .with_angles(&[0])
-    .unwrap();
+    let cost = needle::paper::cart_pendulum_swing_up_cost(0.3);
     let horizon = Horizon::new(4.0, 0.01).unwrap();
     let bounds = (SVector::from([-20.0]), SVector::from([20.0]));
     let settings = IlqrSettings {

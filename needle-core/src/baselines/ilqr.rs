@@ -652,22 +652,14 @@ where
             pipeline[end - cells..].copy_from_slice(&self.controls[..cells]);
             run.controls.push(pipeline[0]);
             plant_states[0] = x;
-            running += integrate::simulate_running(
+            running += integrate::advance_plant(
                 plant,
                 &self.cost,
                 t,
                 dt,
                 &pipeline[..cells],
                 &mut plant_states,
-                None,
-            )
-            .map_err(|e| match e {
-                Error::Diverged { time, .. } => Error::Diverged {
-                    what: "plant state",
-                    time,
-                },
-                other => other,
-            })?;
+            )?;
             x = plant_states[cells];
             self.shift(cells);
             run.times.push((i + 1) as f64 * sample_time);
