@@ -115,7 +115,7 @@ proptest! {
                                   halvings in 0u32..80, tau in prop_oneof![Just(None), wild().prop_map(Some)],
                                   second in any::<bool>(), x0 in wild_vec::<4>(),
                                   duration in prop_oneof![0.0..0.3f64, wild(), Just(1e9), Just(1e300)],
-                                  fallback in any::<bool>()) {
+                                  fallback in any::<bool>(), trust in prop_oneof![Just(None), wild().prop_map(Some)]) {
         let cost = QuadraticCost::new(
             SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 0.0, 5.0, 0.0)),
             SMatrix::<f64, 1, 1>::new(0.3),
@@ -129,7 +129,10 @@ proptest! {
             .sample_time(ts)
             .lambda(lambda)
             .bounds(SVector::from([lo]), SVector::from([hi]))
-            .line_search(LineSearch::Duration { initial, halvings, armijo })
+            .line_search(match trust {
+                None => LineSearch::Duration { initial, halvings, armijo },
+                Some(trust) => LineSearch::ModelGuidedDuration { initial, halvings, armijo, trust },
+            })
             .on_failure(if fallback { FailurePolicy::KeepDefaultControl } else { FailurePolicy::Error });
         if let Some(tau) = tau {
             builder = builder.application_time(ApplicationTime::Fixed(tau));

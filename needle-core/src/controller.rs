@@ -60,6 +60,22 @@ pub enum LineSearch {
         /// The Armijo constant c.
         armijo: f64,
     },
+    /// As [`Duration`](Self::Duration), but the halvings start at the first duration
+    /// that the second-order model of the chosen action does not rule out: d = initial·½ʲ
+    /// is skipped while d > trust·d̂, where d̂ = 2(1 − armijo)·|MIG|/MIH is the longest
+    /// duration for which J₀ + d·MIG + ½d²·MIH passes the acceptance test. Needs
+    /// MIG < 0 < MIH (a second-order step); otherwise it is `Duration`. Skipped
+    /// candidates are not simulated; the builder's default, with `trust` = 4.
+    ModelGuidedDuration {
+        /// The longest duration considered (s).
+        initial: f64,
+        /// How many times the duration is halved at most (skipped halvings count).
+        halvings: u32,
+        /// The Armijo constant c.
+        armijo: f64,
+        /// How far (a factor ≥ 1) beyond the model's d̂ a duration is still tried.
+        trust: f64,
+    },
     /// Over the magnitude u = v + γ(u* − v), γ = ½ʲ, for a window of duration λ₀ (the
     /// paper's near-equilibrium examples); same acceptance test with d = λ₀.
     Magnitude {
@@ -421,22 +437,32 @@ where
                 }
             }
         }
-        let (halvings, armijo) = match self.options.line_search {
+        let (initial, trust, halvings, armijo) = match self.options.line_search {
             LineSearch::Duration {
                 initial,
                 halvings,
                 armijo,
-            } => {
-                if !initial.is_finite() || initial <= 0.0 {
-                    return Err(invalid(
-                        "line search",
-                        format!("initial duration {initial} must be > 0"),
-                    ));
-                }
-                (halvings, armijo)
-            }
-            LineSearch::Magnitude { halvings, armijo } => (halvings, armijo),
+            } => (initial, 1.0, halvings, armijo),
+            LineSearch::ModelGuidedDuration {
+                initial,
+                halvings,
+                armijo,
+                trust,
+            } => (initial, trust, halvings, armijo),
+            LineSearch::Magnitude { halvings, armijo } => (1.0, 1.0, halvings, armijo),
         };
+        if !initial.is_finite() || initial <= 0.0 {
+            return Err(invalid(
+                "line search",
+                format!("initial duration {initial} must be > 0"),
+            ));
+        }
+        if trust.is_nan() || trust < 1.0 {
+            return Err(invalid(
+                "line search",
+                format!("trust factor {trust} must be ≥ 1"),
+            ));
+        }
         if halvings > 60 || !(0.0..1.0).contains(&armijo) {
             return Err(invalid(
                 "line search",
@@ -541,6 +567,30 @@ pub struct NeedleController<S, const NX: usize, const NU: usize> {
     adjoint_workspace: integrate::AdjointWorkspace,
 }
 
+/// How many leading durations initial·½ʲ of a [`LineSearch::ModelGuidedDuration`] to
+/// skip: those longer than `trust` times the longest duration whose second-order
+/// prediction J₀ + d·MIG + ½d²·MIH passes the Armijo test, at most `halvings`.
+fn first_plausible_halving(
+    initial: f64,
+    halvings: u32,
+    armijo: f64,
+    mig: f64,
+    mih: f64,
+    trust: f64,
+) -> u32 {
+    if !(mig < 0.0 && mih > 0.0) {
+        return 0;
+    }
+    let longest = trust * 2.0 * (1.0 - armijo) * (-mig) / mih;
+    let mut skipped = 0;
+    let mut d = initial;
+    while skipped < halvings && d > longest {
+        d *= 0.5;
+        skipped += 1;
+    }
+    skipped
+}
+
 fn check_finite<const N: usize>(what: &'static str, x: &SVector<f64, N>) -> Result<(), Error> {
     if x.iter().all(|v| v.is_finite()) {
         Ok(())
@@ -565,10 +615,11 @@ where
                 order: Order::Second,
                 lambda: 1e-3,
                 bounds: None,
-                line_search: LineSearch::Duration {
+                line_search: LineSearch::ModelGuidedDuration {
                     initial: 0.1,
                     halvings: 12,
                     armijo: 1e-3,
+                    trust: 4.0,
                 },
                 application_time: ApplicationTime::MinimizeModel,
                 window: Window::Centered,
@@ -795,15 +846,28 @@ where
                 halvings,
                 armijo,
             } => (initial, false, armijo, halvings),
+            LineSearch::ModelGuidedDuration {
+                initial,
+                halvings,
+                armijo,
+                ..
+            } => (initial, false, armijo, halvings),
             LineSearch::Magnitude { halvings, armijo } => {
                 (self.settings.options.lambda, true, armijo, halvings)
             }
         };
         let mut best_j = j0;
         let mut best_duration = 0.0;
-        let mut scale = 1.0;
         let mut accepted = false;
-        for _ in 0..=halvings {
+        // Candidates the second-order model rules out by more than `trust` are skipped.
+        let skipped = match self.settings.options.line_search {
+            LineSearch::ModelGuidedDuration { trust, .. } => {
+                first_plausible_halving(durations, halvings, armijo, mig, mih, trust)
+            }
+            _ => 0,
+        };
+        let mut scale = 0.5f64.powi(skipped as i32);
+        for _ in skipped..=halvings {
             report.line_search_trials += 1;
             let (d, gamma) = if gammas {
                 (durations, scale)
@@ -816,25 +880,27 @@ where
             // and running cost there.
             let first = ((a / dt).floor().max(0.0) as usize).min(n - 1);
             self.candidate_states[first] = self.states[first];
-            let trial = integrate::simulate(
+            let sufficient_change = armijo * (b - a) * gamma * mig.min(0.0);
+            // A candidate matters if it is the best so far or is accepted at once; both
+            // tests fail for every larger J, so the simulation may stop early.
+            let wanted = |j: f64| j < best_j || (j < j0 && j - j0 <= sufficient_change);
+            let trial = integrate::simulate_candidate(
                 &self.model,
                 &self.cost,
                 t0 + first as f64 * dt,
                 dt,
                 &self.candidate[first..],
                 &mut self.candidate_states[first..],
-                None,
-            )
-            .map(|tail| self.running_before[first] + tail);
-            if let Ok(j) = trial {
-                let change = j - j0;
-                let sufficient = change <= armijo * (b - a) * gamma * mig.min(0.0);
+                self.running_before[first],
+                wanted,
+            );
+            if let Ok(Some(j)) = trial {
                 if j < best_j {
                     best_j = j;
                     best_duration = b - a;
                     std::mem::swap(&mut self.best_candidate, &mut self.candidate);
                 }
-                if j < j0 && sufficient {
+                if j < j0 && j - j0 <= sufficient_change {
                     accepted = true;
                     break;
                 }
@@ -1100,5 +1166,30 @@ where
     /// How many control cells (steps of dt) one sample time spans.
     pub fn sample_cells(&self) -> usize {
         ((self.settings.sample_time / self.settings.horizon.dt()).round() as usize).max(1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::first_plausible_halving;
+
+    #[test]
+    fn the_guided_line_search_skips_the_durations_the_model_rules_out() {
+        // J₀ + d·MIG + ½d²·MIH with MIG = −1, MIH = 100, c = 0 passes for d ≤ 0.02:
+        // of 0.1, 0.05, 0.025, 0.0125 the first three are longer.
+        assert_eq!(first_plausible_halving(0.1, 12, 0.0, -1.0, 100.0, 1.0), 3);
+        // trust 4: d ≤ 0.08, so only 0.1 is skipped; trust ∞ skips nothing.
+        assert_eq!(first_plausible_halving(0.1, 12, 0.0, -1.0, 100.0, 4.0), 1);
+        assert_eq!(
+            first_plausible_halving(0.1, 12, 0.0, -1.0, 100.0, f64::INFINITY),
+            0
+        );
+        // c = 0.5 halves the admissible duration: d ≤ 0.01 → 0.00625 (4 skipped).
+        assert_eq!(first_plausible_halving(0.1, 12, 0.5, -1.0, 100.0, 1.0), 4);
+        // Never more than the halvings; nothing without MIG < 0 < MIH.
+        assert_eq!(first_plausible_halving(0.1, 2, 0.0, -1.0, 1e9, 1.0), 2);
+        assert_eq!(first_plausible_halving(0.1, 12, 0.0, -1.0, 0.0, 1.0), 0);
+        assert_eq!(first_plausible_halving(0.1, 12, 0.0, -1.0, -5.0, 1.0), 0);
+        assert_eq!(first_plausible_halving(0.1, 12, 0.0, 0.0, 100.0, 1.0), 0);
     }
 }

@@ -40,6 +40,7 @@ pub struct QuadraticCost<const NX: usize, const NU: usize> {
     /// Q's diagonal when Q is diagonal: Q·e is then an elementwise product (the same
     /// values, a quarter of the work for four states).
     q_diagonal: Option<SVector<f64, NX>>,
+    nonnegative_terms: bool,
 }
 
 impl<const NX: usize, const NU: usize> fmt::Debug for QuadraticCost<NX, NU> {
@@ -125,6 +126,19 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
             return Err(Error::NonFinite { what: "x_desired" });
         }
         let off_diagonal_zero = (0..NX).all(|i| (0..NX).all(|j| i == j || q[(i, j)] == 0.0));
+        let nonnegative_diagonal = |w: &[f64], n: usize| {
+            (0..n).all(|i| {
+                (0..n).all(|j| {
+                    if i == j {
+                        w[i * n + j] >= 0.0
+                    } else {
+                        w[i * n + j] == 0.0
+                    }
+                })
+            })
+        };
+        let nonnegative_terms =
+            nonnegative_diagonal(q.as_slice(), NX) && nonnegative_diagonal(r.as_slice(), NU);
         Ok(QuadraticCost {
             q,
             r,
@@ -133,6 +147,7 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
             reference: None,
             angles: [false; NX],
             q_diagonal: off_diagonal_zero.then(|| q.diagonal()),
+            nonnegative_terms,
         })
     }
 
@@ -219,6 +234,15 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
             Some(d) => d.component_mul(e),
             None => self.q * e,
         }
+    }
+
+    /// Whether Q and R are diagonal with nonnegative entries, so that every running
+    /// cost term ½‖x − x_d‖²_Q and ½‖u‖²_R is nonnegative also in floating point
+    /// (a sum of products dᵢ·eᵢ², each ≥ 0), not only in exact arithmetic. The line
+    /// search then stops simulating a candidate as soon as its running cost so far
+    /// rules it out, with the same outcome as simulating it to the end.
+    pub fn has_nonnegative_terms(&self) -> bool {
+        self.nonnegative_terms
     }
 
     /// ½‖u‖²_R.

@@ -357,19 +357,31 @@ pub fn weighted_hessian_from_pairs<const NX: usize, const NU: usize>(
 ) -> SMatrix<f64, NX, NX> {
     let mut hess = SMatrix::<f64, NX, NX>::zeros();
     for (p, &(i, j)) in pairs.iter().enumerate() {
-        let base = p * (1 + NU) * NX;
-        let mut s = 0.0;
-        for c in 0..NX {
-            let mut d = values[base + c];
-            for k in 0..NU {
-                d += u[k] * values[base + (1 + k) * NX + c];
-            }
-            s += rho[c] * d;
-        }
+        let s = weighted_pair_value(values, p, rho, u);
         hess[(i, j)] = s;
         hess[(j, i)] = s;
     }
     hess
+}
+
+/// Σ_c ρ_c ∂²f^c/∂xᵢ∂xⱼ for pair `p` of the layout of [`pair_second_derivatives_by_ad`].
+#[inline]
+pub(crate) fn weighted_pair_value<const NX: usize, const NU: usize>(
+    values: &[f64],
+    p: usize,
+    rho: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+) -> f64 {
+    let base = p * (1 + NU) * NX;
+    let mut s = 0.0;
+    for c in 0..NX {
+        let mut d = values[base + c];
+        for k in 0..NU {
+            d += u[k] * values[base + (1 + k) * NX + c];
+        }
+        s += rho[c] * d;
+    }
+    s
 }
 
 /// x as hyper-dual numbers seeded for ∂²/∂xᵢ∂xⱼ (ε₁ on xᵢ, ε₂ on xⱼ).

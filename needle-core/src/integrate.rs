@@ -4,7 +4,7 @@
 //! performs no allocation.
 
 use crate::cost::QuadraticCost;
-use crate::derivatives::{Derivatives, PointDerivatives, weighted_hessian_from_pairs};
+use crate::derivatives::{Derivatives, PointDerivatives, weighted_pair_value};
 use crate::error::Error;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
@@ -33,11 +33,21 @@ where
 {
     let running = simulate_running(model, cost, t0, dt, controls, states, cumulative)?;
     let n = controls.len();
-    let j = running + cost.terminal(t0 + n as f64 * dt, &states[n]);
+    plus_terminal(cost, t0 + n as f64 * dt, running, &states[n])
+}
+
+/// J = `running` + m(x(t_f)), or the divergence at `t_final`.
+fn plus_terminal<const NX: usize, const NU: usize>(
+    cost: &QuadraticCost<NX, NU>,
+    t_final: f64,
+    running: f64,
+    final_state: &SVector<f64, NX>,
+) -> Result<f64, Error> {
+    let j = running + cost.terminal(t_final, final_state);
     if !j.is_finite() {
         return Err(Error::Diverged {
             what: "cost",
-            time: t0 + n as f64 * dt,
+            time: t_final,
         });
     }
     Ok(j)
@@ -51,8 +61,64 @@ pub(crate) fn simulate_running<S, const NX: usize, const NU: usize>(
     dt: f64,
     controls: &[SVector<f64, NU>],
     states: &mut [SVector<f64, NX>],
-    mut cumulative: Option<&mut [f64]>,
+    cumulative: Option<&mut [f64]>,
 ) -> Result<f64, Error>
+where
+    S: ControlAffine<NX, NU>,
+{
+    let running = running_until(model, cost, t0, dt, controls, states, cumulative, |_| false)?;
+    Ok(running.expect("a rollout that never gives up runs to the end"))
+}
+
+/// Simulates a line-search candidate as [`simulate`] does and returns `prefix + J`,
+/// unless the running cost accumulated so far already shows that it cannot be
+/// wanted: `Ok(None)` as soon as `prefix + ∫₀ᵗ l` makes `wanted` false.
+///
+/// `wanted` must be monotone — once false for a value, false for every larger one.
+/// Giving up early is exact only if every running-cost increment is nonnegative in
+/// floating point ([`QuadraticCost::has_nonnegative_terms`]): then the partial sums
+/// never decrease and the final `prefix + J` is at least every one of them, so a
+/// candidate abandoned here would have been rejected after the full simulation too.
+/// For other costs this simulates to the end and applies `wanted` only to the result.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn simulate_candidate<S, const NX: usize, const NU: usize>(
+    model: &S,
+    cost: &QuadraticCost<NX, NU>,
+    t0: f64,
+    dt: f64,
+    controls: &[SVector<f64, NU>],
+    states: &mut [SVector<f64, NX>],
+    prefix: f64,
+    wanted: impl Fn(f64) -> bool,
+) -> Result<Option<f64>, Error>
+where
+    S: ControlAffine<NX, NU>,
+{
+    let give_up_early = cost.has_nonnegative_terms();
+    let give_up = |running: f64| give_up_early && !wanted(prefix + running);
+    let Some(running) = running_until(model, cost, t0, dt, controls, states, None, give_up)? else {
+        return Ok(None);
+    };
+    let n = controls.len();
+    let j = plus_terminal(cost, t0 + n as f64 * dt, running, &states[n])?;
+    let total = prefix + j;
+    Ok(wanted(total).then_some(total))
+}
+
+/// The running-cost rollout behind [`simulate_running`] and [`simulate_candidate`]:
+/// `Ok(None)` as soon as `give_up` holds for the running cost accumulated so far
+/// (checked after each step).
+#[allow(clippy::too_many_arguments)]
+fn running_until<S, const NX: usize, const NU: usize>(
+    model: &S,
+    cost: &QuadraticCost<NX, NU>,
+    t0: f64,
+    dt: f64,
+    controls: &[SVector<f64, NU>],
+    states: &mut [SVector<f64, NX>],
+    mut cumulative: Option<&mut [f64]>,
+    give_up: impl Fn(f64) -> bool,
+) -> Result<Option<f64>, Error>
 where
     S: ControlAffine<NX, NU>,
 {
@@ -83,6 +149,9 @@ where
             });
         }
         states[k + 1] = next;
+        if give_up(running) {
+            return Ok(None);
+        }
     }
     if let Some(c) = cumulative {
         c[controls.len()] = running;
@@ -93,7 +162,7 @@ where
             time: t0 + controls.len() as f64 * dt,
         });
     }
-    Ok(running)
+    Ok(Some(running))
 }
 
 /// Advances a plant over one sample under `applied` (one control per dt), from
@@ -148,6 +217,9 @@ struct StagePoint<const NX: usize> {
 /// The right-hand side of the adjoint equations at one point:
 /// ρ̇ = −Dₓlᵀ − Dₓf₁ᵀρ and Ω̇ = −Dₓf₁ᵀΩ − ΩDₓf₁ − Q − Σᵢ ρᵢ D²ₓf₁ⁱ, the last term
 /// contracted from the point's second derivatives on the Hessian pairs.
+///
+/// Dₓf₁ᵀρ and Dₓf₁ᵀΩ skip the structural zeros of Dₓf₁ (most of a mechanical model's
+/// Jacobian), and ΩDₓf₁ is (Dₓf₁ᵀΩ)ᵀ for the symmetric Ω.
 #[allow(clippy::too_many_arguments)]
 fn adjoint_rates<const NX: usize, const NU: usize>(
     cost: &QuadraticCost<NX, NU>,
@@ -158,12 +230,35 @@ fn adjoint_rates<const NX: usize, const NU: usize>(
     rho: &SVector<f64, NX>,
     omega: Option<&SMatrix<f64, NX, NX>>,
 ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>) {
-    let rho_dot = -point.running_gradient - point.a.tr_mul(rho);
+    let a = &point.a;
+    let mut a_t_rho = SVector::<f64, NX>::zeros();
+    let mut a_t_omega = SMatrix::<f64, NX, NX>::zeros();
+    for i in 0..NX {
+        for k in 0..NX {
+            let a_ki = a[(k, i)];
+            if a_ki == 0.0 {
+                continue;
+            }
+            a_t_rho[i] += a_ki * rho[k];
+            if let Some(omega) = omega {
+                for j in 0..NX {
+                    a_t_omega[(i, j)] += a_ki * omega[(k, j)];
+                }
+            }
+        }
+    }
+    let rho_dot = -point.running_gradient - a_t_rho;
     let omega_dot = match omega {
-        Some(omega) => {
-            let weighted = weighted_hessian_from_pairs(pairs, second, rho, v);
-            let a_t_omega = point.a.tr_mul(omega);
-            -(a_t_omega + a_t_omega.transpose()) - cost.q() - weighted
+        Some(_) => {
+            let mut rate = -(a_t_omega + a_t_omega.transpose()) - cost.q();
+            for (p, &(i, j)) in pairs.iter().enumerate() {
+                let s = weighted_pair_value(second, p, rho, v);
+                rate[(i, j)] -= s;
+                if i != j {
+                    rate[(j, i)] -= s;
+                }
+            }
+            rate
         }
         None => SMatrix::zeros(),
     };
@@ -295,4 +390,78 @@ where
         std::mem::swap(&mut workspace.next, &mut workspace.current);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Scalar;
+    use nalgebra::{Matrix2, Vector1, Vector2};
+
+    /// A damped pendulum θ̈ = −sin θ − 0.1 θ̇ + u, written by hand.
+    struct Pendulum;
+
+    impl ControlAffine<2, 1> for Pendulum {
+        const STATE_NAMES: [&'static str; 2] = ["theta", "omega"];
+        const INPUT_NAMES: [&'static str; 1] = ["u"];
+        fn drift<S: Scalar>(&self, x: &SVector<S, 2>) -> SVector<S, 2> {
+            SVector::from([x[1], -x[0].sin() - x[1] * 0.1])
+        }
+        fn fields<S: Scalar>(&self, _x: &SVector<S, 2>) -> SMatrix<S, 2, 1> {
+            SMatrix::from_column_slice(&[S::from(0.0), S::from(1.0)])
+        }
+    }
+
+    fn cost(q: Matrix2<f64>) -> QuadraticCost<2, 1> {
+        QuadraticCost::new(
+            q,
+            SMatrix::from_element(0.2),
+            Matrix2::identity(),
+            Vector2::zeros(),
+        )
+        .unwrap()
+    }
+
+    /// The candidate's total, or `None`, must be what the full simulation and the bound
+    /// decide, bit for bit, whether or not the simulation stopped early.
+    #[test]
+    fn a_candidate_abandoned_early_would_have_been_rejected_at_the_end() {
+        let diagonal = cost(Matrix2::new(3.0, 0.0, 0.0, 1.0));
+        let coupled = cost(Matrix2::new(3.0, 0.5, 0.5, 1.0));
+        assert!(diagonal.has_nonnegative_terms());
+        assert!(!coupled.has_nonnegative_terms());
+        let controls: Vec<_> = (0..100)
+            .map(|k| Vector1::new((k as f64 * 0.37).sin() * 2.0))
+            .collect();
+        let x0 = Vector2::new(2.5, -1.0);
+        let prefix = 0.75;
+        for cost in [&diagonal, &coupled] {
+            let mut states = vec![x0; 101];
+            let full = simulate(&Pendulum, cost, 0.3, 0.01, &controls, &mut states, None).unwrap();
+            for fraction in [0.0, 0.1, 0.5, 0.99, 1.0, 1.01, 2.0] {
+                let bound = prefix + full * fraction;
+                let mut trial = vec![Vector2::new(f64::NAN, f64::NAN); 101];
+                trial[0] = x0;
+                let got = simulate_candidate(
+                    &Pendulum,
+                    cost,
+                    0.3,
+                    0.01,
+                    &controls,
+                    &mut trial,
+                    prefix,
+                    |j| j < bound,
+                )
+                .unwrap();
+                let expected = prefix + full;
+                assert_eq!(got, (expected < bound).then_some(expected), "bound {bound}");
+                let stopped_early = trial[100][0].is_nan();
+                assert_eq!(
+                    stopped_early,
+                    cost.has_nonnegative_terms() && fraction < 0.99,
+                    "fraction {fraction}"
+                );
+            }
+        }
+    }
 }

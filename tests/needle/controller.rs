@@ -130,6 +130,55 @@ fn no_accepted_action_increases_the_cost() {
     }
 }
 
+/// The model-guided duration search (the default) skips the durations the quadratic
+/// model rules out: on the Fig. 8 swing-up it simulates about half the candidates of
+/// the plain halving search and inverts the pendulum just as fast, at the same cost.
+#[test]
+fn the_model_guided_line_search_simulates_fewer_candidates_for_the_same_swing_up() {
+    let swing_up = |line_search: LineSearch| {
+        let mut controller = NeedleController::builder(
+            CartPendulum::default(),
+            needle::paper::cart_pendulum_swing_up_cost(0.3),
+        )
+        .horizon(1.2)
+        .dt(0.01)
+        .sample_time(0.01)
+        .lambda(1e-3)
+        .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+        .line_search(line_search)
+        .build()
+        .unwrap();
+        let run = controller
+            .run(Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0), 10.0)
+            .unwrap();
+        let trials: u32 = run.reports.iter().map(|r| r.line_search_trials).sum();
+        let mean_trials = f64::from(trials) / run.reports.len() as f64;
+        (
+            mean_trials,
+            needle::paper::time_to_invert(&run).unwrap(),
+            run.total_cost,
+        )
+    };
+    let (plain_trials, plain_time, plain_cost) = swing_up(LineSearch::Duration {
+        initial: 0.1,
+        halvings: 12,
+        armijo: 1e-3,
+    });
+    let (guided_trials, guided_time, guided_cost) = swing_up(LineSearch::ModelGuidedDuration {
+        initial: 0.1,
+        halvings: 12,
+        armijo: 1e-3,
+        trust: 4.0,
+    });
+    println!(
+        "mean candidates {plain_trials:.2} -> {guided_trials:.2}, inverted at {plain_time} s -> \
+         {guided_time} s, cost {plain_cost:.4} -> {guided_cost:.4}"
+    );
+    assert!(guided_trials < 0.6 * plain_trials);
+    assert!((guided_time - plain_time).abs() <= 0.05);
+    assert!((guided_cost - plain_cost).abs() <= 0.01 * plain_cost);
+}
+
 #[test]
 fn every_error_is_reachable() {
     assert!(matches!(
@@ -284,6 +333,22 @@ fn every_error_is_reachable() {
             ..
         })
     ));
+    for (initial, trust) in [(0.1, 0.5), (0.1, f64::NAN), (f64::INFINITY, 4.0)] {
+        assert!(matches!(
+            builder()
+                .line_search(LineSearch::ModelGuidedDuration {
+                    initial,
+                    halvings: 3,
+                    armijo: 1e-3,
+                    trust,
+                })
+                .build(),
+            Err(Error::InvalidArgument {
+                what: "line search",
+                ..
+            })
+        ));
+    }
     let mut controller = builder().build().unwrap();
     assert!(matches!(
         controller.run(Vector4::zeros(), 0.015),
