@@ -37,6 +37,10 @@ pub struct QuadraticCost<const NX: usize, const NU: usize> {
     x_desired: SVector<f64, NX>,
     reference: Option<ReferenceFn<NX>>,
     angles: [bool; NX],
+    /// The indices whose `angles` entry is set, in order, in the first `angle_count`
+    /// slots: the state error wraps only these.
+    angle_indices: [usize; NX],
+    angle_count: usize,
     /// Q's diagonal when Q is diagonal: Q·e is then an elementwise product (the same
     /// values, a quarter of the work for four states).
     q_diagonal: Option<SVector<f64, NX>>,
@@ -146,6 +150,8 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
             x_desired,
             reference: None,
             angles: [false; NX],
+            angle_indices: [0; NX],
+            angle_count: 0,
             q_diagonal: off_diagonal_zero.then(|| q.diagonal()),
             nonnegative_terms,
         })
@@ -164,6 +170,11 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
                 });
             }
             self.angles[i] = true;
+        }
+        self.angle_count = 0;
+        for i in (0..NX).filter(|&i| self.angles[i]) {
+            self.angle_indices[self.angle_count] = i;
+            self.angle_count += 1;
         }
         Ok(self)
     }
@@ -204,13 +215,14 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     }
 
     /// x − x_d(t), with angle components wrapped to (−π, π].
-    #[inline]
+    #[inline(always)]
     pub fn state_error(&self, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
-        let mut e = x - self.reference(t);
-        for (ek, is_angle) in e.iter_mut().zip(&self.angles) {
-            if *is_angle {
-                *ek = wrap_angle(*ek);
-            }
+        let mut e = match &self.reference {
+            Some(f) => x - f(t),
+            None => x - self.x_desired,
+        };
+        for &k in &self.angle_indices[..self.angle_count] {
+            e[k] = wrap_angle(e[k]);
         }
         e
     }
@@ -222,6 +234,7 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     }
 
     /// The state part of the running cost, ½‖x − x_d‖²_Q.
+    #[inline(always)]
     pub fn running_state(&self, t: f64, x: &SVector<f64, NX>) -> f64 {
         let e = self.state_error(t, x);
         0.5 * e.dot(&self.q_times(&e))
