@@ -313,9 +313,53 @@ fn bench(c: &mut Criterion) {
     group.finish();
 }
 
+/// The 10 s swing-up under the line-search choices: the plain halving search and the
+/// model-guided one at several trust factors (4 is the default).
+fn line_search_choices(c: &mut Criterion) {
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let mut group = c.benchmark_group("closed_loop_10s_Second_line_search");
+    let plain = LineSearch::Duration {
+        initial: 0.1,
+        halvings: 12,
+        armijo: 1e-3,
+    };
+    let guided = |trust: f64| LineSearch::ModelGuidedDuration {
+        initial: 0.1,
+        halvings: 12,
+        armijo: 1e-3,
+        trust,
+    };
+    let choices = [
+        ("duration".to_owned(), plain),
+        ("guided_trust_1".to_owned(), guided(1.0)),
+        ("guided_trust_2".to_owned(), guided(2.0)),
+        ("guided_trust_4".to_owned(), guided(4.0)),
+        ("guided_trust_8".to_owned(), guided(8.0)),
+    ];
+    for (name, line_search) in choices {
+        let controller = NeedleController::builder(CartPendulum::default(), cart_cost())
+            .horizon(1.2)
+            .dt(0.01)
+            .lambda(1e-3)
+            .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+            .line_search(line_search)
+            .build()
+            .unwrap();
+        group.bench_function(name, |b| {
+            b.iter_batched_ref(
+                || controller.clone(),
+                |c| c.run(black_box(x0), 10.0).unwrap(),
+                BatchSize::SmallInput,
+            )
+        });
+    }
+    group.finish();
+}
+
 criterion_group!(
     benches,
     bench,
+    line_search_choices,
     ad_overhead,
     ilqr,
     scaling_in_steps,

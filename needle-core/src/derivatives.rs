@@ -62,8 +62,9 @@ impl<const NX: usize, const NU: usize> PointDerivatives<NX, NU> {
     /// [f₁, hⱼ] = [g, hⱼ] + Σᵢ vᵢ·[hᵢ, hⱼ] for f₁ = g + h·v.
     pub fn lie_bracket_dynamics(&self, v: &SVector<f64, NU>, j: usize) -> SVector<f64, NX> {
         let mut b = self.lie_bracket_drift(j);
+        // [hⱼ, hⱼ] = 0: only the other fields contribute.
         for (i, vi) in v.iter().enumerate() {
-            if *vi != 0.0 {
+            if *vi != 0.0 && i != j {
                 b += self.lie_bracket_fields(i, j) * *vi;
             }
         }

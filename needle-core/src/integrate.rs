@@ -232,7 +232,9 @@ fn adjoint_rates<const NX: usize, const NU: usize>(
 ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>) {
     let a = &point.a;
     let mut a_t_rho = SVector::<f64, NX>::zeros();
-    let mut a_t_omega = SMatrix::<f64, NX, NX>::zeros();
+    // Ω·Dₓf₁ column by column, Σₖ Ω[:, k]·aₖᵢ over the nonzero aₖᵢ: it is (Dₓf₁ᵀΩ)ᵀ for
+    // the symmetric Ω, with contiguous columns.
+    let mut omega_a = SMatrix::<f64, NX, NX>::zeros();
     for i in 0..NX {
         for k in 0..NX {
             let a_ki = a[(k, i)];
@@ -241,8 +243,10 @@ fn adjoint_rates<const NX: usize, const NU: usize>(
             }
             a_t_rho[i] += a_ki * rho[k];
             if let Some(omega) = omega {
+                let column = omega.column(k);
+                let mut target = omega_a.column_mut(i);
                 for j in 0..NX {
-                    a_t_omega[(i, j)] += a_ki * omega[(k, j)];
+                    target[j] += column[j] * a_ki;
                 }
             }
         }
@@ -250,7 +254,7 @@ fn adjoint_rates<const NX: usize, const NU: usize>(
     let rho_dot = -point.running_gradient - a_t_rho;
     let omega_dot = match omega {
         Some(_) => {
-            let mut rate = -(a_t_omega + a_t_omega.transpose()) - cost.q();
+            let mut rate = -(omega_a.transpose() + omega_a) - cost.q();
             for (p, &(i, j)) in pairs.iter().enumerate() {
                 let s = weighted_pair_value(second, p, rho, v);
                 rate[(i, j)] -= s;
@@ -319,7 +323,7 @@ where
         let (x_k, x_next) = (&states[k], &states[k + 1]);
         node_derivatives[k] = model.point_derivatives(x_k);
         model.pair_second_derivatives_at(x_k, pairs, &mut workspace.current);
-        let (pd_k, pd_next) = (node_derivatives[k], node_derivatives[k + 1]);
+        let (pd_k, pd_next) = (&node_derivatives[k], &node_derivatives[k + 1]);
         let x_mid = hermite_midpoint(x_k, x_next, &pd_k.dynamics(v), &pd_next.dynamics(v), dt);
         let pd_mid = model.point_derivatives(&x_mid);
         model.pair_second_derivatives_at(&x_mid, pairs, &mut workspace.mid);
