@@ -221,6 +221,7 @@ struct StagePoint<const NX: usize> {
 /// Dₓf₁ᵀρ and Dₓf₁ᵀΩ skip the structural zeros of Dₓf₁ (most of a mechanical model's
 /// Jacobian), and ΩDₓf₁ is (Dₓf₁ᵀΩ)ᵀ for the symmetric Ω.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn adjoint_rates<const NX: usize, const NU: usize>(
     cost: &QuadraticCost<NX, NU>,
     point: &StagePoint<NX>,
