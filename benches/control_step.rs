@@ -193,25 +193,42 @@ fn ilqr(c: &mut Criterion) {
 
 fn scaling_in_steps(c: &mut Criterion) {
     let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
-    let mut group = c.benchmark_group("scaling_steps_cart_pendulum_Second");
-    for steps in [60usize, 120, 240, 480, 960] {
-        let controller = NeedleController::builder(CartPendulum::default(), cart_cost())
-            .horizon(steps as f64 * 0.01)
-            .dt(0.01)
-            .lambda(1e-3)
-            .bounds(SVector::from([-20.0]), SVector::from([20.0]))
-            .build()
-            .unwrap();
-        let (warm, x) = warmed(controller, x0, 1.0);
-        group.bench_with_input(BenchmarkId::from_parameter(steps), &steps, |b, _| {
-            b.iter_batched_ref(
-                || warm.clone(),
-                |c| c.step(1.0, black_box(&x)).unwrap(),
-                BatchSize::SmallInput,
-            )
-        });
+    // As configured (the line search simulates 1 to 3 candidates, depending on the
+    // state reached), and with exactly one candidate from τ = 0: the work of one step
+    // without the line search's variation.
+    for one_candidate in [false, true] {
+        let name = if one_candidate {
+            "scaling_steps_cart_pendulum_Second_one_candidate"
+        } else {
+            "scaling_steps_cart_pendulum_Second"
+        };
+        let mut group = c.benchmark_group(name);
+        for steps in [60usize, 120, 240, 480, 960] {
+            let mut builder = NeedleController::builder(CartPendulum::default(), cart_cost())
+                .horizon(steps as f64 * 0.01)
+                .dt(0.01)
+                .lambda(1e-3)
+                .bounds(SVector::from([-20.0]), SVector::from([20.0]));
+            if one_candidate {
+                builder = builder
+                    .application_time(ApplicationTime::Fixed(0.0))
+                    .line_search(LineSearch::Duration {
+                        initial: 0.1,
+                        halvings: 0,
+                        armijo: 1e-3,
+                    });
+            }
+            let (warm, x) = warmed(builder.build().unwrap(), x0, 1.0);
+            group.bench_with_input(BenchmarkId::from_parameter(steps), &steps, |b, _| {
+                b.iter_batched_ref(
+                    || warm.clone(),
+                    |c| c.step(1.0, black_box(&x)).unwrap(),
+                    BatchSize::SmallInput,
+                )
+            });
+        }
+        group.finish();
     }
-    group.finish();
 }
 
 fn chain_step<S: ControlAffine<NX, 1> + Clone, const NX: usize>(

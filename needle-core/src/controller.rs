@@ -145,7 +145,9 @@ pub struct StepReport<const NU: usize> {
     pub cost_after: f64,
     /// Whether an action was stored.
     pub accepted: bool,
-    /// How many candidates the line search simulated.
+    /// How many candidates the line search simulated (in full or until their running
+    /// cost ruled them out); durations a [`LineSearch::ModelGuidedDuration`] skipped are
+    /// not counted.
     pub line_search_trials: u32,
 }
 
