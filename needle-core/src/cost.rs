@@ -37,10 +37,6 @@ pub struct QuadraticCost<const NX: usize, const NU: usize> {
     x_desired: SVector<f64, NX>,
     reference: Option<ReferenceFn<NX>>,
     angles: [bool; NX],
-    /// The indices whose `angles` entry is set, in order, in the first `angle_count`
-    /// slots: the state error wraps only these.
-    angle_indices: [usize; NX],
-    angle_count: usize,
     /// Q's diagonal when Q is diagonal: Q·e is then an elementwise product (the same
     /// values, a quarter of the work for four states).
     q_diagonal: Option<SVector<f64, NX>>,
@@ -150,8 +146,6 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
             x_desired,
             reference: None,
             angles: [false; NX],
-            angle_indices: [0; NX],
-            angle_count: 0,
             q_diagonal: off_diagonal_zero.then(|| q.diagonal()),
             nonnegative_terms,
         })
@@ -170,11 +164,6 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
                 });
             }
             self.angles[i] = true;
-        }
-        self.angle_count = 0;
-        for i in (0..NX).filter(|&i| self.angles[i]) {
-            self.angle_indices[self.angle_count] = i;
-            self.angle_count += 1;
         }
         Ok(self)
     }
@@ -217,12 +206,11 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     /// x − x_d(t), with angle components wrapped to (−π, π].
     #[inline(always)]
     pub fn state_error(&self, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
-        let mut e = match &self.reference {
-            Some(f) => x - f(t),
-            None => x - self.x_desired,
-        };
-        for &k in &self.angle_indices[..self.angle_count] {
-            e[k] = wrap_angle(e[k]);
+        let mut e = x - self.reference(t);
+        for (ek, is_angle) in e.iter_mut().zip(&self.angles) {
+            if *is_angle {
+                *ek = wrap_angle(*ek);
+            }
         }
         e
     }

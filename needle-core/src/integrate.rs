@@ -218,8 +218,9 @@ struct StagePoint<const NX: usize> {
 /// ρ̇ = −Dₓlᵀ − Dₓf₁ᵀρ and Ω̇ = −Dₓf₁ᵀΩ − ΩDₓf₁ − Q − Σᵢ ρᵢ D²ₓf₁ⁱ, the last term
 /// contracted from the point's second derivatives on the Hessian pairs.
 ///
-/// Dₓf₁ᵀρ and Dₓf₁ᵀΩ skip the structural zeros of Dₓf₁ (most of a mechanical model's
-/// Jacobian), and ΩDₓf₁ is (Dₓf₁ᵀΩ)ᵀ for the symmetric Ω.
+/// The products skip the entries of Dₓf₁ that are zero at this point (most of a
+/// mechanical model's Jacobian); ΩDₓf₁ is formed by contiguous columns and Dₓf₁ᵀΩ is its
+/// transpose, Ω being symmetric.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn adjoint_rates<const NX: usize, const NU: usize>(
