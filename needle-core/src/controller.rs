@@ -1145,13 +1145,13 @@ where
             run.times.push((i + 1) as f64 * ts);
             run.states.push(x);
         }
-        run.total_cost = running + self.cost.terminal(samples as f64 * ts, &x);
-        if !run.total_cost.is_finite() {
-            return Err(Error::Diverged {
-                what: "closed-loop cost",
-                time: samples as f64 * ts,
-            });
-        }
+        run.total_cost = integrate::plus_terminal(
+            &self.cost,
+            samples as f64 * ts,
+            running,
+            &x,
+            "closed-loop cost",
+        )?;
         Ok(run)
     }
 

@@ -33,20 +33,21 @@ where
 {
     let running = simulate_running(model, cost, t0, dt, controls, states, cumulative)?;
     let n = controls.len();
-    plus_terminal(cost, t0 + n as f64 * dt, running, &states[n])
+    plus_terminal(cost, t0 + n as f64 * dt, running, &states[n], "cost")
 }
 
-/// J = `running` + m(x(t_f)), or the divergence at `t_final`.
-fn plus_terminal<const NX: usize, const NU: usize>(
+/// J = `running` + m(x(t_f)), or [`Error::Diverged`] for `what` at `t_final`.
+pub(crate) fn plus_terminal<const NX: usize, const NU: usize>(
     cost: &QuadraticCost<NX, NU>,
     t_final: f64,
     running: f64,
     final_state: &SVector<f64, NX>,
+    what: &'static str,
 ) -> Result<f64, Error> {
     let j = running + cost.terminal(t_final, final_state);
     if !j.is_finite() {
         return Err(Error::Diverged {
-            what: "cost",
+            what,
             time: t_final,
         });
     }
@@ -100,7 +101,7 @@ where
         return Ok(None);
     };
     let n = controls.len();
-    let j = plus_terminal(cost, t0 + n as f64 * dt, running, &states[n])?;
+    let j = plus_terminal(cost, t0 + n as f64 * dt, running, &states[n], "cost")?;
     let total = prefix + j;
     Ok(wanted(total).then_some(total))
 }

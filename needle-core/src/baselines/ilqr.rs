@@ -665,13 +665,13 @@ where
             run.times.push((i + 1) as f64 * sample_time);
             run.states.push(x);
         }
-        run.total_cost = running + self.cost.terminal(samples as f64 * sample_time, &x);
-        if !run.total_cost.is_finite() {
-            return Err(Error::Diverged {
-                what: "closed-loop cost",
-                time: samples as f64 * sample_time,
-            });
-        }
+        run.total_cost = integrate::plus_terminal(
+            &self.cost,
+            samples as f64 * sample_time,
+            running,
+            &x,
+            "closed-loop cost",
+        )?;
         Ok(run)
     }
 }
