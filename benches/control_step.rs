@@ -8,8 +8,8 @@
 mod chains;
 
 use criterion::{BatchSize, BenchmarkId, Criterion, criterion_group, criterion_main};
-use needle::core::PointDerivatives;
 use needle::core::baselines::{Ilqr, IlqrSettings};
+use needle::core::{NeedleControllerBuilder, PointDerivatives};
 use needle::models::{CartPendulum, DiffDrive};
 use needle::nalgebra::{SMatrix, SVector, Vector3, Vector4};
 use needle::prelude::*;
@@ -19,13 +19,19 @@ fn cart_cost() -> QuadraticCost<4, 1> {
     needle::paper::cart_pendulum_swing_up_cost(0.3)
 }
 
-fn cart_controller(order: Order) -> NeedleController<CartPendulum, 4, 1> {
-    NeedleController::builder(CartPendulum::default(), cart_cost())
-        .order(order)
+/// The benchmarked cart-pendulum configuration: the swing-up cost, T = 1.2 s (unless
+/// changed), dt = 0.01, λ₀ = 1e-3, |u| ≤ 20.
+fn cart_builder<S: ControlAffine<4, 1>>(model: S) -> NeedleControllerBuilder<S, 4, 1> {
+    NeedleController::builder(model, cart_cost())
         .horizon(1.2)
         .dt(0.01)
         .lambda(1e-3)
         .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+}
+
+fn cart_controller(order: Order) -> NeedleController<CartPendulum, 4, 1> {
+    cart_builder(CartPendulum::default())
+        .order(order)
         .build()
         .unwrap()
 }
@@ -115,14 +121,7 @@ fn warmed<S: ControlAffine<NX, NU> + Clone, const NX: usize, const NU: usize>(
 }
 
 fn second_order_cart<S: ControlAffine<4, 1>>(model: S) -> NeedleController<S, 4, 1> {
-    NeedleController::builder(model, cart_cost())
-        .order(Order::Second)
-        .horizon(1.2)
-        .dt(0.01)
-        .lambda(1e-3)
-        .bounds(SVector::from([-20.0]), SVector::from([20.0]))
-        .build()
-        .unwrap()
+    cart_builder(model).order(Order::Second).build().unwrap()
 }
 
 fn ad_overhead(c: &mut Criterion) {
@@ -204,11 +203,7 @@ fn scaling_in_steps(c: &mut Criterion) {
         };
         let mut group = c.benchmark_group(name);
         for steps in [60usize, 120, 240, 480, 960] {
-            let mut builder = NeedleController::builder(CartPendulum::default(), cart_cost())
-                .horizon(steps as f64 * 0.01)
-                .dt(0.01)
-                .lambda(1e-3)
-                .bounds(SVector::from([-20.0]), SVector::from([20.0]));
+            let mut builder = cart_builder(CartPendulum::default()).horizon(steps as f64 * 0.01);
             if one_candidate {
                 builder = builder
                     .application_time(ApplicationTime::Fixed(0.0))
@@ -354,11 +349,7 @@ fn line_search_choices(c: &mut Criterion) {
         ("guided_trust_8".to_owned(), guided(8.0)),
     ];
     for (name, line_search) in choices {
-        let controller = NeedleController::builder(CartPendulum::default(), cart_cost())
-            .horizon(1.2)
-            .dt(0.01)
-            .lambda(1e-3)
-            .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+        let controller = cart_builder(CartPendulum::default())
             .line_search(line_search)
             .build()
             .unwrap();
