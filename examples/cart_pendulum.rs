@@ -14,7 +14,6 @@ use needle::prelude::*;
 use plotters::prelude::*;
 use rayon::prelude::*;
 use serde_json::json;
-use std::path::PathBuf;
 use support::{Output, Series, heat_map, line_plot};
 
 #[derive(Parser)]
@@ -22,12 +21,8 @@ use support::{Output, Series, heat_map, line_plot};
 struct Cli {
     #[command(subcommand)]
     scenario: Scenario,
-    /// Folder for CSV and SVG files [default: target/needle/cart_pendulum/<scenario>/]
-    #[arg(long, global = true)]
-    out: Option<PathBuf>,
-    /// Print one JSON object of the headline figures instead of the table
-    #[arg(long, global = true)]
-    json: bool,
+    #[command(flatten)]
+    output: support::OutputArgs,
 }
 
 #[derive(Subcommand)]
@@ -71,20 +66,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cli = Cli::parse();
     match cli.scenario {
         Scenario::NearEquilibrium { iterations } => near_equilibrium(
-            &Output::new("cart_pendulum", "near-equilibrium", cli.out, cli.json)?,
+            &Output::new("cart_pendulum", "near-equilibrium", &cli.output)?,
             iterations,
         ),
         Scenario::Inversion { lambda, lambdas } => inversion(
-            &Output::new("cart_pendulum", "inversion", cli.out, cli.json)?,
+            &Output::new("cart_pendulum", "inversion", &cli.output)?,
             lambda,
             &lambdas,
         ),
         Scenario::Robustness { quick } => robustness(
-            &Output::new("cart_pendulum", "robustness", cli.out, cli.json)?,
+            &Output::new("cart_pendulum", "robustness", &cli.output)?,
             quick,
         ),
         Scenario::Sweep { step_deg, duration } => sweep(
-            &Output::new("cart_pendulum", "sweep", cli.out, cli.json)?,
+            &Output::new("cart_pendulum", "sweep", &cli.output)?,
             step_deg,
             duration,
         ),

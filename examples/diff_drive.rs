@@ -16,7 +16,6 @@ use needle::paper;
 use needle::prelude::*;
 use rayon::prelude::*;
 use serde_json::json;
-use std::path::PathBuf;
 use support::{Output, Series, line_plot, path_plot};
 
 #[derive(Parser)]
@@ -24,12 +23,8 @@ use support::{Output, Series, line_plot, path_plot};
 struct Cli {
     #[command(subcommand)]
     scenario: Scenario,
-    /// Folder for CSV and SVG files [default: target/needle/diff_drive/<scenario>/]
-    #[arg(long, global = true)]
-    out: Option<PathBuf>,
-    /// Print one JSON object of the headline figures instead of the table
-    #[arg(long, global = true)]
-    json: bool,
+    #[command(flatten)]
+    output: support::OutputArgs,
 }
 
 #[derive(Subcommand)]
@@ -64,7 +59,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cli = Cli::parse();
     match cli.scenario {
         Scenario::NearEquilibrium { iterations } => near_equilibrium(
-            &Output::new("diff_drive", "near-equilibrium", cli.out, cli.json)?,
+            &Output::new("diff_drive", "near-equilibrium", &cli.output)?,
             iterations,
         ),
         Scenario::MonteCarlo {
@@ -72,13 +67,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             seed,
             iterations,
         } => monte_carlo(
-            &Output::new("diff_drive", "monte-carlo", cli.out, cli.json)?,
+            &Output::new("diff_drive", "monte-carlo", &cli.output)?,
             trials,
             seed,
             iterations,
         ),
         Scenario::ToTarget { wheel_limit } => to_target(
-            &Output::new("diff_drive", "to-target", cli.out, cli.json)?,
+            &Output::new("diff_drive", "to-target", &cli.output)?,
             wheel_limit,
         ),
     }

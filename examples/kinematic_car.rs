@@ -10,7 +10,6 @@ use clap::{Parser, Subcommand};
 use needle::paper;
 use needle::prelude::*;
 use serde_json::json;
-use std::path::PathBuf;
 use support::{Output, Series, line_plot, path_plot};
 
 #[derive(Parser)]
@@ -18,12 +17,8 @@ use support::{Output, Series, line_plot, path_plot};
 struct Cli {
     #[command(subcommand)]
     scenario: Scenario,
-    /// Folder for CSV and SVG files [default: target/needle/kinematic_car/<scenario>/]
-    #[arg(long, global = true)]
-    out: Option<PathBuf>,
-    /// Print one JSON object of the headline figures instead of the table
-    #[arg(long, global = true)]
-    json: bool,
+    #[command(flatten)]
+    output: support::OutputArgs,
 }
 
 #[derive(Subcommand)]
@@ -39,7 +34,7 @@ enum Scenario {
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cli = Cli::parse();
     let Scenario::Parking { duration } = cli.scenario;
-    let out = Output::new("kinematic_car", "parking", cli.out, cli.json)?;
+    let out = Output::new("kinematic_car", "parking", &cli.output)?;
     let mut report = serde_json::Map::new();
     let mut paths = Vec::new();
     let mut poses = Vec::new();

@@ -6,7 +6,6 @@ mod support;
 
 use clap::{Parser, Subcommand};
 use needle::models::Pendubot;
-use std::path::PathBuf;
 use support::Output;
 
 #[derive(Parser)]
@@ -14,12 +13,8 @@ use support::Output;
 struct Cli {
     #[command(subcommand)]
     scenario: Scenario,
-    /// Folder for CSV and SVG files [default: target/needle/pendubot/<scenario>/]
-    #[arg(long, global = true)]
-    out: Option<PathBuf>,
-    /// Print one JSON object of the headline figures instead of the table
-    #[arg(long, global = true)]
-    json: bool,
+    #[command(flatten)]
+    output: support::OutputArgs,
 }
 
 #[derive(Subcommand)]
@@ -36,7 +31,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cli = Cli::parse();
     match cli.scenario {
         Scenario::SwingUp { duration } => support::double_pendulum::swing_up(
-            &Output::new("pendubot", "swing-up", cli.out, cli.json)?,
+            &Output::new("pendubot", "swing-up", &cli.output)?,
             "Pendubot",
             Pendubot::default(),
             duration,

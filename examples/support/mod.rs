@@ -10,6 +10,17 @@ use std::fs;
 use std::io::{self, IsTerminal, Write};
 use std::path::{Path, PathBuf};
 
+/// The flags every example takes, whatever the scenario (`#[command(flatten)]`).
+#[derive(clap::Args)]
+pub struct OutputArgs {
+    /// Folder for CSV and SVG files [default: target/needle/<example>/<scenario>/]
+    #[arg(long, global = true)]
+    pub out: Option<PathBuf>,
+    /// Print one JSON object of the headline figures instead of the table
+    #[arg(long, global = true)]
+    pub json: bool,
+}
+
 /// Where a scenario writes, and whether it prints JSON instead of a table.
 pub struct Output {
     /// The folder of CSV and SVG files.
@@ -20,10 +31,16 @@ pub struct Output {
 
 impl Output {
     /// `--out DIR`, or `target/needle/<model>/<scenario>/`; created if missing.
-    pub fn new(model: &str, scenario: &str, out: Option<PathBuf>, json: bool) -> io::Result<Self> {
-        let dir = out.unwrap_or_else(|| Path::new("target/needle").join(model).join(scenario));
+    pub fn new(model: &str, scenario: &str, args: &OutputArgs) -> io::Result<Self> {
+        let dir = args
+            .out
+            .clone()
+            .unwrap_or_else(|| Path::new("target/needle").join(model).join(scenario));
         fs::create_dir_all(&dir)?;
-        Ok(Output { dir, json })
+        Ok(Output {
+            dir,
+            json: args.json,
+        })
     }
 
     /// Writes `rows` under `header` to `<dir>/<name>.csv`.
