@@ -3,6 +3,12 @@
 //! simulation of the same horizon with hand-written f64 dynamics; and the 10 s
 //! closed-loop cart-pendulum inversion end to end.
 //!
+//! Every single-step benchmark times the full step, the nominal rollout simulated
+//! (`reuse_rollout(false)`): a cloned warmed-up controller stepped at the state its
+//! warm-up reached would otherwise reuse the rollout it predicted. The step that does
+//! reuse it is timed on its own (`control_step_Second_reusing_rollout`), and the closed
+//! loops run with the builder's default (reuse on) and, for comparison, without.
+//!
 //! `cargo bench --bench control_step`
 
 mod chains;
@@ -29,9 +35,10 @@ fn cart_builder<S: ControlAffine<4, 1>>(model: S) -> NeedleControllerBuilder<S, 
         .bounds(SVector::from([-20.0]), SVector::from([20.0]))
 }
 
-fn cart_controller(order: Order) -> NeedleController<CartPendulum, 4, 1> {
+fn cart_controller(order: Order, reuse_rollout: bool) -> NeedleController<CartPendulum, 4, 1> {
     cart_builder(CartPendulum::default())
         .order(order)
+        .reuse_rollout(reuse_rollout)
         .build()
         .unwrap()
 }
@@ -121,7 +128,11 @@ fn warmed<S: ControlAffine<NX, NU> + Clone, const NX: usize, const NU: usize>(
 }
 
 fn second_order_cart<S: ControlAffine<4, 1>>(model: S) -> NeedleController<S, 4, 1> {
-    cart_builder(model).order(Order::Second).build().unwrap()
+    cart_builder(model)
+        .order(Order::Second)
+        .reuse_rollout(false)
+        .build()
+        .unwrap()
 }
 
 fn ad_overhead(c: &mut Criterion) {
@@ -153,7 +164,7 @@ fn ad_overhead(c: &mut Criterion) {
 
 fn ilqr(c: &mut Criterion) {
     let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
-    let (_, x) = warmed(cart_controller(Order::Second), x0, 1.0);
+    let (_, x) = warmed(cart_controller(Order::Second, true), x0, 1.0);
     let bounds = Some((SVector::from([-20.0]), SVector::from([20.0])));
     let mut warm = Ilqr::new(
         CartPendulum::default(),
@@ -203,7 +214,9 @@ fn scaling_in_steps(c: &mut Criterion) {
         };
         let mut group = c.benchmark_group(name);
         for steps in [60usize, 120, 240, 480, 960] {
-            let mut builder = cart_builder(CartPendulum::default()).horizon(steps as f64 * 0.01);
+            let mut builder = cart_builder(CartPendulum::default())
+                .horizon(steps as f64 * 0.01)
+                .reuse_rollout(false);
             if one_candidate {
                 builder = builder
                     .application_time(ApplicationTime::Fixed(0.0))
@@ -242,6 +255,7 @@ fn chain_step<S: ControlAffine<NX, 1> + Clone, const NX: usize>(
         .dt(0.01)
         .lambda(1e-3)
         .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+        .reuse_rollout(false)
         .build()
         .unwrap();
     let x0 = SVector::<f64, NX>::from_fn(|k, _| if k < NX / 2 { 0.5 } else { 0.0 });
@@ -272,26 +286,34 @@ fn bench(c: &mut Criterion) {
     group.bench_function("forward_rk4_by_hand", |b| {
         b.iter(|| cart_forward_by_hand(black_box(x0), black_box(&controls), 0.01))
     });
-    for order in [Order::First, Order::Second] {
+    let steps = [
+        ("control_step_First", Order::First, false),
+        ("control_step_Second", Order::Second, false),
+        ("control_step_Second_reusing_rollout", Order::Second, true),
+    ];
+    for (name, order, reuse) in steps {
         // Warm up 1 s of the swing-up so the default control is realistic.
-        let mut warmed = cart_controller(order);
-        let run = warmed.run(x0, 1.0).unwrap();
-        let x = *run.states.last().unwrap();
-        group.bench_function(format!("control_step_{order:?}"), |b| {
+        let (warm, x) = warmed(cart_controller(order, reuse), x0, 1.0);
+        group.bench_function(name, |b| {
             b.iter_batched_ref(
-                || warmed.clone(),
+                || warm.clone(),
                 |controller| controller.step(1.0, black_box(&x)).unwrap(),
                 BatchSize::SmallInput,
             )
         });
     }
-    group.bench_function("closed_loop_10s_Second", |b| {
-        b.iter(|| {
-            cart_controller(Order::Second)
-                .run(black_box(x0), 10.0)
-                .unwrap()
-        })
-    });
+    for (name, reuse) in [
+        ("closed_loop_10s_Second", true),
+        ("closed_loop_10s_Second_without_reuse", false),
+    ] {
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                cart_controller(Order::Second, reuse)
+                    .run(black_box(x0), 10.0)
+                    .unwrap()
+            })
+        });
+    }
     group.finish();
 
     let mut group = c.benchmark_group("diff_drive_T0.5_dt0.01");

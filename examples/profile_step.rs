@@ -1,17 +1,44 @@
-//! Runs 3000 control steps of the cart-pendulum swing-up (second order, or first with
-//! `--first`) for profilers: `valgrind --tool=callgrind target/release/examples/profile_step`.
+//! Runs 3000 control steps for profilers:
+//! `valgrind --tool=callgrind target/release/examples/profile_step`.
+//!
+//! By default the steps are those of the cart-pendulum swing-up (second order, or first
+//! with `--first`). With `--bench-state` they are 3000 repetitions of the step that
+//! `cargo bench --bench control_step` times: the controller warmed up over 1 s of the
+//! swing-up, cloned, and stepped at the state reached. `--no-reuse` turns off the reuse
+//! of the predicted rollout (`reuse_rollout(false)`), as the benchmark's cold step does.
 use needle::nalgebra::Vector4;
 use needle::paper;
 use needle::prelude::*;
 
+const STEPS: usize = 3000;
+
 fn main() -> Result<(), needle::Error> {
-    let order = if std::env::args().any(|a| a == "--first") {
+    let args: Vec<String> = std::env::args().collect();
+    let order = if args.iter().any(|a| a == "--first") {
         Order::First
     } else {
         Order::Second
     };
-    let mut controller = paper::cart_pendulum_controller(order, 1.2, 0.3, 1e-3)?;
-    let run = controller.run(Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0), 30.0)?;
+    let reuse = !args.iter().any(|a| a == "--no-reuse");
+    let mut controller = paper::cart_pendulum_builder(order, 1.2, 0.3, 1e-3)
+        .reuse_rollout(reuse)
+        .build()?;
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    if args.iter().any(|a| a == "--bench-state") {
+        let warm_up = controller.run(x0, 1.0)?;
+        let x = *warm_up.states.last().expect("a run has states");
+        let mut trials = 0;
+        for _ in 0..STEPS {
+            let mut step = controller.clone();
+            trials += step.step(1.0, std::hint::black_box(&x))?.line_search_trials;
+        }
+        println!(
+            "{STEPS} repetitions of the benchmarked step, {:.2} line-search trials each",
+            f64::from(trials) / STEPS as f64
+        );
+        return Ok(());
+    }
+    let run = controller.run(x0, STEPS as f64 * paper::DT)?;
     let steps = run.reports.len() as f64;
     let duration: f64 = run.reports.iter().map(|r| r.duration).sum::<f64>() / steps;
     let trials: u32 = run.reports.iter().map(|r| r.line_search_trials).sum();

@@ -7,7 +7,7 @@ use crate::core::baselines::{Ilqr, IlqrSettings, IlqrSolution};
 use crate::core::cost::wrap_angle;
 use crate::core::{
     ApplicationTime, ClosedLoop, Error, FixedHorizonRun, Horizon, LineSearch, NeedleController,
-    Order, QuadraticCost, Window,
+    NeedleControllerBuilder, Order, QuadraticCost, Window,
 };
 use crate::models::{CartPendulum, DiffDrive, KinematicCar};
 use crate::nalgebra::{SMatrix, SVector, Vector3, Vector4};
@@ -174,13 +174,13 @@ pub fn cart_pendulum_swing_up_cost(r: f64) -> QuadraticCost<4, 1> {
 /// The duration of the inversion experiment (s).
 pub const INVERSION_DURATION: f64 = 10.0;
 
-/// A receding-horizon needle controller for the cart pendulum with the paper's bounds.
-pub fn cart_pendulum_controller(
+/// The builder of [`cart_pendulum_controller`], for changing a setting before building.
+pub fn cart_pendulum_builder(
     order: Order,
     horizon: f64,
     r: f64,
     lambda: f64,
-) -> Result<NeedleController<CartPendulum, 4, 1>, Error> {
+) -> NeedleControllerBuilder<CartPendulum, 4, 1> {
     NeedleController::builder(CartPendulum::default(), cart_pendulum_swing_up_cost(r))
         .order(order)
         .horizon(horizon)
@@ -188,7 +188,16 @@ pub fn cart_pendulum_controller(
         .sample_time(DT)
         .lambda(lambda)
         .bounds(SVector::from([-20.0]), SVector::from([20.0]))
-        .build()
+}
+
+/// A receding-horizon needle controller for the cart pendulum with the paper's bounds.
+pub fn cart_pendulum_controller(
+    order: Order,
+    horizon: f64,
+    r: f64,
+    lambda: f64,
+) -> Result<NeedleController<CartPendulum, 4, 1>, Error> {
+    cart_pendulum_builder(order, horizon, r, lambda).build()
 }
 
 /// Figs. 8 and 10: receding horizon from θ = π, T = 1.2 s, R = 0.3, tₛ = 0.01 s, for 10 s.

@@ -300,6 +300,7 @@ struct Options<const NU: usize> {
     non_convex: NonConvexPolicy,
     tolerance: f64,
     failure: FailurePolicy,
+    reuse_rollout: bool,
 }
 
 /// The validated settings of a built controller: the builder's options plus the grid.
@@ -392,6 +393,25 @@ where
     /// The fixed-horizon mode stops once ‖∇ᵤJ̃‖ ≤ tolerance (default 0: never early).
     pub fn tolerance(mut self, tolerance: f64) -> Self {
         self.options.tolerance = tolerance;
+        self
+    }
+    /// Whether a step may reuse the trajectory the previous step predicted instead of
+    /// simulating the default control again (default true).
+    ///
+    /// After each step the controller keeps the states and per-step running costs of
+    /// the trajectory under its new default control. If the next step starts at the
+    /// state that trajectory predicts for its time, bit for bit, with the default
+    /// control only moved on by [`advance`](NeedleController::advance) (or not at
+    /// all, as in [`optimize`](NeedleController::optimize)), and the cost is
+    /// [time-invariant](QuadraticCost::is_time_invariant), the nominal rollout is those
+    /// states and costs plus a simulation of the new end of the horizon: exactly the
+    /// numbers a full simulation would give, so turning this off changes no result,
+    /// only the time. It applies when the plant is the model itself, as in
+    /// [`run`](NeedleController::run) and every simulation study; a measured state
+    /// from a real plant (or noise, a delay, another plant) never matches, and the
+    /// step simulates in full.
+    pub fn reuse_rollout(mut self, reuse: bool) -> Self {
+        self.options.reuse_rollout = reuse;
         self
     }
 
@@ -507,7 +527,13 @@ where
             rho: vec![SVector::zeros(); n + 1],
             omega: vec![SMatrix::zeros(); n + 1],
             node_derivatives: vec![pd; n + 1],
+            node_gradients: vec![SVector::zeros(); n + 1],
             running_before: vec![0.0; n + 1],
+            running_increments: vec![0.0; n],
+            candidate_increments: vec![0.0; n],
+            best_candidate_states: vec![x0; n + 1],
+            best_candidate_increments: vec![0.0; n],
+            prediction: None,
             adjoint_workspace: integrate::AdjointWorkspace::new(hessian_pairs.len(), NX, NU),
             hessian_pairs,
         })
@@ -562,11 +588,33 @@ pub struct NeedleController<S, const NX: usize, const NU: usize> {
     rho: Vec<SVector<f64, NX>>,
     omega: Vec<SMatrix<f64, NX, NX>>,
     node_derivatives: Vec<PointDerivatives<NX, NU>>,
+    /// Dₓl(t_k, x_k)ᵀ at every node of the last rollout, from the backward pass.
+    node_gradients: Vec<SVector<f64, NX>>,
     /// The running cost of the default control accumulated before each node.
     running_before: Vec<f64>,
+    /// The running cost of each step of the default control's rollout, as added.
+    running_increments: Vec<f64>,
+    /// The running cost of each step of the line-search candidate being simulated.
+    candidate_increments: Vec<f64>,
+    /// The states of the best line-search candidate so far (from its first cell on).
+    best_candidate_states: Vec<SVector<f64, NX>>,
+    /// The per-step running costs of the best candidate so far.
+    best_candidate_increments: Vec<f64>,
+    /// `Some(shift)` when `states` and `running_increments` hold the trajectory under
+    /// the default control as it was `shift` cells of [`advance`](Self::advance) ago:
+    /// node `shift` of it is node 0 of the current horizon.
+    prediction: Option<usize>,
     /// The (i, j) whose second derivatives are not structurally zero.
     hessian_pairs: Vec<(usize, usize)>,
     adjoint_workspace: integrate::AdjointWorkspace,
+}
+
+/// Whether two states are the same floating-point numbers, bit for bit (so 0 and −0
+/// differ): the condition for reusing a predicted trajectory exactly.
+fn same_bits<const NX: usize>(a: &SVector<f64, NX>, b: &SVector<f64, NX>) -> bool {
+    a.iter()
+        .zip(b.iter())
+        .all(|(p, q)| p.to_bits() == q.to_bits())
 }
 
 /// How many leading durations initial·½ʲ of a [`LineSearch::ModelGuidedDuration`] to
@@ -629,6 +677,7 @@ where
                 non_convex: NonConvexPolicy::FirstOrderFallback,
                 tolerance: 0.0,
                 failure: FailurePolicy::Error,
+                reuse_rollout: true,
             },
         }
     }
@@ -652,6 +701,7 @@ where
     /// Forgets every stored action (the default control becomes 0).
     pub fn reset(&mut self) {
         self.controls.fill(SVector::zeros());
+        self.prediction = None;
     }
 
     fn saturate(&self, u: SVector<f64, NU>) -> SVector<f64, NU> {
@@ -753,16 +803,27 @@ where
         }
         let horizon = self.settings.horizon;
         let (dt, n) = (horizon.dt(), horizon.steps());
-        self.states[0] = *x0;
-        let j0 = integrate::simulate(
-            &self.model,
-            &self.cost,
-            t0,
-            dt,
-            &self.controls,
-            &mut self.states,
-            Some(&mut self.running_before),
-        )?;
+        // Whether this step keeps its trajectory for the next one to reuse.
+        let predicting = self.settings.options.reuse_rollout && self.cost.is_time_invariant();
+        let j0 = match self.prediction.take() {
+            Some(shift) if predicting && shift <= n && same_bits(&self.states[shift], x0) => {
+                self.rollout_from_prediction(t0, shift)?
+            }
+            _ => {
+                self.states[0] = *x0;
+                integrate::simulate_recorded(
+                    &self.model,
+                    &self.cost,
+                    t0,
+                    dt,
+                    &self.controls,
+                    &mut self.states,
+                    0.0,
+                    Some(&mut self.running_before),
+                    predicting.then_some(&mut self.running_increments[..]),
+                )?
+            }
+        };
         let with_omega = self.settings.options.order == Order::Second;
         integrate::adjoints(
             &self.model,
@@ -772,6 +833,7 @@ where
             &self.controls,
             &self.states,
             &mut self.node_derivatives,
+            &mut self.node_gradients,
             &mut self.rho,
             if with_omega {
                 Some(&mut self.omega)
@@ -791,7 +853,7 @@ where
         };
         let mut best: Option<(usize, SVector<f64, NU>, ActionKind, f64, f64)> = None;
         for k in nodes {
-            let insertion = self.insertion_at_node(t0, k);
+            let insertion = self.insertion_at_node(k);
             let (u, kind, predicted, gradient_norm) = self.action_at(&insertion)?;
             if !predicted.is_finite() || u.iter().any(|v| !v.is_finite()) {
                 return Err(Error::Diverged {
@@ -809,7 +871,7 @@ where
                 reason: "has no grid node".into(),
             });
         };
-        let insertion = self.insertion_at_node(t0, k);
+        let insertion = self.insertion_at_node(k);
         let mig = insertion.mig(&u);
         let mih = if with_omega { insertion.mih(&u) } else { 0.0 };
         let tau = horizon.time(k);
@@ -834,6 +896,7 @@ where
             line_search_trials: 0,
         };
         if predicted >= 0.0 && mig >= 0.0 {
+            self.prediction = predicting.then_some(0);
             return Ok(report);
         }
 
@@ -860,6 +923,7 @@ where
         };
         let mut best_j = j0;
         let mut best_duration = 0.0;
+        let mut best_first = 0;
         let mut accepted = false;
         // Candidates the second-order model rules out by more than `trust` are skipped.
         let skipped = match self.settings.options.line_search {
@@ -894,13 +958,20 @@ where
                 &self.candidate[first..],
                 &mut self.candidate_states[first..],
                 self.running_before[first],
+                predicting.then_some(&mut self.candidate_increments[first..]),
                 wanted,
             );
             if let Ok(Some(j)) = trial {
                 if j < best_j {
                     best_j = j;
                     best_duration = b - a;
+                    best_first = first;
                     std::mem::swap(&mut self.best_candidate, &mut self.candidate);
+                    std::mem::swap(&mut self.best_candidate_states, &mut self.candidate_states);
+                    std::mem::swap(
+                        &mut self.best_candidate_increments,
+                        &mut self.candidate_increments,
+                    );
                 }
                 if j < j0 && j - j0 <= sufficient_change {
                     accepted = true;
@@ -912,7 +983,16 @@ where
         if best_j < j0 {
             accepted = true;
             std::mem::swap(&mut self.controls, &mut self.best_candidate);
+            if predicting {
+                // The new default control's trajectory: the nominal one up to the
+                // candidate's first cell, the candidate's from there.
+                self.states[best_first..]
+                    .copy_from_slice(&self.best_candidate_states[best_first..]);
+                self.running_increments[best_first..]
+                    .copy_from_slice(&self.best_candidate_increments[best_first..]);
+            }
         }
+        self.prediction = predicting.then_some(0);
         report.accepted = accepted;
         if accepted {
             report.cost_after = best_j;
@@ -921,7 +1001,34 @@ where
         Ok(report)
     }
 
-    fn insertion_at_node(&self, t0: f64, k: usize) -> ModeInsertion<NX, NU> {
+    /// The nominal rollout from the prediction `shift` cells old: its states and
+    /// per-step costs from node `shift` on, and a simulation of the last `shift` steps;
+    /// the running costs are summed again in the same order, so J₀ and every partial
+    /// sum are those of a full simulation.
+    fn rollout_from_prediction(&mut self, t0: f64, shift: usize) -> Result<f64, Error> {
+        let (dt, n) = (self.settings.horizon.dt(), self.settings.horizon.steps());
+        let kept = n - shift;
+        self.states.copy_within(shift..=n, 0);
+        self.running_increments.copy_within(shift..n, 0);
+        let mut running = 0.0;
+        for k in 0..kept {
+            self.running_before[k] = running;
+            running += self.running_increments[k];
+        }
+        integrate::simulate_recorded(
+            &self.model,
+            &self.cost,
+            t0 + kept as f64 * dt,
+            dt,
+            &self.controls[kept..],
+            &mut self.states[kept..],
+            running,
+            Some(&mut self.running_before[kept..]),
+            Some(&mut self.running_increments[kept..]),
+        )
+    }
+
+    fn insertion_at_node(&self, k: usize) -> ModeInsertion<NX, NU> {
         let t = self.settings.horizon.time(k);
         ModeInsertion::new(
             t,
@@ -930,7 +1037,7 @@ where
             self.omega[k],
             self.controls[k],
             self.node_derivatives[k],
-            self.cost.running_gradient(t0 + t, &self.states[k]),
+            self.node_gradients[k],
             *self.cost.r(),
         )
     }
@@ -978,15 +1085,19 @@ where
             }
         }
         self.states[0] = *x0;
-        let final_cost = integrate::simulate(
+        let final_cost = integrate::simulate_recorded(
             &self.model,
             &self.cost,
             0.0,
             self.settings.horizon.dt(),
             &self.controls,
             &mut self.states,
+            0.0,
             None,
+            Some(&mut self.running_increments),
         )?;
+        self.prediction =
+            (self.settings.options.reuse_rollout && self.cost.is_time_invariant()).then_some(0);
         Ok(FixedHorizonRun {
             iterations: records,
             controls: self.controls.clone(),
@@ -1163,6 +1274,10 @@ where
         self.controls.rotate_left(cells);
         let n = self.controls.len();
         self.controls[n - cells..].fill(SVector::zeros());
+        self.prediction = self
+            .prediction
+            .map(|shift| shift + cells)
+            .filter(|&shift| shift <= n);
     }
 
     /// How many control cells (steps of dt) one sample time spans.

@@ -195,6 +195,12 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
         &self.angles
     }
 
+    /// Whether the cost is the same at every time: no time-varying reference was set
+    /// ([`with_reference`](Self::with_reference)), so l and m depend on x and u only.
+    pub fn is_time_invariant(&self) -> bool {
+        self.reference.is_none()
+    }
+
     /// The reference x_d(t).
     pub fn reference(&self, t: f64) -> SVector<f64, NX> {
         match &self.reference {

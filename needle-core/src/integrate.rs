@@ -31,7 +31,42 @@ pub(crate) fn simulate<S, const NX: usize, const NU: usize>(
 where
     S: ControlAffine<NX, NU>,
 {
-    let running = simulate_running(model, cost, t0, dt, controls, states, cumulative)?;
+    simulate_recorded(model, cost, t0, dt, controls, states, 0.0, cumulative, None)
+}
+
+/// As [`simulate`], with the running cost starting from `running_start` (the steps
+/// before `states[0]`, if this continues a rollout) and, if `increments` is given (one
+/// entry per control), each step's own running cost written down as it is added —
+/// what lets the next control step reuse this rollout exactly.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn simulate_recorded<S, const NX: usize, const NU: usize>(
+    model: &S,
+    cost: &QuadraticCost<NX, NU>,
+    t0: f64,
+    dt: f64,
+    controls: &[SVector<f64, NU>],
+    states: &mut [SVector<f64, NX>],
+    running_start: f64,
+    cumulative: Option<&mut [f64]>,
+    increments: Option<&mut [f64]>,
+) -> Result<f64, Error>
+where
+    S: ControlAffine<NX, NU>,
+{
+    let never = |_| false;
+    let running = running_until(
+        model,
+        cost,
+        t0,
+        dt,
+        controls,
+        states,
+        running_start,
+        cumulative,
+        increments,
+        never,
+    )?
+    .expect("a rollout that never gives up runs to the end");
     let n = controls.len();
     plus_terminal(cost, t0 + n as f64 * dt, running, &states[n], "cost")
 }
@@ -54,23 +89,6 @@ pub(crate) fn plus_terminal<const NX: usize, const NU: usize>(
     Ok(j)
 }
 
-/// As [`simulate`], returning only the running part ∫ l dt.
-pub(crate) fn simulate_running<S, const NX: usize, const NU: usize>(
-    model: &S,
-    cost: &QuadraticCost<NX, NU>,
-    t0: f64,
-    dt: f64,
-    controls: &[SVector<f64, NU>],
-    states: &mut [SVector<f64, NX>],
-    cumulative: Option<&mut [f64]>,
-) -> Result<f64, Error>
-where
-    S: ControlAffine<NX, NU>,
-{
-    let running = running_until(model, cost, t0, dt, controls, states, cumulative, |_| false)?;
-    Ok(running.expect("a rollout that never gives up runs to the end"))
-}
-
 /// Simulates a line-search candidate as [`simulate`] does and returns `prefix + J`,
 /// unless the running cost accumulated so far already shows that it cannot be
 /// wanted: `Ok(None)` as soon as `prefix + ∫₀ᵗ l` makes `wanted` false.
@@ -81,6 +99,7 @@ where
 /// never decrease and the final `prefix + J` is at least every one of them, so a
 /// candidate abandoned here would have been rejected after the full simulation too.
 /// For other costs this simulates to the end and applies `wanted` only to the result.
+/// `increments`, if given, receives each step's running cost as [`simulate_recorded`]'s.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn simulate_candidate<S, const NX: usize, const NU: usize>(
     model: &S,
@@ -90,6 +109,7 @@ pub(crate) fn simulate_candidate<S, const NX: usize, const NU: usize>(
     controls: &[SVector<f64, NU>],
     states: &mut [SVector<f64, NX>],
     prefix: f64,
+    increments: Option<&mut [f64]>,
     wanted: impl Fn(f64) -> bool,
 ) -> Result<Option<f64>, Error>
 where
@@ -97,7 +117,10 @@ where
 {
     let give_up_early = cost.has_nonnegative_terms();
     let give_up = |running: f64| give_up_early && !wanted(prefix + running);
-    let Some(running) = running_until(model, cost, t0, dt, controls, states, None, give_up)? else {
+    let Some(running) = running_until(
+        model, cost, t0, dt, controls, states, 0.0, None, increments, give_up,
+    )?
+    else {
         return Ok(None);
     };
     let n = controls.len();
@@ -106,7 +129,7 @@ where
     Ok(wanted(total).then_some(total))
 }
 
-/// The running-cost rollout behind [`simulate_running`] and [`simulate_candidate`]:
+/// The running-cost rollout behind every simulation here, from `running_start`:
 /// `Ok(None)` as soon as `give_up` holds for the running cost accumulated so far
 /// (checked after each step).
 #[allow(clippy::too_many_arguments)]
@@ -117,13 +140,15 @@ fn running_until<S, const NX: usize, const NU: usize>(
     dt: f64,
     controls: &[SVector<f64, NU>],
     states: &mut [SVector<f64, NX>],
+    running_start: f64,
     mut cumulative: Option<&mut [f64]>,
+    mut increments: Option<&mut [f64]>,
     give_up: impl Fn(f64) -> bool,
 ) -> Result<Option<f64>, Error>
 where
     S: ControlAffine<NX, NU>,
 {
-    let mut running = 0.0;
+    let mut running = running_start;
     for (k, u) in controls.iter().enumerate() {
         if let Some(c) = cumulative.as_deref_mut() {
             c[k] = running;
@@ -142,7 +167,11 @@ where
         let l2 = cost.running_state(t + dt / 2.0, &x2);
         let l3 = cost.running_state(t + dt / 2.0, &x3);
         let l4 = cost.running_state(t + dt, &x4);
-        running += (l1 + 2.0 * (l2 + l3) + l4) * (dt / 6.0) + cost.control_energy(u) * dt;
+        let increment = (l1 + 2.0 * (l2 + l3) + l4) * (dt / 6.0) + cost.control_energy(u) * dt;
+        if let Some(record) = increments.as_deref_mut() {
+            record[k] = increment;
+        }
+        running += increment;
         if !all_finite(&next) {
             return Err(Error::Diverged {
                 what: "state",
@@ -179,7 +208,10 @@ pub(crate) fn advance_plant<P, const NX: usize, const NU: usize>(
 where
     P: ControlAffine<NX, NU>,
 {
-    simulate_running(plant, cost, t, dt, applied, states, None).map_err(|e| match e {
+    let never = |_| false;
+    let running = running_until(plant, cost, t, dt, applied, states, 0.0, None, None, never);
+    let running = running.map(|r| r.expect("a rollout that never gives up runs to the end"));
+    running.map_err(|e| match e {
         Error::Diverged { time, .. } => Error::Diverged {
             what: "plant state",
             time,
@@ -286,7 +318,8 @@ fn hermite_midpoint<const NX: usize>(
 
 /// Integrates ρ (and, if `omega` is given, Ω) backward with RK4 from
 /// ρ(t_f) = Dₓmᵀ, Ω(t_f) = D²ₓm = P₁ on the grid of `states`, filling `rho[k]` (and
-/// `omega[k]`) and `node_derivatives[k]` for every node.
+/// `omega[k]`), `node_derivatives[k]` and `node_gradients[k]` = Dₓl(t_k, x_k)ᵀ for every
+/// node.
 ///
 /// The model's derivatives are evaluated once per node and once per step midpoint:
 /// Jacobians, and for Ω the second derivatives on `hessian_pairs` (the model's
@@ -301,6 +334,7 @@ pub(crate) fn adjoints<S, const NX: usize, const NU: usize>(
     controls: &[SVector<f64, NU>],
     states: &[SVector<f64, NX>],
     node_derivatives: &mut [PointDerivatives<NX, NU>],
+    node_gradients: &mut [SVector<f64, NX>],
     rho: &mut [SVector<f64, NX>],
     mut omega: Option<&mut [SMatrix<f64, NX, NX>]>,
     hessian_pairs: &[(usize, usize)],
@@ -315,7 +349,7 @@ where
     let t_final = t0 + n as f64 * dt;
     node_derivatives[n] = model.point_derivatives(&states[n]);
     model.pair_second_derivatives_at(&states[n], pairs, &mut workspace.next);
-    let mut next_gradient = cost.running_gradient(t_final, &states[n]);
+    node_gradients[n] = cost.running_gradient(t_final, &states[n]);
     rho[n] = cost.terminal_gradient(t_final, &states[n]);
     if let Some(omega) = omega.as_deref_mut() {
         omega[n] = *cost.p1();
@@ -333,7 +367,7 @@ where
         let k_gradient = cost.running_gradient(t_k, x_k);
         let next = StagePoint {
             a: pd_next.dynamics_jacobian(v),
-            running_gradient: next_gradient,
+            running_gradient: node_gradients[k + 1],
         };
         let mid = StagePoint {
             a: pd_mid.dynamics_jacobian(v),
@@ -393,7 +427,7 @@ where
             }
             omega[k] = o;
         }
-        next_gradient = k_gradient;
+        node_gradients[k] = k_gradient;
         std::mem::swap(&mut workspace.next, &mut workspace.current);
     }
     Ok(())
@@ -457,6 +491,7 @@ mod tests {
                     &controls,
                     &mut trial,
                     prefix,
+                    None,
                     |j| j < bound,
                 )
                 .unwrap();

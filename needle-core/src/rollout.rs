@@ -93,6 +93,7 @@ where
         let mut rho = vec![SVector::zeros(); n + 1];
         let mut omega = vec![SMatrix::zeros(); n + 1];
         let mut node_derivatives = vec![model.point_derivatives(&x0); n + 1];
+        let mut node_gradients = vec![SVector::zeros(); n + 1];
         let pairs = model.hessian_pairs(&crate::derivatives::probe_states());
         integrate::adjoints(
             model,
@@ -102,6 +103,7 @@ where
             &controls,
             &states,
             &mut node_derivatives,
+            &mut node_gradients,
             &mut rho,
             Some(&mut omega),
             &pairs,

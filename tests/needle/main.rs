@@ -9,4 +9,5 @@ mod mode_insertion;
 mod paper_claims;
 mod physics;
 mod reproducibility;
+mod rollout_reuse;
 mod support;
