@@ -13,7 +13,7 @@ use crate::derivatives::{Derivatives, PointDerivatives};
 use crate::error::Error;
 use crate::horizon::Horizon;
 use crate::integrate;
-use crate::mode_insertion::ModeInsertion;
+use crate::mode_insertion::InsertionTerms;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 use std::io::Write;
@@ -609,6 +609,16 @@ pub struct NeedleController<S, const NX: usize, const NU: usize> {
     adjoint_workspace: integrate::AdjointWorkspace,
 }
 
+/// The action the order's model gives at one node: u, its kind, the change in cost the
+/// model predicts for it, and the model's gradient at the default control (whose norm
+/// the step reports).
+struct NodeAction<const NU: usize> {
+    u: SVector<f64, NU>,
+    kind: ActionKind,
+    predicted: f64,
+    gradient: SVector<f64, NU>,
+}
+
 /// Whether two states are the same floating-point numbers, bit for bit (so 0 and −0
 /// differ): the condition for reusing a predicted trajectory exactly.
 fn same_bits<const NX: usize>(a: &SVector<f64, NX>, b: &SVector<f64, NX>) -> bool {
@@ -711,26 +721,25 @@ where
         }
     }
 
-    /// The action at one node and the change the order's model predicts for it.
+    /// The action at one node (application time `tau`).
     fn action_at(
         &self,
-        insertion: &ModeInsertion<NX, NU>,
-    ) -> Result<(SVector<f64, NU>, ActionKind, f64, f64), Error> {
+        insertion: &InsertionTerms<'_, NX, NU>,
+        tau: f64,
+    ) -> Result<NodeAction<NU>, Error> {
         let lambda = self.settings.options.lambda;
         match self.settings.options.order {
             Order::First => {
                 let u = self.saturate(insertion.first_order_action());
-                let gradient = insertion.default_control_mig_gradient() * lambda;
-                Ok((
+                Ok(NodeAction {
                     u,
-                    ActionKind::FirstOrder,
-                    insertion.mig(&u),
-                    gradient.norm(),
-                ))
+                    kind: ActionKind::FirstOrder,
+                    predicted: insertion.mig(&u),
+                    gradient: insertion.mig_gradient_at_default() * lambda,
+                })
             }
             Order::Second => {
                 let model = insertion.quadratic_model(lambda);
-                let gradient_norm = model.gradient.norm();
                 let boxed = match (
                     &self.settings.options.bounds,
                     self.settings.options.clipped_newton,
@@ -749,7 +758,7 @@ where
                             ),
                             NonConvexPolicy::Error => {
                                 return Err(Error::NotConvex {
-                                    tau: insertion.tau(),
+                                    tau,
                                     lambda,
                                     min_eigenvalue: crate::mode_insertion::min_symmetric_eigenvalue(
                                         &model.hessian,
@@ -759,7 +768,12 @@ where
                         },
                     },
                 };
-                Ok((u, kind, model.value(&u), gradient_norm))
+                Ok(NodeAction {
+                    u,
+                    kind,
+                    predicted: model.value(&u),
+                    gradient: model.gradient,
+                })
             }
         }
     }
@@ -851,21 +865,33 @@ where
                 k..k + 1
             }
         };
-        let mut best: Option<(usize, SVector<f64, NU>, ActionKind, f64, f64)> = None;
+        let mut best: Option<(usize, NodeAction<NU>)> = None;
         for k in nodes {
             let insertion = self.insertion_at_node(k);
-            let (u, kind, predicted, gradient_norm) = self.action_at(&insertion)?;
-            if !predicted.is_finite() || u.iter().any(|v| !v.is_finite()) {
+            let action = self.action_at(&insertion, horizon.time(k))?;
+            if !action.predicted.is_finite() || action.u.iter().any(|v| !v.is_finite()) {
                 return Err(Error::Diverged {
                     what: "action",
                     time: t0 + horizon.time(k),
                 });
             }
-            if best.as_ref().is_none_or(|b| predicted < b.3) {
-                best = Some((k, u, kind, predicted, gradient_norm));
+            if best
+                .as_ref()
+                .is_none_or(|(_, b)| action.predicted < b.predicted)
+            {
+                best = Some((k, action));
             }
         }
-        let Some((k, u, kind, predicted, gradient_norm)) = best else {
+        let Some((
+            k,
+            NodeAction {
+                u,
+                kind,
+                predicted,
+                gradient,
+            },
+        )) = best
+        else {
             return Err(Error::InvalidArgument {
                 what: "horizon",
                 reason: "has no grid node".into(),
@@ -874,6 +900,7 @@ where
         let insertion = self.insertion_at_node(k);
         let mig = insertion.mig(&u);
         let mih = if with_omega { insertion.mih(&u) } else { 0.0 };
+        let gradient_norm = gradient.norm();
         let tau = horizon.time(k);
         if !(mig.is_finite() && mih.is_finite() && gradient_norm.is_finite()) {
             return Err(Error::Diverged {
@@ -1028,18 +1055,16 @@ where
         )
     }
 
-    fn insertion_at_node(&self, k: usize) -> ModeInsertion<NX, NU> {
-        let t = self.settings.horizon.time(k);
-        ModeInsertion::new(
-            t,
-            self.states[k],
-            self.rho[k],
-            self.omega[k],
-            self.controls[k],
-            self.node_derivatives[k],
-            self.node_gradients[k],
-            *self.cost.r(),
-        )
+    /// The mode insertion at node `k` of the last rollout, borrowed from the buffers.
+    fn insertion_at_node(&self, k: usize) -> InsertionTerms<'_, NX, NU> {
+        InsertionTerms {
+            rho: &self.rho[k],
+            omega: &self.omega[k],
+            v: &self.controls[k],
+            derivatives: &self.node_derivatives[k],
+            running_gradient: &self.node_gradients[k],
+            r: self.cost.r(),
+        }
     }
 
     /// The fixed-horizon mode (section IV.A): iterates on one horizon from `x0`, each

@@ -114,10 +114,15 @@ impl<const NU: usize> QuadraticModel<NU> {
                 }
                 rhs[i] = r;
             }
-            let Some(chol) = p.cholesky() else {
-                continue;
+            // A corner (every input fixed) is its own solution: no system to solve.
+            let delta = if fixed.iter().all(|&f| f != 0) {
+                delta
+            } else {
+                let Some(chol) = p.cholesky() else {
+                    continue;
+                };
+                chol.solve(&rhs)
             };
-            let delta = chol.solve(&rhs);
             let inside = (0..NU).all(|i| {
                 let slack = 1e-12 * (1.0 + lo[i].abs().max(hi[i].abs()));
                 delta[i] >= lo[i] - slack && delta[i] <= hi[i] + slack
@@ -182,22 +187,124 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
         &self.v
     }
 
+    /// The quantities of this insertion, borrowed, as the formulas below take them.
+    fn terms(&self) -> InsertionTerms<'_, NX, NU> {
+        InsertionTerms {
+            rho: &self.rho,
+            omega: &self.omega,
+            v: &self.v,
+            derivatives: &self.derivatives,
+            running_gradient: &self.running_gradient,
+            r: &self.r,
+        }
+    }
+
     /// MIG, eq. (4): dJ/dλ⁺ = ρᵀ(f₂ − f₁) + ½‖u‖²_R − ½‖v‖²_R for the constant u
     /// inserted on [τ, τ + λ].
     pub fn mig(&self, u: &SVector<f64, NU>) -> f64 {
-        let d = &self.derivatives;
-        let f1 = d.dynamics(&self.v);
+        self.terms().mig(u)
+    }
+
+    /// MIH, eq. (5): d²J/dλ⁺² = (f₂ − f₁)ᵀΩ(f₂ − f₁) + ρᵀ(Dₓf₂·f₂ + Dₓf₁·f₁ − 2Dₓf₁·f₂)
+    /// − Dₓl·(f₂ − f₁).
+    pub fn mih(&self, u: &SVector<f64, NU>) -> f64 {
+        self.terms().mih(u)
+    }
+
+    /// hᵀρ + R·v: ∇ᵤMIG at u = v.
+    pub fn default_control_mig_gradient(&self) -> SVector<f64, NU> {
+        self.terms().mig_gradient_at_default()
+    }
+
+    /// The quadratic model (7) for duration λ.
+    pub fn quadratic_model(&self, lambda: f64) -> QuadraticModel<NU> {
+        self.terms().quadratic_model(lambda)
+    }
+
+    /// The first-order action, eq. (10): u = −R⁻¹hᵀρ (independent of v), unsaturated.
+    ///
+    /// Where R is singular the Moore–Penrose pseudo-inverse is used: an input with no
+    /// control cost gets 0, since the first-order model has no finite minimizer along it.
+    pub fn first_order_action(&self) -> SVector<f64, NU> {
+        self.terms().first_order_action()
+    }
+
+    /// The second-order action: the minimizer in u of J₀ + λ·MIG(u) + λ²/2·MIH(u)
+    /// (eqs. 7–8), by the closed form of eq. (9):
+    /// u* = v − (R + λ/2·H₂)⁻¹(hᵀρ + R·v + λ/2·b).
+    ///
+    /// # Errors
+    /// [`Error::NotConvex`] where R + λ/2·H₂ is not positive definite, so the quadratic
+    /// has no minimizer; [`Error::InvalidArgument`] for λ not finite and > 0;
+    /// [`Error::Diverged`] (at τ) if the action overflows.
+    pub fn second_order_action(&self, lambda: f64) -> Result<SVector<f64, NU>, Error> {
+        if !lambda.is_finite() || lambda <= 0.0 {
+            return Err(Error::InvalidArgument {
+                what: "lambda",
+                reason: format!("{lambda} must be finite and > 0"),
+            });
+        }
+        let terms = self.terms();
+        let (h2, b) = terms.mih_terms();
+        let k = self.r + h2 * (0.5 * lambda);
+        let rhs = terms.mig_gradient_at_default() + b * (0.5 * lambda);
+        match k.cholesky() {
+            Some(chol) => {
+                let u = self.v - chol.solve(&rhs);
+                if u.iter().all(|c| c.is_finite()) {
+                    Ok(u)
+                } else {
+                    Err(Error::Diverged {
+                        what: "second-order action",
+                        time: self.tau,
+                    })
+                }
+            }
+            None => Err(Error::NotConvex {
+                tau: self.tau,
+                lambda,
+                min_eigenvalue: min_symmetric_eigenvalue(&k),
+            }),
+        }
+    }
+}
+
+/// The quantities a mode insertion is computed from, borrowed where they are stored:
+/// what [`ModeInsertion`]'s formulas take, so that the controller can evaluate them at
+/// every node of its own buffers without copying them into a [`ModeInsertion`] first.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct InsertionTerms<'a, const NX: usize, const NU: usize> {
+    /// ρ(τ).
+    pub(crate) rho: &'a SVector<f64, NX>,
+    /// Ω(τ).
+    pub(crate) omega: &'a SMatrix<f64, NX, NX>,
+    /// v(τ⁺).
+    pub(crate) v: &'a SVector<f64, NU>,
+    /// The model's derivatives at x(τ).
+    pub(crate) derivatives: &'a PointDerivatives<NX, NU>,
+    /// Dₓl(τ)ᵀ.
+    pub(crate) running_gradient: &'a SVector<f64, NX>,
+    /// R.
+    pub(crate) r: &'a SMatrix<f64, NU, NU>,
+}
+
+impl<const NX: usize, const NU: usize> InsertionTerms<'_, NX, NU> {
+    /// MIG, eq. (4): dJ/dλ⁺ = ρᵀ(f₂ − f₁) + ½‖u‖²_R − ½‖v‖²_R for the constant u
+    /// inserted on [τ, τ + λ].
+    pub(crate) fn mig(&self, u: &SVector<f64, NU>) -> f64 {
+        let d = self.derivatives;
+        let f1 = d.dynamics(self.v);
         let f2 = d.dynamics(u);
         self.rho.dot(&(f2 - f1)) + 0.5 * u.dot(&(self.r * u)) - 0.5 * self.v.dot(&(self.r * self.v))
     }
 
     /// MIH, eq. (5): d²J/dλ⁺² = (f₂ − f₁)ᵀΩ(f₂ − f₁) + ρᵀ(Dₓf₂·f₂ + Dₓf₁·f₁ − 2Dₓf₁·f₂)
     /// − Dₓl·(f₂ − f₁).
-    pub fn mih(&self, u: &SVector<f64, NU>) -> f64 {
-        let d = &self.derivatives;
-        let f1 = d.dynamics(&self.v);
+    pub(crate) fn mih(&self, u: &SVector<f64, NU>) -> f64 {
+        let d = self.derivatives;
+        let f1 = d.dynamics(self.v);
         let f2 = d.dynamics(u);
-        let a1 = d.dynamics_jacobian(&self.v);
+        let a1 = d.dynamics_jacobian(self.v);
         let a2 = d.dynamics_jacobian(u);
         let df = f2 - f1;
         df.dot(&(self.omega * df)) + self.rho.dot(&(a2 * f2 + a1 * f1 - a1 * f2 * 2.0))
@@ -205,39 +312,35 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
     }
 
     /// hᵀρ + R·v: ∇ᵤMIG at u = v.
-    pub fn default_control_mig_gradient(&self) -> SVector<f64, NU> {
-        self.mig_gradient_at_default()
-    }
-
-    fn mig_gradient_at_default(&self) -> SVector<f64, NU> {
-        self.derivatives.fields.tr_mul(&self.rho) + self.r * self.v
+    pub(crate) fn mig_gradient_at_default(&self) -> SVector<f64, NU> {
+        self.derivatives.fields.tr_mul(self.rho) + self.r * self.v
     }
 
     /// H₂ = hᵀ(Ω + Ωᵀ)h + S + Sᵀ with S_kj = ρᵀ(Dₓh_k)h_j, and
     /// b_j = ρᵀ[f₁, h_j] − (hᵀDₓlᵀ)_j: MIH(v + δ) = ½δᵀH₂δ + bᵀδ.
-    fn mih_terms(&self) -> (SMatrix<f64, NU, NU>, SVector<f64, NU>) {
-        let d = &self.derivatives;
+    pub(crate) fn mih_terms(&self) -> (SMatrix<f64, NU, NU>, SVector<f64, NU>) {
+        let d = self.derivatives;
         let h = &d.fields;
         let mut s = SMatrix::<f64, NU, NU>::zeros();
         for k in 0..NU {
-            let rho_dhk = d.field_jacobians[k].tr_mul(&self.rho);
+            let rho_dhk = d.field_jacobians[k].tr_mul(self.rho);
             for j in 0..NU {
                 s[(k, j)] = rho_dhk.dot(&h.column(j));
             }
         }
         let h2 = h.tr_mul(&((self.omega + self.omega.transpose()) * h)) + s + s.transpose();
-        let mut b = -h.tr_mul(&self.running_gradient);
+        let mut b = -h.tr_mul(self.running_gradient);
         for j in 0..NU {
-            b[j] += self.rho.dot(&d.lie_bracket_dynamics(&self.v, j));
+            b[j] += self.rho.dot(&d.lie_bracket_dynamics(self.v, j));
         }
         (h2, b)
     }
 
     /// The quadratic model (7) for duration λ.
-    pub fn quadratic_model(&self, lambda: f64) -> QuadraticModel<NU> {
+    pub(crate) fn quadratic_model(&self, lambda: f64) -> QuadraticModel<NU> {
         let (h2, b) = self.mih_terms();
         QuadraticModel {
-            v: self.v,
+            v: *self.v,
             gradient: self.mig_gradient_at_default() * lambda + b * (0.5 * lambda * lambda),
             hessian: self.r * lambda + h2 * (0.5 * lambda * lambda),
         }
@@ -247,8 +350,8 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
     ///
     /// Where R is singular the Moore–Penrose pseudo-inverse is used: an input with no
     /// control cost gets 0, since the first-order model has no finite minimizer along it.
-    pub fn first_order_action(&self) -> SVector<f64, NU> {
-        let htrho = self.derivatives.fields.tr_mul(&self.rho);
+    pub(crate) fn first_order_action(&self) -> SVector<f64, NU> {
+        let htrho = self.derivatives.fields.tr_mul(self.rho);
         match self.r.cholesky() {
             Some(chol) => -chol.solve(&htrho),
             None => {
@@ -267,44 +370,6 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
                     Err(_) => SVector::zeros(),
                 }
             }
-        }
-    }
-
-    /// The second-order action: the minimizer in u of J₀ + λ·MIG(u) + λ²/2·MIH(u)
-    /// (eqs. 7–8), by the closed form of eq. (9):
-    /// u* = v − (R + λ/2·H₂)⁻¹(hᵀρ + R·v + λ/2·b).
-    ///
-    /// # Errors
-    /// [`Error::NotConvex`] where R + λ/2·H₂ is not positive definite, so the quadratic
-    /// has no minimizer; [`Error::InvalidArgument`] for λ not finite and > 0;
-    /// [`Error::Diverged`] (at τ) if the action overflows.
-    pub fn second_order_action(&self, lambda: f64) -> Result<SVector<f64, NU>, Error> {
-        if !lambda.is_finite() || lambda <= 0.0 {
-            return Err(Error::InvalidArgument {
-                what: "lambda",
-                reason: format!("{lambda} must be finite and > 0"),
-            });
-        }
-        let (h2, b) = self.mih_terms();
-        let k = self.r + h2 * (0.5 * lambda);
-        let rhs = self.mig_gradient_at_default() + b * (0.5 * lambda);
-        match k.cholesky() {
-            Some(chol) => {
-                let u = self.v - chol.solve(&rhs);
-                if u.iter().all(|c| c.is_finite()) {
-                    Ok(u)
-                } else {
-                    Err(Error::Diverged {
-                        what: "second-order action",
-                        time: self.tau,
-                    })
-                }
-            }
-            None => Err(Error::NotConvex {
-                tau: self.tau,
-                lambda,
-                min_eigenvalue: min_symmetric_eigenvalue(&k),
-            }),
         }
     }
 }
