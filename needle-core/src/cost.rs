@@ -258,7 +258,6 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     }
 
     /// (Dₓl)ᵀ = Q·(x − x_d(t)).
-    #[inline]
     pub fn running_gradient(&self, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
         self.q_times(&self.state_error(t, x))
     }
