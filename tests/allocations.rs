@@ -29,10 +29,26 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// How the state moves on between steps.
+#[derive(Clone, Copy, Debug)]
+enum Plant {
+    /// An Euler step of the model: never the state the controller predicted, so every
+    /// step simulates its rollout in full.
+    Euler,
+    /// The RK4 step the controller's own rollout takes, then `advance`: the state it
+    /// predicted, so each step reuses that rollout (`reuse_rollout`, as in `run`; the
+    /// tests in `tests/needle/rollout_reuse.rs` count the evaluations this saves).
+    Predicted,
+}
+
 #[test]
 fn a_control_step_does_not_allocate() {
     let cost = needle::paper::cart_pendulum_swing_up_cost(0.3);
-    for order in [Order::First, Order::Second] {
+    for (order, plant) in [
+        (Order::First, Plant::Euler),
+        (Order::Second, Plant::Euler),
+        (Order::Second, Plant::Predicted),
+    ] {
         let mut controller = NeedleController::builder(CartPendulum::default(), cost.clone())
             .order(order)
             .bounds(SVector::from([-20.0]), SVector::from([20.0]))
@@ -43,7 +59,14 @@ fn a_control_step_does_not_allocate() {
         // steps are the real receding-horizon sequence (stepped here by hand).
         let mut step = |controller: &mut NeedleController<CartPendulum, 4, 1>, i: usize| {
             let report = controller.step(i as f64 * 0.01, &x).unwrap();
-            x += controller.model().dynamics(&x, &controller.controls()[0]) * 0.01;
+            let u = controller.controls()[0];
+            match plant {
+                Plant::Euler => x += controller.model().dynamics(&x, &u) * 0.01,
+                Plant::Predicted => {
+                    x = needle::core::derivatives::rk4_step(controller.model(), &x, &u, 0.01);
+                    controller.advance();
+                }
+            }
             report.accepted
         };
         for i in 0..10 {
@@ -57,11 +80,11 @@ fn a_control_step_does_not_allocate() {
         let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
         assert_eq!(
             allocations, 0,
-            "{order:?}: {allocations} allocations in 1000 steps"
+            "{order:?}, {plant:?}: {allocations} allocations in 1000 steps"
         );
         assert!(
             accepted > 100,
-            "{order:?}: the steps did real work ({accepted} accepted)"
+            "{order:?}, {plant:?}: the steps did real work ({accepted} accepted)"
         );
     }
 }
