@@ -43,7 +43,17 @@ fn cart_controller(order: Order, reuse_rollout: bool) -> NeedleController<CartPe
         .unwrap()
 }
 
+/// [`cart_forward_by_hand`] compiled for AVX2, as the needle step and the iLQR
+/// iterations are on a processor that has it: the unit measured on the same
+/// instruction set as what it is the unit of.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn cart_forward_by_hand_avx2(x0: Vector4<f64>, u: &[f64], dt: f64) -> Vector4<f64> {
+    cart_forward_by_hand(x0, u, dt)
+}
+
 /// One forward RK4 simulation of the cart pendulum over `steps` steps, by hand.
+#[inline(always)]
 fn cart_forward_by_hand(x0: Vector4<f64>, u: &[f64], dt: f64) -> Vector4<f64> {
     let (m, l, b, g) = (0.2, 1.0, 0.01, 9.81);
     let f = |x: &Vector4<f64>, a: f64| {
@@ -286,6 +296,15 @@ fn bench(c: &mut Criterion) {
     group.bench_function("forward_rk4_by_hand", |b| {
         b.iter(|| cart_forward_by_hand(black_box(x0), black_box(&controls), 0.01))
     });
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        group.bench_function("forward_rk4_by_hand_avx2", |b| {
+            // SAFETY: AVX2 was detected just above.
+            b.iter(|| unsafe {
+                cart_forward_by_hand_avx2(black_box(x0), black_box(&controls), 0.01)
+            })
+        });
+    }
     let steps = [
         ("control_step_First", Order::First, false),
         ("control_step_Second", Order::Second, false),

@@ -722,6 +722,7 @@ where
     }
 
     /// The action at one node (application time `tau`).
+    #[inline(always)]
     fn action_at(
         &self,
         insertion: &InsertionTerms<'_, NX, NU>,
@@ -810,7 +811,31 @@ where
     /// [`Error::NonFinite`] for a non-finite `x0` or `t0`; [`Error::Diverged`] if the
     /// default control's rollout diverges; [`Error::NotConvex`] under
     /// [`NonConvexPolicy::Error`].
+    ///
+    /// On an x86-64 processor with AVX2 the step runs as code compiled for it (chosen
+    /// at run time); the numbers are the same bit for bit, only the time differs
+    /// (`docs/performance.md`).
     pub fn step(&mut self, t0: f64, x0: &SVector<f64, NX>) -> Result<StepReport<NU>, Error> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor supports AVX2, as just checked.
+            return unsafe { self.step_with_avx2(t0, x0) };
+        }
+        self.step_portable(t0, x0)
+    }
+
+    /// [`step`](Self::step) compiled for AVX2: IEEE arithmetic is the same at every
+    /// vector width and nothing is contracted into fused multiply-adds, so the results
+    /// equal [`step_portable`](Self::step_portable)'s bit for bit.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn step_with_avx2(&mut self, t0: f64, x0: &SVector<f64, NX>) -> Result<StepReport<NU>, Error> {
+        self.step_portable(t0, x0)
+    }
+
+    /// [`step`](Self::step) for the baseline instruction set of the target.
+    #[inline(always)]
+    fn step_portable(&mut self, t0: f64, x0: &SVector<f64, NX>) -> Result<StepReport<NU>, Error> {
         check_finite("state", x0)?;
         if !t0.is_finite() {
             return Err(Error::NonFinite { what: "time" });
@@ -1313,7 +1338,46 @@ where
 
 #[cfg(test)]
 mod tests {
-    use super::first_plausible_halving;
+    use super::*;
+    use crate::test_models::{Pendulum, pendulum_swing_up_cost};
+    use nalgebra::Vector2;
+
+    /// The AVX2 build of a step must compute what the portable one computes, bit for
+    /// bit: 300 receding-horizon steps of a pendulum swing-up through each, compared by
+    /// their reports and stored controls printed exactly.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_step_and_the_portable_step_agree_bit_for_bit() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this processor: only the portable step exists here");
+            return;
+        }
+        let controller = NeedleController::builder(Pendulum, pendulum_swing_up_cost())
+            .horizon(1.0)
+            .bounds(SVector::from([-2.0]), SVector::from([2.0]))
+            .build()
+            .unwrap();
+        let mut traces = [String::new(), String::new()];
+        for (avx2, trace) in [false, true].into_iter().zip(&mut traces) {
+            let mut c = controller.clone();
+            let mut x = Vector2::new(0.0, 0.0);
+            for i in 0..300 {
+                let t = i as f64 * 0.01;
+                let report = if avx2 {
+                    // SAFETY: AVX2 was detected above.
+                    unsafe { c.step_with_avx2(t, &x) }
+                } else {
+                    c.step_portable(t, &x)
+                };
+                *trace += &format!("{:?}\n", report.unwrap());
+                x = crate::derivatives::rk4_step(&Pendulum, &x, &c.controls()[0], 0.01);
+                c.advance();
+            }
+            *trace += &format!("{:?}", c.controls());
+        }
+        assert!(traces[0].contains("accepted: true"), "the steps did work");
+        assert_eq!(traces[0], traces[1]);
+    }
 
     #[test]
     fn the_guided_line_search_skips_the_durations_the_model_rules_out() {

@@ -41,6 +41,7 @@ pub struct QuadraticCost<const NX: usize, const NU: usize> {
     /// values, a quarter of the work for four states).
     q_diagonal: Option<SVector<f64, NX>>,
     nonnegative_terms: bool,
+    symmetric_state_weights: bool,
 }
 
 impl<const NX: usize, const NU: usize> fmt::Debug for QuadraticCost<NX, NU> {
@@ -148,6 +149,7 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
             angles: [false; NX],
             q_diagonal: off_diagonal_zero.then(|| q.diagonal()),
             nonnegative_terms,
+            symmetric_state_weights: q == q.transpose() && p1 == p1.transpose(),
         })
     }
 
@@ -250,6 +252,13 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     /// rules it out, with the same outcome as simulating it to the end.
     pub fn has_nonnegative_terms(&self) -> bool {
         self.nonnegative_terms
+    }
+
+    /// Whether Q and P₁ equal their transposes exactly, not only to the 10⁻¹² that
+    /// [`new`](Self::new) accepts: then the Ω equation keeps Ω exactly symmetric and
+    /// the adjoint pass needs no symmetrization.
+    pub(crate) fn has_exactly_symmetric_state_weights(&self) -> bool {
+        self.symmetric_state_weights
     }
 
     /// ½‖u‖²_R.

@@ -39,6 +39,7 @@ where
 /// entry per control), each step's own running cost written down as it is added —
 /// what lets the next control step reuse this rollout exactly.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 pub(crate) fn simulate_recorded<S, const NX: usize, const NU: usize>(
     model: &S,
     cost: &QuadraticCost<NX, NU>,
@@ -101,6 +102,7 @@ pub(crate) fn plus_terminal<const NX: usize, const NU: usize>(
 /// For other costs this simulates to the end and applies `wanted` only to the result.
 /// `increments`, if given, receives each step's running cost as [`simulate_recorded`]'s.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 pub(crate) fn simulate_candidate<S, const NX: usize, const NU: usize>(
     model: &S,
     cost: &QuadraticCost<NX, NU>,
@@ -133,6 +135,7 @@ where
 /// `Ok(None)` as soon as `give_up` holds for the running cost accumulated so far
 /// (checked after each step).
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn running_until<S, const NX: usize, const NU: usize>(
     model: &S,
     cost: &QuadraticCost<NX, NU>,
@@ -326,6 +329,7 @@ fn hermite_midpoint<const NX: usize>(
 /// structural sparsity, [`Derivatives::hessian_pairs`]) into `workspace`, contracted
 /// with each RK4 stage's ρ.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 pub(crate) fn adjoints<S, const NX: usize, const NU: usize>(
     model: &S,
     cost: &QuadraticCost<NX, NU>,
@@ -347,6 +351,7 @@ where
     let with_omega = omega.is_some();
     let pairs = if with_omega { hessian_pairs } else { &[] };
     let t_final = t0 + n as f64 * dt;
+    let symmetric_weights = cost.has_exactly_symmetric_state_weights();
     node_derivatives[n] = model.point_derivatives(&states[n]);
     model.pair_second_derivatives_at(&states[n], pairs, &mut workspace.next);
     node_gradients[n] = cost.running_gradient(t_final, &states[n]);
@@ -418,7 +423,14 @@ where
         rho[k] = rho_k;
         if let Some(omega) = omega.as_deref_mut() {
             let o = omega1 - (o1 + (o2 + o3) * 2.0 + o4) * (dt / 6.0);
-            let o = (o + o.transpose()) * 0.5;
+            // With Q and P₁ exactly symmetric, every stage rate is (−(M + Mᵀ) with
+            // M = ΩDₓf₁, the pair terms mirrored), so Ω stays symmetric bit for bit and
+            // (Ω + Ωᵀ)/2 would return it unchanged.
+            let o = if symmetric_weights {
+                o
+            } else {
+                (o + o.transpose()) * 0.5
+            };
             if !all_finite(&o) {
                 return Err(Error::Diverged {
                     what: "adjoint Ω",
@@ -436,22 +448,8 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::Scalar;
+    use crate::test_models::Pendulum;
     use nalgebra::{Matrix2, Vector1, Vector2};
-
-    /// A damped pendulum θ̈ = −sin θ − 0.1 θ̇ + u, written by hand.
-    struct Pendulum;
-
-    impl ControlAffine<2, 1> for Pendulum {
-        const STATE_NAMES: [&'static str; 2] = ["theta", "omega"];
-        const INPUT_NAMES: [&'static str; 1] = ["u"];
-        fn drift<S: Scalar>(&self, x: &SVector<S, 2>) -> SVector<S, 2> {
-            SVector::from([x[1], -x[0].sin() - x[1] * 0.1])
-        }
-        fn fields<S: Scalar>(&self, _x: &SVector<S, 2>) -> SMatrix<S, 2, 1> {
-            SMatrix::from_column_slice(&[S::from(0.0), S::from(1.0)])
-        }
-    }
 
     fn cost(q: Matrix2<f64>) -> QuadraticCost<2, 1> {
         QuadraticCost::new(

@@ -23,6 +23,8 @@ mod integrate;
 pub mod mode_insertion;
 pub mod rollout;
 pub mod system;
+#[cfg(test)]
+mod test_models;
 
 pub use controller::{
     ActionKind, ApplicationTime, ClosedLoop, CsvObserver, FailurePolicy, FixedHorizonRun,

@@ -122,6 +122,22 @@ fn check<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
     rows: &mut Vec<Row>,
 ) {
     let qm = SMatrix::<f64, NX, NX>::identity() * q;
+    check_with_q(name, model, x0, xd, qm, r, us, nominal_level, rows);
+}
+
+/// [`check`] with a full state weight Q.
+#[allow(clippy::too_many_arguments)]
+fn check_with_q<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+    name: &'static str,
+    model: &M,
+    x0: SVector<f64, NX>,
+    xd: SVector<f64, NX>,
+    qm: SMatrix<f64, NX, NX>,
+    r: f64,
+    us: &[SVector<f64, NU>],
+    nominal_level: SVector<f64, NU>,
+    rows: &mut Vec<Row>,
+) {
     let rm = SMatrix::<f64, NU, NU>::identity() * r;
     let p1 = SMatrix::<f64, NX, NX>::identity();
     let cost = QuadraticCost::new(qm, rm, p1, xd).unwrap();
@@ -202,6 +218,21 @@ fn mig_and_mih_match_finite_differences_of_the_simulated_cost() {
         SVector::from([2.5, 0.3, 0.1, 0.0]),
         SVector::zeros(),
         2.0,
+        0.3,
+        &[SVector::from([2.0]), SVector::from([-5.0])],
+        SVector::from([3.0]),
+        &mut rows,
+    );
+    // Q with a θ–ω coupling: the Ω equation then has off-diagonal sources.
+    let mut coupled = SMatrix::<f64, 4, 4>::identity() * 2.0;
+    coupled[(0, 1)] = 0.8;
+    coupled[(1, 0)] = 0.8;
+    check_with_q(
+        "CartPendulum, coupled Q",
+        &CartPendulum::default(),
+        SVector::from([2.5, 0.3, 0.1, 0.0]),
+        SVector::zeros(),
+        coupled,
         0.3,
         &[SVector::from([2.0]), SVector::from([-5.0])],
         SVector::from([3.0]),
@@ -438,5 +469,47 @@ fn mih_matches_closed_form_adjoints_of_the_resting_diff_drive() {
                 s.mih(&u)
             );
         }
+    }
+}
+
+/// With Q and P₁ exactly symmetric the Ω equation keeps Ω symmetric bit for bit (the
+/// adjoint pass relies on it and does not symmetrize); with a Q that is symmetric only
+/// to the 10⁻¹² the cost accepts, each step is symmetrized.
+#[test]
+fn omega_is_exactly_symmetric_at_every_node() {
+    let horizon = Horizon::new(1.0, 0.01).unwrap();
+    let nominal = Nominal::from_samples(
+        &horizon,
+        (0..horizon.steps())
+            .map(|k| SVector::from([3.0 * (0.05 * k as f64).sin()]))
+            .collect(),
+    )
+    .unwrap();
+    for asymmetry in [0.0, 1e-14] {
+        let mut q = SMatrix::<f64, 4, 4>::identity() * 2.0;
+        q[(0, 1)] = 0.8;
+        q[(1, 0)] = 0.8 + asymmetry;
+        q[(2, 3)] = -0.3;
+        q[(3, 2)] = -0.3;
+        let mut p1 = SMatrix::<f64, 4, 4>::identity();
+        p1[(0, 2)] = 0.2;
+        p1[(2, 0)] = 0.2;
+        let cost = QuadraticCost::new(q, SMatrix::from_element(0.3), p1, SVector::zeros())
+            .unwrap()
+            .with_angles(&[0])
+            .unwrap();
+        let x0 = SVector::from([2.5, 0.3, 0.1, 0.0]);
+        let model = CartPendulum::default();
+        let rollout = Rollout::new(&model, &cost, &horizon, x0, &nominal).unwrap();
+        for (k, omega) in rollout.omega().iter().enumerate() {
+            assert!(
+                omega
+                    .iter()
+                    .zip(omega.transpose().iter())
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "asymmetry {asymmetry}: Ω at node {k} is not symmetric: {omega}"
+            );
+        }
+        assert!(rollout.omega()[0].abs().max() > 1.0, "Ω is not trivial");
     }
 }

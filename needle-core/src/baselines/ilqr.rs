@@ -292,8 +292,43 @@ where
             .unwrap_or(f64::NAN)
     }
 
-    /// The iterations themselves, on the horizon starting at absolute time `t0`.
+    /// The iterations themselves, on the horizon starting at absolute time `t0`. As
+    /// the needle controller's step, on an x86-64 processor with AVX2 they run as code
+    /// compiled for it, with the same results bit for bit: the baseline and needle are
+    /// always compared on the same instruction set.
     fn solve_at(
+        &mut self,
+        t0: f64,
+        x0: &SVector<f64, NX>,
+        initial: Option<&[SVector<f64, NU>]>,
+        max_iterations: usize,
+        iterations: &mut Vec<IlqrIteration>,
+    ) -> Result<(), Error> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor supports AVX2, as just checked.
+            return unsafe { self.solve_at_with_avx2(t0, x0, initial, max_iterations, iterations) };
+        }
+        self.solve_at_portable(t0, x0, initial, max_iterations, iterations)
+    }
+
+    /// [`solve_at`](Self::solve_at) compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn solve_at_with_avx2(
+        &mut self,
+        t0: f64,
+        x0: &SVector<f64, NX>,
+        initial: Option<&[SVector<f64, NU>]>,
+        max_iterations: usize,
+        iterations: &mut Vec<IlqrIteration>,
+    ) -> Result<(), Error> {
+        self.solve_at_portable(t0, x0, initial, max_iterations, iterations)
+    }
+
+    /// [`solve_at`](Self::solve_at) for the baseline instruction set of the target.
+    #[inline(always)]
+    fn solve_at_portable(
         &mut self,
         t0: f64,
         x0: &SVector<f64, NX>,
@@ -673,5 +708,43 @@ where
             "closed-loop cost",
         )?;
         Ok(run)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_models::{Pendulum, pendulum_swing_up_cost};
+
+    /// The AVX2 build of the iterations must compute what the portable one computes,
+    /// bit for bit (30 iterations of the pendulum swing-up, compared printed exactly).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_iterations_and_the_portable_ones_agree_bit_for_bit() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this processor: only the portable iterations exist here");
+            return;
+        }
+        let horizon = Horizon::new(2.0, 0.01).unwrap();
+        let bounds = Some((SVector::from([-2.0]), SVector::from([2.0])));
+        let solver = Ilqr::new(Pendulum, pendulum_swing_up_cost(), horizon, bounds).unwrap();
+        let x0 = SVector::from([0.0, 0.0]);
+        let traces = [false, true].map(|avx2| {
+            let mut s = solver.clone();
+            let mut log = Vec::new();
+            if avx2 {
+                // SAFETY: AVX2 was detected above.
+                unsafe { s.solve_at_with_avx2(0.0, &x0, None, 30, &mut log) }.unwrap();
+            } else {
+                s.solve_at_portable(0.0, &x0, None, 30, &mut log).unwrap();
+            }
+            format!("{log:?}\n{:?}", s.controls)
+        });
+        assert!(
+            traces[0].matches("IlqrIteration").count() >= 3,
+            "{}",
+            traces[0]
+        );
+        assert_eq!(traces[0], traces[1]);
     }
 }
