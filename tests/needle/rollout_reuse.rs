@@ -46,10 +46,12 @@ impl ControlAffine<4, 1> for CountingCart {
 fn cart_controller(
     model: CountingCart,
     cost: QuadraticCost<4, 1>,
+    order: Order,
     sample_time: f64,
     reuse: bool,
 ) -> NeedleController<CountingCart, 4, 1> {
     NeedleController::builder(model, cost)
+        .order(order)
         .horizon(1.2)
         .dt(0.01)
         .sample_time(sample_time)
@@ -63,7 +65,10 @@ fn cart_controller(
 fn swing_up_controller(reuse: bool) -> (CountingCart, NeedleController<CountingCart, 4, 1>) {
     let model = CountingCart::new();
     let cost = paper::cart_pendulum_swing_up_cost(0.3);
-    (model.clone(), cart_controller(model, cost, 0.01, reuse))
+    (
+        model.clone(),
+        cart_controller(model, cost, Order::Second, 0.01, reuse),
+    )
 }
 
 const DOWN: Vector4<f64> = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
@@ -77,13 +82,15 @@ fn fingerprint<T: std::fmt::Debug>(value: &T) -> String {
 /// A closed-loop swing-up with and without the reuse: (fingerprint, drift
 /// evaluations) of each.
 fn swing_up_both_ways(
+    order: Order,
     sample_time: f64,
     cost: QuadraticCost<4, 1>,
     duration: f64,
 ) -> [(String, usize); 2] {
     [true, false].map(|reuse| {
         let model = CountingCart::new();
-        let mut controller = cart_controller(model.clone(), cost.clone(), sample_time, reuse);
+        let mut controller =
+            cart_controller(model.clone(), cost.clone(), order, sample_time, reuse);
         let run = controller.run(DOWN, duration).unwrap();
         (fingerprint(&run), model.evaluations())
     })
@@ -95,14 +102,19 @@ fn reusing_the_predicted_rollout_changes_no_number_and_saves_its_simulation() {
     // 2 s of swing-up, 200 steps: every step after the first starts exactly where the
     // previous one predicted and keeps n − cells of its n = 120 RK4 steps (4 drift
     // evaluations each).
-    for (sample_time, cells, steps) in [(0.01, 1, 200), (0.03, 3, 67)] {
+    let cases = [
+        (Order::Second, 0.01, 1, 200),
+        (Order::Second, 0.03, 3, 67),
+        (Order::First, 0.01, 1, 200),
+    ];
+    for (order, sample_time, cells, steps) in cases {
         let [(with_reuse, fewer), (without, all)] =
-            swing_up_both_ways(sample_time, cost.clone(), steps as f64 * sample_time);
-        assert_eq!(with_reuse, without, "ts = {sample_time}");
+            swing_up_both_ways(order, sample_time, cost.clone(), steps as f64 * sample_time);
+        assert_eq!(with_reuse, without, "{order:?}, ts = {sample_time}");
         assert_eq!(
             all - fewer,
             (steps - 1) * (120 - cells) * 4,
-            "ts = {sample_time}: evaluations saved"
+            "{order:?}, ts = {sample_time}: evaluations saved"
         );
     }
 }
@@ -112,7 +124,7 @@ fn the_rollout_is_simulated_again_when_the_state_or_the_cost_is_not_the_predicte
     // A time-varying reference: the prediction is not kept.
     let varying = paper::cart_pendulum_swing_up_cost(0.3)
         .with_reference(|t| Vector4::new(0.0, 0.0, 0.1 * t, 0.0));
-    let [(with_reuse, a), (without, b)] = swing_up_both_ways(0.01, varying, 1.0);
+    let [(with_reuse, a), (without, b)] = swing_up_both_ways(Order::Second, 0.01, varying, 1.0);
     assert_eq!(with_reuse, without);
     assert_eq!(a, b, "a time-varying cost never reuses");
 
