@@ -15,6 +15,17 @@ use needle::nalgebra::{SMatrix, SVector, Vector3, Vector4};
 use needle::prelude::*;
 use proptest::prelude::*;
 
+/// Q = P₁ = I, R = 0.3, x_d = 0: a plain cost for the cart pendulum.
+fn unit_cart_cost() -> QuadraticCost<4, 1> {
+    QuadraticCost::new(
+        SMatrix::<f64, 4, 4>::identity(),
+        SMatrix::<f64, 1, 1>::new(0.3),
+        SMatrix::<f64, 4, 4>::identity(),
+        Vector4::zeros(),
+    )
+    .unwrap()
+}
+
 /// Arbitrary f64s with the awkward ones over-represented.
 fn wild() -> impl Strategy<Value = f64> {
     prop_oneof![
@@ -149,12 +160,7 @@ proptest! {
     #[test]
     fn run_with_a_wild_plant(m in wild(), l in wild(), b in wild(), g in wild(), x0 in wild_vec::<4>(),
                              fallback in any::<bool>()) {
-        let cost = QuadraticCost::new(
-            SMatrix::<f64, 4, 4>::identity(),
-            SMatrix::<f64, 1, 1>::new(0.3),
-            SMatrix::<f64, 4, 4>::identity(),
-            Vector4::zeros(),
-        ).unwrap();
+        let cost = unit_cart_cost();
         let mut controller = NeedleController::builder(CartPendulum::default(), cost)
             .horizon(0.3)
             .bounds(SVector::from([-20.0]), SVector::from([20.0]))
@@ -194,12 +200,7 @@ proptest! {
     #[test]
     fn ilqr(x0 in wild_vec::<4>(), lo in wild(), hi in wild(), warm in wild(), iterations in 0usize..6,
             mu in wild(), tolerance in wild()) {
-        let cost = QuadraticCost::new(
-            SMatrix::<f64, 4, 4>::identity(),
-            SMatrix::<f64, 1, 1>::new(0.3),
-            SMatrix::<f64, 4, 4>::identity(),
-            Vector4::zeros(),
-        ).unwrap();
+        let cost = unit_cart_cost();
         let h = Horizon::new(0.3, 0.01).unwrap();
         let Ok(solver) = Ilqr::new(CartPendulum::default(), cost, h, Some((SVector::from([lo]), SVector::from([hi])))) else {
             return Ok(());
