@@ -8,11 +8,11 @@
 //! magnitude) with an Armijo test on the simulated cost; store the action in the
 //! window around τ, where it becomes part of the default control.
 
-use crate::cost::QuadraticCost;
+use crate::cost::{Cost, QuadraticCost, check_cost_for_model};
 use crate::derivatives::{Derivatives, PointDerivatives};
 use crate::error::Error;
 use crate::horizon::Horizon;
-use crate::integrate;
+use crate::integrate::{self, AdjointTrajectory, Record, Simulator};
 use crate::mode_insertion::InsertionTerms;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
@@ -313,18 +313,19 @@ struct Settings<const NU: usize> {
 
 /// Builds a [`NeedleController`], validating every setting in [`build`](Self::build).
 #[derive(Clone, Debug)]
-pub struct NeedleControllerBuilder<S, const NX: usize, const NU: usize> {
+pub struct NeedleControllerBuilder<S, const NX: usize, const NU: usize, C = QuadraticCost<NX, NU>> {
     model: S,
-    cost: QuadraticCost<NX, NU>,
+    cost: C,
     horizon: f64,
     dt: f64,
     sample_time: Option<f64>,
     options: Options<NU>,
 }
 
-impl<S, const NX: usize, const NU: usize> NeedleControllerBuilder<S, NX, NU>
+impl<S, C, const NX: usize, const NU: usize> NeedleControllerBuilder<S, NX, NU, C>
 where
     S: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
 {
     /// First or second order (default second).
     pub fn order(mut self, order: Order) -> Self {
@@ -403,7 +404,7 @@ where
     /// state that trajectory predicts for its time, bit for bit, with the default
     /// control only moved on by [`advance`](NeedleController::advance) (or not at
     /// all, as in [`optimize`](NeedleController::optimize)), and the cost is
-    /// [time-invariant](QuadraticCost::is_time_invariant), the nominal rollout is those
+    /// [time-invariant](Cost::is_time_invariant), the nominal rollout is those
     /// states and costs plus a simulation of the new end of the horizon: exactly the
     /// numbers a full simulation would give, so turning this off changes no result,
     /// only the time. It applies when the plant is the model itself, as in
@@ -421,8 +422,11 @@ where
     /// [`Error::InvalidArgument`] for an invalid horizon, a sample time that is not a
     /// positive multiple of dt no longer than the horizon, λ₀ not finite and > 0, a bad
     /// line search or a fixed τ outside [0, T); [`Error::InvalidBounds`] for min > max
-    /// or NaN bounds.
-    pub fn build(self) -> Result<NeedleController<S, NX, NU>, Error> {
+    /// or NaN bounds; [`Error::InvalidWeight`] for a cost whose R is not finite,
+    /// symmetric and positive semidefinite; [`Error::NamesMismatch`] for a cost that
+    /// names states or inputs other than the model's.
+    pub fn build(self) -> Result<NeedleController<S, NX, NU, C>, Error> {
+        check_cost_for_model::<S, C, NX, NU>(&self.cost)?;
         let invalid = |what: &'static str, reason: String| Error::InvalidArgument { what, reason };
         let horizon = Horizon::new(self.horizon, self.dt)?;
         let ts = self.sample_time.unwrap_or(self.dt);
@@ -518,6 +522,7 @@ where
                 sample_time: ts,
             },
             model: self.model,
+            control_weight: self.cost.control_weight(),
             cost: self.cost,
             controls: vec![SVector::zeros(); n],
             candidate: vec![SVector::zeros(); n],
@@ -576,9 +581,11 @@ where
 /// # Ok::<(), needle_core::Error>(())
 /// ```
 #[derive(Clone, Debug)]
-pub struct NeedleController<S, const NX: usize, const NU: usize> {
+pub struct NeedleController<S, const NX: usize, const NU: usize, C = QuadraticCost<NX, NU>> {
     model: S,
-    cost: QuadraticCost<NX, NU>,
+    cost: C,
+    /// R, read from the cost once.
+    control_weight: SMatrix<f64, NU, NU>,
     settings: Settings<NU>,
     controls: Vec<SVector<f64, NU>>,
     candidate: Vec<SVector<f64, NU>>,
@@ -659,12 +666,14 @@ fn check_finite<const N: usize>(what: &'static str, x: &SVector<f64, N>) -> Resu
     }
 }
 
-impl<S, const NX: usize, const NU: usize> NeedleController<S, NX, NU>
+impl<S, C, const NX: usize, const NU: usize> NeedleController<S, NX, NU, C>
 where
     S: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
 {
-    /// A builder with the defaults of each setting; see its methods.
-    pub fn builder(model: S, cost: QuadraticCost<NX, NU>) -> NeedleControllerBuilder<S, NX, NU> {
+    /// A builder with the defaults of each setting; see its methods. `cost` is any
+    /// [`Cost`]: a [`QuadraticCost`], a derived one, or one written by hand.
+    pub fn builder(model: S, cost: C) -> NeedleControllerBuilder<S, NX, NU, C> {
         NeedleControllerBuilder {
             model,
             cost,
@@ -697,7 +706,7 @@ where
         &self.model
     }
     /// The cost.
-    pub fn cost(&self) -> &QuadraticCost<NX, NU> {
+    pub fn cost(&self) -> &C {
         &self.cost
     }
     /// The horizon grid.
@@ -850,34 +859,38 @@ where
             }
             _ => {
                 self.states[0] = *x0;
-                integrate::simulate_recorded(
-                    &self.model,
-                    &self.cost,
-                    t0,
+                let record = Record {
+                    running_start: 0.0,
+                    cumulative: Some(&mut self.running_before),
+                    increments: predicting.then_some(&mut self.running_increments[..]),
+                };
+                Simulator {
+                    model: &self.model,
+                    cost: &self.cost,
                     dt,
-                    &self.controls,
-                    &mut self.states,
-                    0.0,
-                    Some(&mut self.running_before),
-                    predicting.then_some(&mut self.running_increments[..]),
-                )?
+                }
+                .simulate(t0, &self.controls, &mut self.states, record)?
             }
         };
         let with_omega = self.settings.options.order == Order::Second;
-        integrate::adjoints(
-            &self.model,
-            &self.cost,
-            t0,
+        let simulator = Simulator {
+            model: &self.model,
+            cost: &self.cost,
             dt,
+        };
+        simulator.adjoints(
+            t0,
             &self.controls,
             &self.states,
-            &mut self.node_derivatives,
-            &mut self.node_gradients,
-            &mut self.rho,
-            if with_omega {
-                Some(&mut self.omega)
-            } else {
-                None
+            AdjointTrajectory {
+                node_derivatives: &mut self.node_derivatives,
+                node_gradients: &mut self.node_gradients,
+                rho: &mut self.rho,
+                omega: if with_omega {
+                    Some(&mut self.omega)
+                } else {
+                    None
+                },
             },
             &self.hessian_pairs,
             &mut self.adjoint_workspace,
@@ -892,7 +905,7 @@ where
         };
         let mut best: Option<(usize, NodeAction<NU>)> = None;
         for k in nodes {
-            let insertion = self.insertion_at_node(k);
+            let insertion = self.insertion_at_node(t0, k);
             let action = self.action_at(&insertion, horizon.time(k))?;
             if !action.predicted.is_finite() || action.u.iter().any(|v| !v.is_finite()) {
                 return Err(Error::Diverged {
@@ -922,7 +935,7 @@ where
                 reason: "has no grid node".into(),
             });
         };
-        let insertion = self.insertion_at_node(k);
+        let insertion = self.insertion_at_node(t0, k);
         let mig = insertion.mig(&u);
         let mih = if with_omega { insertion.mih(&u) } else { 0.0 };
         let gradient_norm = gradient.norm();
@@ -1002,11 +1015,13 @@ where
             // A candidate matters if it is the best so far or is accepted at once; both
             // tests fail for every larger J, so the simulation may stop early.
             let wanted = |j: f64| j < best_j || (j < j0 && j - j0 <= sufficient_change);
-            let trial = integrate::simulate_candidate(
-                &self.model,
-                &self.cost,
-                t0 + first as f64 * dt,
+            let trial = Simulator {
+                model: &self.model,
+                cost: &self.cost,
                 dt,
+            }
+            .simulate_candidate(
+                t0 + first as f64 * dt,
                 &self.candidate[first..],
                 &mut self.candidate_states[first..],
                 self.running_before[first],
@@ -1067,28 +1082,37 @@ where
             self.running_before[k] = running;
             running += self.running_increments[k];
         }
-        integrate::simulate_recorded(
-            &self.model,
-            &self.cost,
-            t0 + kept as f64 * dt,
+        let record = Record {
+            running_start: running,
+            cumulative: Some(&mut self.running_before[kept..]),
+            increments: Some(&mut self.running_increments[kept..]),
+        };
+        Simulator {
+            model: &self.model,
+            cost: &self.cost,
             dt,
+        }
+        .simulate(
+            t0 + kept as f64 * dt,
             &self.controls[kept..],
             &mut self.states[kept..],
-            running,
-            Some(&mut self.running_before[kept..]),
-            Some(&mut self.running_increments[kept..]),
+            record,
         )
     }
 
-    /// The mode insertion at node `k` of the last rollout, borrowed from the buffers.
-    fn insertion_at_node(&self, k: usize) -> InsertionTerms<'_, NX, NU> {
+    /// The mode insertion at node `k` of the last rollout (of the horizon that starts
+    /// at absolute time `t0`), borrowed from the buffers.
+    fn insertion_at_node(&self, t0: f64, k: usize) -> InsertionTerms<'_, NX, NU> {
+        let tau = t0 + self.settings.horizon.time(k);
         InsertionTerms {
             rho: &self.rho[k],
             omega: &self.omega[k],
             v: &self.controls[k],
             derivatives: &self.node_derivatives[k],
             running_gradient: &self.node_gradients[k],
-            r: self.cost.r(),
+            r: &self.control_weight,
+            control_reference: self.cost.control_reference(tau),
+            control_reference_rate: self.cost.control_reference_rate(tau),
         }
     }
 
@@ -1135,17 +1159,16 @@ where
             }
         }
         self.states[0] = *x0;
-        let final_cost = integrate::simulate_recorded(
-            &self.model,
-            &self.cost,
-            0.0,
-            self.settings.horizon.dt(),
-            &self.controls,
-            &mut self.states,
-            0.0,
-            None,
-            Some(&mut self.running_increments),
-        )?;
+        let record = Record {
+            increments: Some(&mut self.running_increments),
+            ..Record::default()
+        };
+        let final_cost = Simulator {
+            model: &self.model,
+            cost: &self.cost,
+            dt: self.settings.horizon.dt(),
+        }
+        .simulate(0.0, &self.controls, &mut self.states, record)?;
         self.prediction =
             (self.settings.options.reuse_rollout && self.cost.is_time_invariant()).then_some(0);
         Ok(FixedHorizonRun {
@@ -1306,13 +1329,12 @@ where
             run.times.push((i + 1) as f64 * ts);
             run.states.push(x);
         }
-        run.total_cost = integrate::plus_terminal(
-            &self.cost,
-            samples as f64 * ts,
-            running,
-            &x,
-            "closed-loop cost",
-        )?;
+        run.total_cost = Simulator {
+            model: plant,
+            cost: &self.cost,
+            dt,
+        }
+        .plus_terminal(samples as f64 * ts, running, &x, "closed-loop cost")?;
         Ok(run)
     }
 

@@ -434,3 +434,23 @@ where
     }
     next
 }
+
+/// ∇φ(x) of a scalar function written over any scalar, by one forward-mode pass with
+/// dual numbers of NX directions: what [`Cost`](crate::Cost)'s gradient defaults use.
+pub(crate) fn gradient_by_ad<const NX: usize>(
+    phi: impl Fn(&SVector<DualSVec64<NX>, NX>) -> DualSVec64<NX>,
+    x: &SVector<f64, NX>,
+) -> SVector<f64, NX> {
+    let (_, gradient) = num_dual::gradient(|y| phi(&y), x);
+    gradient
+}
+
+/// ∇φ(x) and ∇²φ(x) by one second-order forward-mode pass; the Hessian is made exactly
+/// symmetric, (H + Hᵀ)/2, so that the Ω equation keeps Ω symmetric bit for bit.
+pub(crate) fn gradient_hessian_by_ad<const NX: usize>(
+    phi: impl Fn(&SVector<Dual2SVec64<NX>, NX>) -> Dual2SVec64<NX>,
+    x: &SVector<f64, NX>,
+) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>) {
+    let (_, gradient, h) = hessian(|y| phi(&y), x);
+    (gradient, (h + h.transpose()) * 0.5)
+}

@@ -44,6 +44,17 @@ pub enum Error {
         /// Which input.
         what: &'static str,
     },
+    /// A cost that names its states or inputs (a derived cost) names them differently
+    /// from the model it is used with.
+    #[error("the cost's {what} names [{cost}] differ from the model's [{model}]")]
+    NamesMismatch {
+        /// `state` or `input`.
+        what: &'static str,
+        /// The model's names, in order.
+        model: String,
+        /// The cost's names, in order.
+        cost: String,
+    },
     /// An application time outside [0, T).
     #[error("application time τ = {tau} is outside the horizon [0, {length})")]
     OutsideHorizon {

@@ -1,9 +1,10 @@
 //! Fixed-step RK4: the state forward, the adjoints ρ and Ω backward on the same grid.
 //!
 //! Both passes work on caller-owned slices, so a controller that keeps its buffers
-//! performs no allocation.
+//! performs no allocation. A [`Simulator`] carries what every pass shares: the model,
+//! the cost and the step dt.
 
-use crate::cost::QuadraticCost;
+use crate::cost::Cost;
 use crate::derivatives::{Derivatives, PointDerivatives, weighted_pair_value};
 use crate::error::Error;
 use crate::system::ControlAffine;
@@ -13,196 +14,204 @@ fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
     m.iter().all(|v| v.is_finite())
 }
 
-/// Simulates x forward from `states[0]` with `controls[k]` on step k and returns the
-/// cost J = ∫ l dt + m(x(t_f)), the running cost integrated by RK4 alongside the state.
-///
-/// `states` has one more entry than `controls`; `t0` is the absolute time of node 0.
-/// If `cumulative` is given (one more entry than `controls`), `cumulative[k]` receives
-/// the running cost accumulated before step k.
-pub(crate) fn simulate<S, const NX: usize, const NU: usize>(
-    model: &S,
-    cost: &QuadraticCost<NX, NU>,
-    t0: f64,
-    dt: f64,
-    controls: &[SVector<f64, NU>],
-    states: &mut [SVector<f64, NX>],
-    cumulative: Option<&mut [f64]>,
-) -> Result<f64, Error>
-where
-    S: ControlAffine<NX, NU>,
-{
-    simulate_recorded(model, cost, t0, dt, controls, states, 0.0, cumulative, None)
+/// The model, the cost and the integration step that every pass here shares.
+pub(crate) struct Simulator<'a, M, C> {
+    pub(crate) model: &'a M,
+    pub(crate) cost: &'a C,
+    pub(crate) dt: f64,
 }
 
-/// As [`simulate`], with the running cost starting from `running_start` (the steps
-/// before `states[0]`, if this continues a rollout) and, if `increments` is given (one
-/// entry per control), each step's own running cost written down as it is added —
-/// what lets the next control step reuse this rollout exactly.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-pub(crate) fn simulate_recorded<S, const NX: usize, const NU: usize>(
-    model: &S,
-    cost: &QuadraticCost<NX, NU>,
-    t0: f64,
-    dt: f64,
-    controls: &[SVector<f64, NU>],
-    states: &mut [SVector<f64, NX>],
-    running_start: f64,
-    cumulative: Option<&mut [f64]>,
-    increments: Option<&mut [f64]>,
-) -> Result<f64, Error>
-where
-    S: ControlAffine<NX, NU>,
-{
-    let never = |_| false;
-    let running = running_until(
-        model,
-        cost,
-        t0,
-        dt,
-        controls,
-        states,
-        running_start,
-        cumulative,
-        increments,
-        never,
-    )?
-    .expect("a rollout that never gives up runs to the end");
-    let n = controls.len();
-    plus_terminal(cost, t0 + n as f64 * dt, running, &states[n], "cost")
+/// What a forward simulation writes down besides the states, and where its running
+/// cost starts.
+#[derive(Default)]
+pub(crate) struct Record<'a> {
+    /// The running cost of the steps before `states[0]` (if this continues a rollout).
+    pub(crate) running_start: f64,
+    /// If given (one more entry than controls): the running cost accumulated before
+    /// each node.
+    pub(crate) cumulative: Option<&'a mut [f64]>,
+    /// If given (one entry per control): each step's own running cost, as added — what
+    /// lets the next control step reuse this rollout exactly.
+    pub(crate) increments: Option<&'a mut [f64]>,
 }
 
-/// J = `running` + m(x(t_f)), or [`Error::Diverged`] for `what` at `t_final`.
-pub(crate) fn plus_terminal<const NX: usize, const NU: usize>(
-    cost: &QuadraticCost<NX, NU>,
-    t_final: f64,
-    running: f64,
-    final_state: &SVector<f64, NX>,
-    what: &'static str,
-) -> Result<f64, Error> {
-    let j = running + cost.terminal(t_final, final_state);
-    if !j.is_finite() {
-        return Err(Error::Diverged {
-            what,
-            time: t_final,
-        });
+/// What the backward pass fills at every node: the model's derivatives, Dₓl(t_k, x_k)ᵀ,
+/// ρ and (for second order) Ω.
+pub(crate) struct AdjointTrajectory<'a, const NX: usize, const NU: usize> {
+    pub(crate) node_derivatives: &'a mut [PointDerivatives<NX, NU>],
+    pub(crate) node_gradients: &'a mut [SVector<f64, NX>],
+    pub(crate) rho: &'a mut [SVector<f64, NX>],
+    pub(crate) omega: Option<&'a mut [SMatrix<f64, NX, NX>]>,
+}
+
+impl<M, C> Simulator<'_, M, C> {
+    /// Simulates x forward from `states[0]` with `controls[k]` on step k (node 0 at
+    /// absolute time `t0`) and returns J = ∫ l dt + m(x(t_f)), the running cost
+    /// integrated by RK4 alongside the state, as `record` asks.
+    ///
+    /// `states` has one more entry than `controls`.
+    #[inline(always)]
+    pub(crate) fn simulate<const NX: usize, const NU: usize>(
+        &self,
+        t0: f64,
+        controls: &[SVector<f64, NU>],
+        states: &mut [SVector<f64, NX>],
+        record: Record<'_>,
+    ) -> Result<f64, Error>
+    where
+        M: ControlAffine<NX, NU>,
+        C: Cost<NX, NU>,
+    {
+        let never = |_| false;
+        let running = self
+            .running_until(t0, controls, states, record, never)?
+            .expect("a rollout that never gives up runs to the end");
+        let n = controls.len();
+        self.plus_terminal(t0 + n as f64 * self.dt, running, &states[n], "cost")
     }
-    Ok(j)
-}
 
-/// Simulates a line-search candidate as [`simulate`] does and returns `prefix + J`,
-/// unless the running cost accumulated so far already shows that it cannot be
-/// wanted: `Ok(None)` as soon as `prefix + ∫₀ᵗ l` makes `wanted` false.
-///
-/// `wanted` must be monotone — once false for a value, false for every larger one.
-/// Giving up early is exact only if every running-cost increment is nonnegative in
-/// floating point ([`QuadraticCost::has_nonnegative_terms`]): then the partial sums
-/// never decrease and the final `prefix + J` is at least every one of them, so a
-/// candidate abandoned here would have been rejected after the full simulation too.
-/// For other costs this simulates to the end and applies `wanted` only to the result.
-/// `increments`, if given, receives each step's running cost as [`simulate_recorded`]'s.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-pub(crate) fn simulate_candidate<S, const NX: usize, const NU: usize>(
-    model: &S,
-    cost: &QuadraticCost<NX, NU>,
-    t0: f64,
-    dt: f64,
-    controls: &[SVector<f64, NU>],
-    states: &mut [SVector<f64, NX>],
-    prefix: f64,
-    increments: Option<&mut [f64]>,
-    wanted: impl Fn(f64) -> bool,
-) -> Result<Option<f64>, Error>
-where
-    S: ControlAffine<NX, NU>,
-{
-    let give_up_early = cost.has_nonnegative_terms();
-    let give_up = |running: f64| give_up_early && !wanted(prefix + running);
-    let Some(running) = running_until(
-        model, cost, t0, dt, controls, states, 0.0, None, increments, give_up,
-    )?
-    else {
-        return Ok(None);
-    };
-    let n = controls.len();
-    let j = plus_terminal(cost, t0 + n as f64 * dt, running, &states[n], "cost")?;
-    let total = prefix + j;
-    Ok(wanted(total).then_some(total))
-}
-
-/// The running-cost rollout behind every simulation here, from `running_start`:
-/// `Ok(None)` as soon as `give_up` holds for the running cost accumulated so far
-/// (checked after each step).
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn running_until<S, const NX: usize, const NU: usize>(
-    model: &S,
-    cost: &QuadraticCost<NX, NU>,
-    t0: f64,
-    dt: f64,
-    controls: &[SVector<f64, NU>],
-    states: &mut [SVector<f64, NX>],
-    running_start: f64,
-    mut cumulative: Option<&mut [f64]>,
-    mut increments: Option<&mut [f64]>,
-    give_up: impl Fn(f64) -> bool,
-) -> Result<Option<f64>, Error>
-where
-    S: ControlAffine<NX, NU>,
-{
-    let mut running = running_start;
-    for (k, u) in controls.iter().enumerate() {
-        if let Some(c) = cumulative.as_deref_mut() {
-            c[k] = running;
-        }
-        let t = t0 + k as f64 * dt;
-        let x = states[k];
-        let k1 = model.dynamics(&x, u);
-        let x2 = x + k1 * (dt / 2.0);
-        let k2 = model.dynamics(&x2, u);
-        let x3 = x + k2 * (dt / 2.0);
-        let k3 = model.dynamics(&x3, u);
-        let x4 = x + k3 * dt;
-        let k4 = model.dynamics(&x4, u);
-        let next = x + (k1 + (k2 + k3) * 2.0 + k4) * (dt / 6.0);
-        let l1 = cost.running_state(t, &x);
-        let l2 = cost.running_state(t + dt / 2.0, &x2);
-        let l3 = cost.running_state(t + dt / 2.0, &x3);
-        let l4 = cost.running_state(t + dt, &x4);
-        let increment = (l1 + 2.0 * (l2 + l3) + l4) * (dt / 6.0) + cost.control_energy(u) * dt;
-        if let Some(record) = increments.as_deref_mut() {
-            record[k] = increment;
-        }
-        running += increment;
-        if !all_finite(&next) {
+    /// J = `running` + m(x(t_f)), or [`Error::Diverged`] for `what` at `t_final`.
+    pub(crate) fn plus_terminal<const NX: usize, const NU: usize>(
+        &self,
+        t_final: f64,
+        running: f64,
+        final_state: &SVector<f64, NX>,
+        what: &'static str,
+    ) -> Result<f64, Error>
+    where
+        M: ControlAffine<NX, NU>,
+        C: Cost<NX, NU>,
+    {
+        let j = running + self.cost.terminal_cost_at(t_final, final_state);
+        if !j.is_finite() {
             return Err(Error::Diverged {
-                what: "state",
-                time: t + dt,
+                what,
+                time: t_final,
             });
         }
-        states[k + 1] = next;
-        if give_up(running) {
+        Ok(j)
+    }
+
+    /// Simulates a line-search candidate as [`simulate`](Self::simulate) does and
+    /// returns `prefix + J`, unless the running cost accumulated so far already shows
+    /// that it cannot be wanted: `Ok(None)` as soon as `prefix + ∫₀ᵗ l` makes `wanted`
+    /// false.
+    ///
+    /// `wanted` must be monotone — once false for a value, false for every larger one.
+    /// Giving up early is exact only if every running-cost increment is nonnegative in
+    /// floating point ([`Cost::has_nonnegative_terms`]): then the partial sums never
+    /// decrease and the final `prefix + J` is at least every one of them, so a
+    /// candidate abandoned here would have been rejected after the full simulation
+    /// too. For other costs this simulates to the end and applies `wanted` only to the
+    /// result. `increments`, if given, receives each step's running cost.
+    #[inline(always)]
+    pub(crate) fn simulate_candidate<const NX: usize, const NU: usize>(
+        &self,
+        t0: f64,
+        controls: &[SVector<f64, NU>],
+        states: &mut [SVector<f64, NX>],
+        prefix: f64,
+        increments: Option<&mut [f64]>,
+        wanted: impl Fn(f64) -> bool,
+    ) -> Result<Option<f64>, Error>
+    where
+        M: ControlAffine<NX, NU>,
+        C: Cost<NX, NU>,
+    {
+        let give_up_early = self.cost.has_nonnegative_terms();
+        let give_up = |running: f64| give_up_early && !wanted(prefix + running);
+        let record = Record {
+            increments,
+            ..Record::default()
+        };
+        let Some(running) = self.running_until(t0, controls, states, record, give_up)? else {
             return Ok(None);
+        };
+        let n = controls.len();
+        let j = self.plus_terminal(t0 + n as f64 * self.dt, running, &states[n], "cost")?;
+        let total = prefix + j;
+        Ok(wanted(total).then_some(total))
+    }
+
+    /// The running-cost rollout behind every simulation here, from
+    /// `record.running_start`: `Ok(None)` as soon as `give_up` holds for the running
+    /// cost accumulated so far (checked after each step).
+    ///
+    /// Each step adds the RK4 quadrature of ℓ at the stage points and the control cost
+    /// at the step's midpoint times dt (exact for a constant u_ref).
+    #[inline(always)]
+    fn running_until<const NX: usize, const NU: usize>(
+        &self,
+        t0: f64,
+        controls: &[SVector<f64, NU>],
+        states: &mut [SVector<f64, NX>],
+        record: Record<'_>,
+        give_up: impl Fn(f64) -> bool,
+    ) -> Result<Option<f64>, Error>
+    where
+        M: ControlAffine<NX, NU>,
+        C: Cost<NX, NU>,
+    {
+        let (model, cost, dt) = (self.model, self.cost, self.dt);
+        let Record {
+            running_start,
+            mut cumulative,
+            mut increments,
+        } = record;
+        let mut running = running_start;
+        for (k, u) in controls.iter().enumerate() {
+            if let Some(c) = cumulative.as_deref_mut() {
+                c[k] = running;
+            }
+            let t = t0 + k as f64 * dt;
+            let x = states[k];
+            let k1 = model.dynamics(&x, u);
+            let x2 = x + k1 * (dt / 2.0);
+            let k2 = model.dynamics(&x2, u);
+            let x3 = x + k2 * (dt / 2.0);
+            let k3 = model.dynamics(&x3, u);
+            let x4 = x + k3 * dt;
+            let k4 = model.dynamics(&x4, u);
+            let next = x + (k1 + (k2 + k3) * 2.0 + k4) * (dt / 6.0);
+            let l1 = cost.state_cost_at(t, &x);
+            let l2 = cost.state_cost_at(t + dt / 2.0, &x2);
+            let l3 = cost.state_cost_at(t + dt / 2.0, &x3);
+            let l4 = cost.state_cost_at(t + dt, &x4);
+            let increment = (l1 + 2.0 * (l2 + l3) + l4) * (dt / 6.0)
+                + cost.control_cost_at(t + dt / 2.0, u) * dt;
+            if let Some(record) = increments.as_deref_mut() {
+                record[k] = increment;
+            }
+            running += increment;
+            if !all_finite(&next) {
+                return Err(Error::Diverged {
+                    what: "state",
+                    time: t + dt,
+                });
+            }
+            states[k + 1] = next;
+            if give_up(running) {
+                return Ok(None);
+            }
         }
+        if let Some(c) = cumulative {
+            c[controls.len()] = running;
+        }
+        if !running.is_finite() {
+            return Err(Error::Diverged {
+                what: "running cost",
+                time: t0 + controls.len() as f64 * dt,
+            });
+        }
+        Ok(Some(running))
     }
-    if let Some(c) = cumulative {
-        c[controls.len()] = running;
-    }
-    if !running.is_finite() {
-        return Err(Error::Diverged {
-            what: "running cost",
-            time: t0 + controls.len() as f64 * dt,
-        });
-    }
-    Ok(Some(running))
 }
 
 /// Advances a plant over one sample under `applied` (one control per dt), from
-/// `states[0]`, returning the running cost; a divergence is the plant's.
-pub(crate) fn advance_plant<P, const NX: usize, const NU: usize>(
+/// `states[0]`, returning the running cost under `cost`; a divergence is the plant's.
+pub(crate) fn advance_plant<P, C, const NX: usize, const NU: usize>(
     plant: &P,
-    cost: &QuadraticCost<NX, NU>,
+    cost: &C,
     t: f64,
     dt: f64,
     applied: &[SVector<f64, NU>],
@@ -210,9 +219,15 @@ pub(crate) fn advance_plant<P, const NX: usize, const NU: usize>(
 ) -> Result<f64, Error>
 where
     P: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
 {
+    let plant = Simulator {
+        model: plant,
+        cost,
+        dt,
+    };
     let never = |_| false;
-    let running = running_until(plant, cost, t, dt, applied, states, 0.0, None, None, never);
+    let running = plant.running_until(t, applied, states, Record::default(), never);
     let running = running.map(|r| r.expect("a rollout that never gives up runs to the end"));
     running.map_err(|e| match e {
         Error::Diverged { time, .. } => Error::Diverged {
@@ -244,23 +259,22 @@ impl AdjointWorkspace {
 }
 
 /// What the adjoint rates need at one point of a step, computed once for all the RK4
-/// stages that use the point: Dₓf₁ (with the step's control) and Dₓlᵀ.
+/// stages that use the point: Dₓf₁ (with the step's control), ∇ℓ and (for Ω) ∇²ℓ.
 struct StagePoint<const NX: usize> {
     a: SMatrix<f64, NX, NX>,
     running_gradient: SVector<f64, NX>,
+    running_hessian: SMatrix<f64, NX, NX>,
 }
 
 /// The right-hand side of the adjoint equations at one point:
-/// ρ̇ = −Dₓlᵀ − Dₓf₁ᵀρ and Ω̇ = −Dₓf₁ᵀΩ − ΩDₓf₁ − Q − Σᵢ ρᵢ D²ₓf₁ⁱ, the last term
+/// ρ̇ = −∇ℓ − Dₓf₁ᵀρ and Ω̇ = −Dₓf₁ᵀΩ − ΩDₓf₁ − ∇²ℓ − Σᵢ ρᵢ D²ₓf₁ⁱ, the last term
 /// contracted from the point's second derivatives on the Hessian pairs.
 ///
 /// The products skip the entries of Dₓf₁ that are zero at this point (most of a
 /// mechanical model's Jacobian); ΩDₓf₁ is formed by contiguous columns and Dₓf₁ᵀΩ is its
 /// transpose, Ω being symmetric.
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn adjoint_rates<const NX: usize, const NU: usize>(
-    cost: &QuadraticCost<NX, NU>,
     point: &StagePoint<NX>,
     second: &[f64],
     pairs: &[(usize, usize)],
@@ -292,7 +306,7 @@ fn adjoint_rates<const NX: usize, const NU: usize>(
     let rho_dot = -point.running_gradient - a_t_rho;
     let omega_dot = match omega {
         Some(_) => {
-            let mut rate = -(omega_a.transpose() + omega_a) - cost.q();
+            let mut rate = -(omega_a.transpose() + omega_a) - point.running_hessian;
             for (p, &(i, j)) in pairs.iter().enumerate() {
                 let s = weighted_pair_value(second, p, rho, v);
                 rate[(i, j)] -= s;
@@ -319,135 +333,169 @@ fn hermite_midpoint<const NX: usize>(
     (x0 + x1) * 0.5 + (f0 - f1) * (dt / 8.0)
 }
 
-/// Integrates ρ (and, if `omega` is given, Ω) backward with RK4 from
-/// ρ(t_f) = Dₓmᵀ, Ω(t_f) = D²ₓm = P₁ on the grid of `states`, filling `rho[k]` (and
-/// `omega[k]`), `node_derivatives[k]` and `node_gradients[k]` = Dₓl(t_k, x_k)ᵀ for every
-/// node.
-///
-/// The model's derivatives are evaluated once per node and once per step midpoint:
-/// Jacobians, and for Ω the second derivatives on `hessian_pairs` (the model's
-/// structural sparsity, [`Derivatives::hessian_pairs`]) into `workspace`, contracted
-/// with each RK4 stage's ρ.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-pub(crate) fn adjoints<S, const NX: usize, const NU: usize>(
-    model: &S,
-    cost: &QuadraticCost<NX, NU>,
-    t0: f64,
-    dt: f64,
-    controls: &[SVector<f64, NU>],
-    states: &[SVector<f64, NX>],
-    node_derivatives: &mut [PointDerivatives<NX, NU>],
-    node_gradients: &mut [SVector<f64, NX>],
-    rho: &mut [SVector<f64, NX>],
-    mut omega: Option<&mut [SMatrix<f64, NX, NX>]>,
-    hessian_pairs: &[(usize, usize)],
-    workspace: &mut AdjointWorkspace,
-) -> Result<(), Error>
-where
-    S: ControlAffine<NX, NU>,
-{
-    let n = controls.len();
-    let with_omega = omega.is_some();
-    let pairs = if with_omega { hessian_pairs } else { &[] };
-    let t_final = t0 + n as f64 * dt;
-    let symmetric_weights = cost.has_exactly_symmetric_state_weights();
-    node_derivatives[n] = model.point_derivatives(&states[n]);
-    model.pair_second_derivatives_at(&states[n], pairs, &mut workspace.next);
-    node_gradients[n] = cost.running_gradient(t_final, &states[n]);
-    rho[n] = cost.terminal_gradient(t_final, &states[n]);
-    if let Some(omega) = omega.as_deref_mut() {
-        omega[n] = *cost.p1();
-    }
-    for k in (0..n).rev() {
-        let v = &controls[k];
-        let (t_k, t_mid) = (t0 + k as f64 * dt, t0 + (k as f64 + 0.5) * dt);
-        let (x_k, x_next) = (&states[k], &states[k + 1]);
-        node_derivatives[k] = model.point_derivatives(x_k);
-        model.pair_second_derivatives_at(x_k, pairs, &mut workspace.current);
-        let (pd_k, pd_next) = (&node_derivatives[k], &node_derivatives[k + 1]);
-        let x_mid = hermite_midpoint(x_k, x_next, &pd_k.dynamics(v), &pd_next.dynamics(v), dt);
-        let pd_mid = model.point_derivatives(&x_mid);
-        model.pair_second_derivatives_at(&x_mid, pairs, &mut workspace.mid);
-        let k_gradient = cost.running_gradient(t_k, x_k);
-        let next = StagePoint {
-            a: pd_next.dynamics_jacobian(v),
-            running_gradient: node_gradients[k + 1],
-        };
-        let mid = StagePoint {
-            a: pd_mid.dynamics_jacobian(v),
-            running_gradient: cost.running_gradient(t_mid, &x_mid),
-        };
-        let here = StagePoint {
-            a: pd_k.dynamics_jacobian(v),
-            running_gradient: k_gradient,
-        };
-        let rho1 = rho[k + 1];
-        let omega1 = match omega.as_deref() {
-            Some(o) => o[k + 1],
-            None => SMatrix::zeros(),
-        };
-        let om = |o: SMatrix<f64, NX, NX>| if with_omega { Some(o) } else { None };
-        let rates = |point: &StagePoint<NX>,
-                     second: &[f64],
-                     r: &SVector<f64, NX>,
-                     o: SMatrix<f64, NX, NX>| {
-            adjoint_rates(cost, point, second, pairs, v, r, om(o).as_ref())
-        };
-        let (r1, o1) = rates(&next, &workspace.next, &rho1, omega1);
-        let (r2, o2) = rates(
-            &mid,
-            &workspace.mid,
-            &(rho1 - r1 * (dt / 2.0)),
-            omega1 - o1 * (dt / 2.0),
-        );
-        let (r3, o3) = rates(
-            &mid,
-            &workspace.mid,
-            &(rho1 - r2 * (dt / 2.0)),
-            omega1 - o2 * (dt / 2.0),
-        );
-        let (r4, o4) = rates(
-            &here,
-            &workspace.current,
-            &(rho1 - r3 * dt),
-            omega1 - o3 * dt,
-        );
-        let rho_k = rho1 - (r1 + (r2 + r3) * 2.0 + r4) * (dt / 6.0);
-        if !all_finite(&rho_k) {
-            return Err(Error::Diverged {
-                what: "adjoint ρ",
-                time: t_k,
-            });
+impl<M, C> Simulator<'_, M, C> {
+    /// ∇ℓ at (t, x) and, if `with_hessian`, ∇²ℓ (zero otherwise).
+    #[inline(always)]
+    fn running_derivatives<const NX: usize, const NU: usize>(
+        &self,
+        t: f64,
+        x: &SVector<f64, NX>,
+        with_hessian: bool,
+    ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>)
+    where
+        M: ControlAffine<NX, NU>,
+        C: Cost<NX, NU>,
+    {
+        if with_hessian {
+            self.cost.state_cost_gradient_hessian(t, x)
+        } else {
+            (self.cost.state_cost_gradient(t, x), SMatrix::zeros())
         }
-        rho[k] = rho_k;
+    }
+
+    /// Integrates ρ (and, if `out.omega` is given, Ω) backward with RK4 from
+    /// ρ(t_f) = ∇m, Ω(t_f) = ∇²m on the grid of `states` (node 0 at absolute time
+    /// `t0`), filling every node of `out`.
+    ///
+    /// The model's derivatives are evaluated once per node and once per step midpoint:
+    /// Jacobians, and for Ω the second derivatives on `hessian_pairs` (the model's
+    /// structural sparsity, [`Derivatives::hessian_pairs`]) into `workspace`,
+    /// contracted with each RK4 stage's ρ; so are ∇ℓ and (for Ω) ∇²ℓ.
+    #[inline(always)]
+    pub(crate) fn adjoints<const NX: usize, const NU: usize>(
+        &self,
+        t0: f64,
+        controls: &[SVector<f64, NU>],
+        states: &[SVector<f64, NX>],
+        out: AdjointTrajectory<'_, NX, NU>,
+        hessian_pairs: &[(usize, usize)],
+        workspace: &mut AdjointWorkspace,
+    ) -> Result<(), Error>
+    where
+        M: ControlAffine<NX, NU>,
+        C: Cost<NX, NU>,
+    {
+        let (model, cost, dt) = (self.model, self.cost, self.dt);
+        let AdjointTrajectory {
+            node_derivatives,
+            node_gradients,
+            rho,
+            mut omega,
+        } = out;
+        let n = controls.len();
+        let with_omega = omega.is_some();
+        let pairs = if with_omega { hessian_pairs } else { &[] };
+        let t_final = t0 + n as f64 * dt;
+        let symmetric_hessians = cost.has_symmetric_hessians();
+        node_derivatives[n] = model.point_derivatives(&states[n]);
+        model.pair_second_derivatives_at(&states[n], pairs, &mut workspace.next);
+        let (gradient_n, mut next_hessian) =
+            self.running_derivatives(t_final, &states[n], with_omega);
+        node_gradients[n] = gradient_n;
         if let Some(omega) = omega.as_deref_mut() {
-            let o = omega1 - (o1 + (o2 + o3) * 2.0 + o4) * (dt / 6.0);
-            // With Q and P₁ exactly symmetric, every stage rate is (−(M + Mᵀ) with
-            // M = ΩDₓf₁, the pair terms mirrored), so Ω stays symmetric bit for bit and
-            // (Ω + Ωᵀ)/2 would return it unchanged.
-            let o = if symmetric_weights {
-                o
-            } else {
-                (o + o.transpose()) * 0.5
+            let (terminal_gradient, terminal_hessian) =
+                cost.terminal_cost_gradient_hessian(t_final, &states[n]);
+            rho[n] = terminal_gradient;
+            omega[n] = terminal_hessian;
+        } else {
+            rho[n] = cost.terminal_cost_gradient(t_final, &states[n]);
+        }
+        for k in (0..n).rev() {
+            let v = &controls[k];
+            let (t_k, t_mid) = (t0 + k as f64 * dt, t0 + (k as f64 + 0.5) * dt);
+            let (x_k, x_next) = (&states[k], &states[k + 1]);
+            node_derivatives[k] = model.point_derivatives(x_k);
+            model.pair_second_derivatives_at(x_k, pairs, &mut workspace.current);
+            let (pd_k, pd_next) = (&node_derivatives[k], &node_derivatives[k + 1]);
+            let x_mid = hermite_midpoint(x_k, x_next, &pd_k.dynamics(v), &pd_next.dynamics(v), dt);
+            let pd_mid = model.point_derivatives(&x_mid);
+            model.pair_second_derivatives_at(&x_mid, pairs, &mut workspace.mid);
+            let (k_gradient, k_hessian) = self.running_derivatives(t_k, x_k, with_omega);
+            let (mid_gradient, mid_hessian) = self.running_derivatives(t_mid, &x_mid, with_omega);
+            let next = StagePoint {
+                a: pd_next.dynamics_jacobian(v),
+                running_gradient: node_gradients[k + 1],
+                running_hessian: next_hessian,
             };
-            if !all_finite(&o) {
+            let mid = StagePoint {
+                a: pd_mid.dynamics_jacobian(v),
+                running_gradient: mid_gradient,
+                running_hessian: mid_hessian,
+            };
+            let here = StagePoint {
+                a: pd_k.dynamics_jacobian(v),
+                running_gradient: k_gradient,
+                running_hessian: k_hessian,
+            };
+            let rho1 = rho[k + 1];
+            let omega1 = match omega.as_deref() {
+                Some(o) => o[k + 1],
+                None => SMatrix::zeros(),
+            };
+            let om = |o: SMatrix<f64, NX, NX>| if with_omega { Some(o) } else { None };
+            let rates = |point: &StagePoint<NX>,
+                         second: &[f64],
+                         r: &SVector<f64, NX>,
+                         o: SMatrix<f64, NX, NX>| {
+                adjoint_rates(point, second, pairs, v, r, om(o).as_ref())
+            };
+            let (r1, o1) = rates(&next, &workspace.next, &rho1, omega1);
+            let (r2, o2) = rates(
+                &mid,
+                &workspace.mid,
+                &(rho1 - r1 * (dt / 2.0)),
+                omega1 - o1 * (dt / 2.0),
+            );
+            let (r3, o3) = rates(
+                &mid,
+                &workspace.mid,
+                &(rho1 - r2 * (dt / 2.0)),
+                omega1 - o2 * (dt / 2.0),
+            );
+            let (r4, o4) = rates(
+                &here,
+                &workspace.current,
+                &(rho1 - r3 * dt),
+                omega1 - o3 * dt,
+            );
+            let rho_k = rho1 - (r1 + (r2 + r3) * 2.0 + r4) * (dt / 6.0);
+            if !all_finite(&rho_k) {
                 return Err(Error::Diverged {
-                    what: "adjoint Ω",
+                    what: "adjoint ρ",
                     time: t_k,
                 });
             }
-            omega[k] = o;
+            rho[k] = rho_k;
+            if let Some(omega) = omega.as_deref_mut() {
+                let o = omega1 - (o1 + (o2 + o3) * 2.0 + o4) * (dt / 6.0);
+                // With exactly symmetric Hessians of ℓ and m, every stage rate is
+                // (−(M + Mᵀ) with M = ΩDₓf₁, the pair terms mirrored), so Ω stays
+                // symmetric bit for bit and (Ω + Ωᵀ)/2 would return it unchanged.
+                let o = if symmetric_hessians {
+                    o
+                } else {
+                    (o + o.transpose()) * 0.5
+                };
+                if !all_finite(&o) {
+                    return Err(Error::Diverged {
+                        what: "adjoint Ω",
+                        time: t_k,
+                    });
+                }
+                omega[k] = o;
+            }
+            node_gradients[k] = k_gradient;
+            next_hessian = k_hessian;
+            std::mem::swap(&mut workspace.next, &mut workspace.current);
         }
-        node_gradients[k] = k_gradient;
-        std::mem::swap(&mut workspace.next, &mut workspace.current);
+        Ok(())
     }
-    Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cost::QuadraticCost;
     use crate::test_models::Pendulum;
     use nalgebra::{Matrix2, Vector1, Vector2};
 
@@ -475,24 +523,22 @@ mod tests {
         let x0 = Vector2::new(2.5, -1.0);
         let prefix = 0.75;
         for cost in [&diagonal, &coupled] {
+            let simulator = Simulator {
+                model: &Pendulum,
+                cost,
+                dt: 0.01,
+            };
             let mut states = vec![x0; 101];
-            let full = simulate(&Pendulum, cost, 0.3, 0.01, &controls, &mut states, None).unwrap();
+            let full = simulator
+                .simulate(0.3, &controls, &mut states, Record::default())
+                .unwrap();
             for fraction in [0.0, 0.1, 0.5, 0.99, 1.0, 1.01, 2.0] {
                 let bound = prefix + full * fraction;
                 let mut trial = vec![Vector2::new(f64::NAN, f64::NAN); 101];
                 trial[0] = x0;
-                let got = simulate_candidate(
-                    &Pendulum,
-                    cost,
-                    0.3,
-                    0.01,
-                    &controls,
-                    &mut trial,
-                    prefix,
-                    None,
-                    |j| j < bound,
-                )
-                .unwrap();
+                let got = simulator
+                    .simulate_candidate(0.3, &controls, &mut trial, prefix, None, |j| j < bound)
+                    .unwrap();
                 let expected = prefix + full;
                 assert_eq!(got, (expected < bound).then_some(expected), "bound {bound}");
                 let stopped_early = trial[100][0].is_nan();

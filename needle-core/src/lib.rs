@@ -31,7 +31,7 @@ pub use controller::{
     IterationRecord, LineSearch, NeedleController, NeedleControllerBuilder, NonConvexPolicy,
     Observer, Order, StepReport, Window,
 };
-pub use cost::QuadraticCost;
+pub use cost::{Cost, QuadraticCost};
 pub use derivatives::{Derivatives, PointDerivatives};
 pub use error::Error;
 pub use horizon::{Horizon, Nominal};
@@ -50,7 +50,7 @@ pub mod prelude {
         ActionKind, ApplicationTime, ClosedLoop, CsvObserver, FailurePolicy, LineSearch,
         NeedleController, NonConvexPolicy, Observer, Order, StepReport, Window,
     };
-    pub use crate::cost::QuadraticCost;
+    pub use crate::cost::{Cost, QuadraticCost};
     pub use crate::derivatives::{Derivatives, PointDerivatives};
     pub use crate::error::Error;
     pub use crate::horizon::{Horizon, Nominal};

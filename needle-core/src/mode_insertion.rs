@@ -14,7 +14,9 @@ pub(crate) fn min_symmetric_eigenvalue<const N: usize>(m: &SMatrix<f64, N, N>) -
 }
 
 /// What the mode insertion formulas need at one application time τ: x(τ), ρ(τ), Ω(τ),
-/// the default control v(τ⁺), the model's derivatives at x(τ), Dₓl(τ)ᵀ and R.
+/// the default control v(τ⁺), the model's derivatives at x(τ), ∇ℓ(τ), R, and the
+/// control reference u_ref(τ) with its rate (zero unless
+/// [`with_control_reference`](Self::with_control_reference) sets them).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ModeInsertion<const NX: usize, const NU: usize> {
     tau: f64,
@@ -25,6 +27,8 @@ pub struct ModeInsertion<const NX: usize, const NU: usize> {
     derivatives: PointDerivatives<NX, NU>,
     running_gradient: SVector<f64, NX>,
     r: SMatrix<f64, NU, NU>,
+    control_reference: SVector<f64, NU>,
+    control_reference_rate: SVector<f64, NU>,
 }
 
 /// The quadratic model J̃(u) − J₀ = λ·MIG(u) + λ²/2·MIH(u) of eq. (7), written in
@@ -163,7 +167,23 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
             derivatives,
             running_gradient,
             r,
+            control_reference: SVector::zeros(),
+            control_reference_rate: SVector::zeros(),
         }
+    }
+
+    /// The same insertion for a cost that measures the control effort from u_ref(t):
+    /// `control_reference` is u_ref(τ) and `rate` is u̇_ref(τ) (zero for a constant
+    /// reference). MIG's control term becomes ½‖u − u_ref‖²_R − ½‖v − u_ref‖²_R, MIH
+    /// gains −u̇_refᵀR(u − v), and the actions move accordingly.
+    pub fn with_control_reference(
+        mut self,
+        control_reference: SVector<f64, NU>,
+        rate: SVector<f64, NU>,
+    ) -> Self {
+        self.control_reference = control_reference;
+        self.control_reference_rate = rate;
+        self
     }
 
     /// The application time τ.
@@ -196,22 +216,24 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
             derivatives: &self.derivatives,
             running_gradient: &self.running_gradient,
             r: &self.r,
+            control_reference: self.control_reference,
+            control_reference_rate: self.control_reference_rate,
         }
     }
 
-    /// MIG, eq. (4): dJ/dλ⁺ = ρᵀ(f₂ − f₁) + ½‖u‖²_R − ½‖v‖²_R for the constant u
-    /// inserted on [τ, τ + λ].
+    /// MIG, eq. (4): dJ/dλ⁺ = ρᵀ(f₂ − f₁) + ½‖u − u_ref‖²_R − ½‖v − u_ref‖²_R for the
+    /// constant u inserted on [τ, τ + λ].
     pub fn mig(&self, u: &SVector<f64, NU>) -> f64 {
         self.terms().mig(u)
     }
 
     /// MIH, eq. (5): d²J/dλ⁺² = (f₂ − f₁)ᵀΩ(f₂ − f₁) + ρᵀ(Dₓf₂·f₂ + Dₓf₁·f₁ − 2Dₓf₁·f₂)
-    /// − Dₓl·(f₂ − f₁).
+    /// − ∇ℓ·(f₂ − f₁), and − u̇_refᵀR(u − v) where the control reference varies.
     pub fn mih(&self, u: &SVector<f64, NU>) -> f64 {
         self.terms().mih(u)
     }
 
-    /// hᵀρ + R·v: ∇ᵤMIG at u = v.
+    /// hᵀρ + R·(v − u_ref): ∇ᵤMIG at u = v.
     pub fn default_control_mig_gradient(&self) -> SVector<f64, NU> {
         self.terms().mig_gradient_at_default()
     }
@@ -221,17 +243,19 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
         self.terms().quadratic_model(lambda)
     }
 
-    /// The first-order action, eq. (10): u = −R⁻¹hᵀρ (independent of v), unsaturated.
+    /// The first-order action, eq. (10): u = u_ref − R⁻¹hᵀρ (independent of v),
+    /// unsaturated.
     ///
     /// Where R is singular the Moore–Penrose pseudo-inverse is used: an input with no
-    /// control cost gets 0, since the first-order model has no finite minimizer along it.
+    /// control cost gets u_ref, since the first-order model has no finite minimizer
+    /// along it.
     pub fn first_order_action(&self) -> SVector<f64, NU> {
         self.terms().first_order_action()
     }
 
     /// The second-order action: the minimizer in u of J₀ + λ·MIG(u) + λ²/2·MIH(u)
     /// (eqs. 7–8), by the closed form of eq. (9):
-    /// u* = v − (R + λ/2·H₂)⁻¹(hᵀρ + R·v + λ/2·b).
+    /// u* = v − (R + λ/2·H₂)⁻¹(hᵀρ + R·(v − u_ref) + λ/2·b).
     ///
     /// # Errors
     /// [`Error::NotConvex`] where R + λ/2·H₂ is not positive definite, so the quadratic
@@ -286,16 +310,28 @@ pub(crate) struct InsertionTerms<'a, const NX: usize, const NU: usize> {
     pub(crate) running_gradient: &'a SVector<f64, NX>,
     /// R.
     pub(crate) r: &'a SMatrix<f64, NU, NU>,
+    /// u_ref(τ).
+    pub(crate) control_reference: SVector<f64, NU>,
+    /// u̇_ref(τ).
+    pub(crate) control_reference_rate: SVector<f64, NU>,
+}
+
+/// Whether a vector is zero: the control-reference terms are skipped then, so that a
+/// cost without a reference computes exactly what the formulas without it compute
+/// (adding a zero would turn a −0 into +0).
+fn is_zero<const N: usize>(v: &SVector<f64, N>) -> bool {
+    v.iter().all(|c| *c == 0.0)
 }
 
 impl<const NX: usize, const NU: usize> InsertionTerms<'_, NX, NU> {
-    /// MIG, eq. (4): dJ/dλ⁺ = ρᵀ(f₂ − f₁) + ½‖u‖²_R − ½‖v‖²_R for the constant u
+    /// MIG, eq. (4): dJ/dλ⁺ = ρᵀ(f₂ − f₁) + ½‖u − u_ref‖²_R − ½‖v − u_ref‖²_R for the constant u
     /// inserted on [τ, τ + λ].
     pub(crate) fn mig(&self, u: &SVector<f64, NU>) -> f64 {
         let d = self.derivatives;
         let f1 = d.dynamics(self.v);
         let f2 = d.dynamics(u);
-        self.rho.dot(&(f2 - f1)) + 0.5 * u.dot(&(self.r * u)) - 0.5 * self.v.dot(&(self.r * self.v))
+        let (du, dv) = (u - self.control_reference, self.v - self.control_reference);
+        self.rho.dot(&(f2 - f1)) + 0.5 * du.dot(&(self.r * du)) - 0.5 * dv.dot(&(self.r * dv))
     }
 
     /// MIH, eq. (5): d²J/dλ⁺² = (f₂ − f₁)ᵀΩ(f₂ − f₁) + ρᵀ(Dₓf₂·f₂ + Dₓf₁·f₁ − 2Dₓf₁·f₂)
@@ -307,17 +343,22 @@ impl<const NX: usize, const NU: usize> InsertionTerms<'_, NX, NU> {
         let a1 = d.dynamics_jacobian(self.v);
         let a2 = d.dynamics_jacobian(u);
         let df = f2 - f1;
-        df.dot(&(self.omega * df)) + self.rho.dot(&(a2 * f2 + a1 * f1 - a1 * f2 * 2.0))
-            - self.running_gradient.dot(&df)
+        let mih = df.dot(&(self.omega * df)) + self.rho.dot(&(a2 * f2 + a1 * f1 - a1 * f2 * 2.0))
+            - self.running_gradient.dot(&df);
+        if is_zero(&self.control_reference_rate) {
+            mih
+        } else {
+            mih - self.control_reference_rate.dot(&(self.r * (u - self.v)))
+        }
     }
 
-    /// hᵀρ + R·v: ∇ᵤMIG at u = v.
+    /// hᵀρ + R·(v − u_ref): ∇ᵤMIG at u = v.
     pub(crate) fn mig_gradient_at_default(&self) -> SVector<f64, NU> {
-        self.derivatives.fields.tr_mul(self.rho) + self.r * self.v
+        self.derivatives.fields.tr_mul(self.rho) + self.r * (self.v - self.control_reference)
     }
 
     /// H₂ = hᵀ(Ω + Ωᵀ)h + S + Sᵀ with S_kj = ρᵀ(Dₓh_k)h_j, and
-    /// b_j = ρᵀ[f₁, h_j] − (hᵀDₓlᵀ)_j: MIH(v + δ) = ½δᵀH₂δ + bᵀδ.
+    /// b_j = ρᵀ[f₁, h_j] − (hᵀ∇ℓ)_j − (R·u̇_ref)_j: MIH(v + δ) = ½δᵀH₂δ + bᵀδ.
     pub(crate) fn mih_terms(&self) -> (SMatrix<f64, NU, NU>, SVector<f64, NU>) {
         let d = self.derivatives;
         let h = &d.fields;
@@ -333,6 +374,9 @@ impl<const NX: usize, const NU: usize> InsertionTerms<'_, NX, NU> {
         for j in 0..NU {
             b[j] += self.rho.dot(&d.lie_bracket_dynamics(self.v, j));
         }
+        if !is_zero(&self.control_reference_rate) {
+            b -= self.r * self.control_reference_rate;
+        }
         (h2, b)
     }
 
@@ -346,11 +390,18 @@ impl<const NX: usize, const NU: usize> InsertionTerms<'_, NX, NU> {
         }
     }
 
-    /// The first-order action, eq. (10): u = −R⁻¹hᵀρ (independent of v), unsaturated.
-    ///
-    /// Where R is singular the Moore–Penrose pseudo-inverse is used: an input with no
-    /// control cost gets 0, since the first-order model has no finite minimizer along it.
+    /// The first-order action, eq. (10): u = u_ref − R⁻¹hᵀρ (independent of v),
+    /// unsaturated; with the pseudo-inverse where R is singular.
     pub(crate) fn first_order_action(&self) -> SVector<f64, NU> {
+        let mut u = self.action_from_zero_reference();
+        if !is_zero(&self.control_reference) {
+            u += self.control_reference;
+        }
+        u
+    }
+
+    /// −R⁻¹hᵀρ, the first-order action for u_ref = 0.
+    fn action_from_zero_reference(&self) -> SVector<f64, NU> {
         let htrho = self.derivatives.fields.tr_mul(self.rho);
         match self.r.cholesky() {
             Some(chol) => -chol.solve(&htrho),

@@ -1,16 +1,17 @@
 //! A rollout: x forward, ρ and Ω backward, under a default control.
 
-use crate::cost::QuadraticCost;
+use crate::cost::{Cost, QuadraticCost, check_cost_for_model};
 use crate::derivatives::{Derivatives, PointDerivatives};
 use crate::error::Error;
 use crate::horizon::{Horizon, Nominal};
-use crate::integrate;
+use crate::integrate::{self, AdjointTrajectory, Record, Simulator};
 use crate::mode_insertion::ModeInsertion;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
 /// The state x, the adjoints ρ and Ω, and the cost J of a model under a default
-/// control v over a horizon, all on the horizon's grid.
+/// control v over a horizon, all on the horizon's grid, for any [`Cost`] (a
+/// [`QuadraticCost`] unless named otherwise).
 ///
 /// # Example
 /// ```
@@ -45,9 +46,9 @@ use nalgebra::{SMatrix, SVector};
 /// # Ok::<(), needle_core::Error>(())
 /// ```
 #[derive(Clone, Debug)]
-pub struct Rollout<'a, S, const NX: usize, const NU: usize> {
+pub struct Rollout<'a, S, const NX: usize, const NU: usize, C = QuadraticCost<NX, NU>> {
     model: &'a S,
-    cost: &'a QuadraticCost<NX, NU>,
+    cost: &'a C,
     horizon: Horizon,
     controls: Vec<SVector<f64, NU>>,
     states: Vec<SVector<f64, NX>>,
@@ -57,19 +58,24 @@ pub struct Rollout<'a, S, const NX: usize, const NU: usize> {
     total_cost: f64,
 }
 
-impl<'a, S, const NX: usize, const NU: usize> Rollout<'a, S, NX, NU>
+impl<'a, S, C, const NX: usize, const NU: usize> Rollout<'a, S, NX, NU, C>
 where
     S: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
 {
     /// Simulates x forward with fixed-step RK4 from `x0` under `nominal`, then ρ and Ω
-    /// backward with RK4 from ρ(t_f) = P₁(x(t_f) − x_d), Ω(t_f) = P₁.
+    /// backward with RK4 from ρ(t_f) = ∇m(x(t_f)), Ω(t_f) = ∇²m(x(t_f)) (for a
+    /// quadratic cost P₁(x(t_f) − x_d) and P₁).
     ///
     /// # Errors
-    /// [`Error::NonFinite`] for a non-finite `x0`; [`Error::Diverged`] with the time at
-    /// which the state, the cost or an adjoint became non-finite.
+    /// [`Error::NonFinite`] for a non-finite `x0`; [`Error::InvalidWeight`] for an R
+    /// that is not finite, symmetric and positive semidefinite;
+    /// [`Error::NamesMismatch`] for a cost that names states or inputs other than the
+    /// model's; [`Error::Diverged`] with the time at which the state, the cost or an
+    /// adjoint became non-finite.
     pub fn new(
         model: &'a S,
-        cost: &'a QuadraticCost<NX, NU>,
+        cost: &'a C,
         horizon: &Horizon,
         x0: SVector<f64, NX>,
         nominal: &Nominal<NU>,
@@ -79,6 +85,7 @@ where
                 what: "initial state",
             });
         }
+        check_cost_for_model::<S, C, NX, NU>(cost)?;
         let n = horizon.steps();
         let controls = nominal.samples().to_vec();
         if controls.len() != n {
@@ -87,25 +94,28 @@ where
                 reason: format!("{} samples for a horizon of {n} steps", controls.len()),
             });
         }
+        let simulator = Simulator {
+            model,
+            cost,
+            dt: horizon.dt(),
+        };
         let mut states = vec![x0; n + 1];
-        let total_cost =
-            integrate::simulate(model, cost, 0.0, horizon.dt(), &controls, &mut states, None)?;
+        let total_cost = simulator.simulate(0.0, &controls, &mut states, Record::default())?;
         let mut rho = vec![SVector::zeros(); n + 1];
         let mut omega = vec![SMatrix::zeros(); n + 1];
         let mut node_derivatives = vec![model.point_derivatives(&x0); n + 1];
         let mut node_gradients = vec![SVector::zeros(); n + 1];
         let pairs = model.hessian_pairs(&crate::derivatives::probe_states());
-        integrate::adjoints(
-            model,
-            cost,
+        simulator.adjoints(
             0.0,
-            horizon.dt(),
             &controls,
             &states,
-            &mut node_derivatives,
-            &mut node_gradients,
-            &mut rho,
-            Some(&mut omega),
+            AdjointTrajectory {
+                node_derivatives: &mut node_derivatives,
+                node_gradients: &mut node_gradients,
+                rho: &mut rho,
+                omega: Some(&mut omega),
+            },
             &pairs,
             &mut integrate::AdjointWorkspace::new(pairs.len(), NX, NU),
         )?;
@@ -163,16 +173,16 @@ where
         let v = self.controls[k];
         let s = (tau - self.horizon.time(k)) / dt;
         if s.abs() < 1e-9 {
-            return Ok(ModeInsertion::new(
+            return Ok(self.with_reference(ModeInsertion::new(
                 tau,
                 self.states[k],
                 self.rho[k],
                 self.omega[k],
                 v,
                 self.node_derivatives[k],
-                self.cost.running_gradient(tau, &self.states[k]),
-                *self.cost.r(),
-            ));
+                self.cost.state_cost_gradient(tau, &self.states[k]),
+                self.cost.control_weight(),
+            )));
         }
         let (pd0, pd1) = (&self.node_derivatives[k], &self.node_derivatives[k + 1]);
         let (x0, x1) = (self.states[k], self.states[k + 1]);
@@ -181,7 +191,7 @@ where
                         t: f64,
                         x: &SVector<f64, NX>,
                         rho: &SVector<f64, NX>| {
-            -self.cost.running_gradient(t, x) - pd.dynamics_jacobian(&v).tr_mul(rho)
+            -self.cost.state_cost_gradient(t, x) - pd.dynamics_jacobian(&v).tr_mul(rho)
         };
         let (t0, t1) = (self.horizon.time(k), self.horizon.time(k + 1));
         let (r0, r1) = (self.rho[k], self.rho[k + 1]);
@@ -199,15 +209,24 @@ where
         let x = hermite(x0, f0, x1, f1);
         let rho = hermite(r0, g0, r1, g1);
         let omega = self.omega[k] * (1.0 - s) + self.omega[k + 1] * s;
-        Ok(ModeInsertion::new(
+        Ok(self.with_reference(ModeInsertion::new(
             tau,
             x,
             rho,
             omega,
             v,
             self.model.point_derivatives(&x),
-            self.cost.running_gradient(tau, &x),
-            *self.cost.r(),
-        ))
+            self.cost.state_cost_gradient(tau, &x),
+            self.cost.control_weight(),
+        )))
+    }
+
+    /// `insertion` with the cost's control reference at its τ.
+    fn with_reference(&self, insertion: ModeInsertion<NX, NU>) -> ModeInsertion<NX, NU> {
+        let tau = insertion.tau();
+        insertion.with_control_reference(
+            self.cost.control_reference(tau),
+            self.cost.control_reference_rate(tau),
+        )
     }
 }

@@ -14,11 +14,11 @@
 //! with no iteration); feedback gains are zero on clamped inputs. Forward pass:
 //! backtracking line search on the feed-forward step.
 
-use crate::cost::QuadraticCost;
+use crate::cost::{Cost, QuadraticCost, check_cost_for_model};
 use crate::derivatives::Derivatives;
 use crate::error::Error;
 use crate::horizon::Horizon;
-use crate::integrate;
+use crate::integrate::{self, Record, Simulator};
 use crate::mode_insertion::QuadraticModel;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
@@ -81,7 +81,9 @@ pub struct IlqrSolution<const NX: usize, const NU: usize> {
     pub iterations: Vec<IlqrIteration>,
 }
 
-/// Control-limited iLQR on a [`ControlAffine`] model with a [`QuadraticCost`].
+/// Control-limited iLQR on a [`ControlAffine`] model with any [`Cost`] (a
+/// [`QuadraticCost`] unless named otherwise): the stage cost's gradient and Hessian
+/// in x are the cost's ∇ℓ and ∇²ℓ, those in u are R's.
 ///
 /// # Example
 /// ```
@@ -114,9 +116,11 @@ pub struct IlqrSolution<const NX: usize, const NU: usize> {
 /// # Ok::<(), needle_core::Error>(())
 /// ```
 #[derive(Clone, Debug)]
-pub struct Ilqr<S, const NX: usize, const NU: usize> {
+pub struct Ilqr<S, const NX: usize, const NU: usize, C = QuadraticCost<NX, NU>> {
     model: S,
-    cost: QuadraticCost<NX, NU>,
+    cost: C,
+    /// R, read from the cost once.
+    control_weight: SMatrix<f64, NU, NU>,
     horizon: Horizon,
     bounds: Option<(SVector<f64, NU>, SVector<f64, NU>)>,
     settings: IlqrSettings,
@@ -130,17 +134,21 @@ pub struct Ilqr<S, const NX: usize, const NU: usize> {
     gains: Vec<SMatrix<f64, NU, NX>>,
 }
 
-impl<S, const NX: usize, const NU: usize> Ilqr<S, NX, NU>
+impl<S, C, const NX: usize, const NU: usize> Ilqr<S, NX, NU, C>
 where
     S: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
 {
     /// A solver on `horizon`, with optional input bounds.
     ///
     /// # Errors
-    /// [`Error::InvalidBounds`] for min > max or NaN bounds.
+    /// [`Error::InvalidBounds`] for min > max or NaN bounds; [`Error::InvalidWeight`]
+    /// for a cost whose R is not finite, symmetric and positive semidefinite;
+    /// [`Error::NamesMismatch`] for a cost that names states or inputs other than the
+    /// model's.
     pub fn new(
         model: S,
-        cost: QuadraticCost<NX, NU>,
+        cost: C,
         horizon: Horizon,
         bounds: Option<(SVector<f64, NU>, SVector<f64, NU>)>,
     ) -> Result<Self, Error> {
@@ -155,9 +163,11 @@ where
                 }
             }
         }
+        check_cost_for_model::<S, C, NX, NU>(&cost)?;
         let n = horizon.steps();
         Ok(Ilqr {
             model,
+            control_weight: cost.control_weight(),
             cost,
             horizon,
             bounds,
@@ -205,7 +215,7 @@ where
     }
 
     /// The cost.
-    pub fn cost(&self) -> &QuadraticCost<NX, NU> {
+    pub fn cost(&self) -> &C {
         &self.cost
     }
 
@@ -232,7 +242,7 @@ where
         let mut j = 0.0;
         for (k, u) in controls.iter().enumerate() {
             let t = t0 + k as f64 * dt;
-            j += dt * self.cost.running(t, &states[k], u);
+            j += dt * self.cost.running_cost_at(t, &states[k], u);
             let next = crate::derivatives::rk4_step(&self.model, &states[k], u, dt);
             if next.iter().any(|v| !v.is_finite()) {
                 return Err(Error::Diverged {
@@ -243,7 +253,7 @@ where
             states[k + 1] = next;
         }
         let n = controls.len();
-        Ok(j + self.cost.terminal(t0 + n as f64 * dt, &states[n]))
+        Ok(j + self.cost.terminal_cost_at(t0 + n as f64 * dt, &states[n]))
     }
 
     /// Solves from `x0` on the horizon starting at absolute time 0, warm-started from
@@ -268,15 +278,9 @@ where
         )?;
         let n = self.horizon.steps();
         let mut states = self.states.clone();
-        let total_cost = integrate::simulate(
-            &self.model,
-            &self.cost,
-            0.0,
-            self.horizon.dt(),
-            &self.controls,
-            &mut states,
-            None,
-        )?;
+        let total_cost =
+            self.simulator()
+                .simulate(0.0, &self.controls, &mut states, Record::default())?;
         Ok(IlqrSolution {
             controls: self.controls.clone(),
             states: self.states[..=n].to_vec(),
@@ -284,6 +288,15 @@ where
             total_cost,
             iterations,
         })
+    }
+
+    /// The model, the cost and dt, for the RK4-quadrature functional.
+    fn simulator(&self) -> Simulator<'_, S, C> {
+        Simulator {
+            model: &self.model,
+            cost: &self.cost,
+            dt: self.horizon.dt(),
+        }
     }
 
     fn objective(&self) -> f64 {
@@ -465,19 +478,21 @@ where
         let n = self.horizon.steps();
         let dt = self.horizon.dt();
         let t_final = t0 + n as f64 * dt;
-        let mut vx = self.cost.terminal_gradient(t_final, &self.states[n]);
-        let mut vxx = *self.cost.p1();
+        let (mut vx, mut vxx) = self
+            .cost
+            .terminal_cost_gradient_hessian(t_final, &self.states[n]);
         let (mut d1, mut d2) = (0.0, 0.0);
-        let r = *self.cost.r();
+        let r = self.control_weight;
         for k in (0..n).rev() {
             let t = t0 + k as f64 * dt;
             let (a, b) = (&self.a[k], &self.b[k]);
             let u = self.controls[k];
-            let lx = self.cost.running_gradient(t, &self.states[k]) * dt;
-            let lu = r * u * dt;
+            let (gradient, hessian) = self.cost.state_cost_gradient_hessian(t, &self.states[k]);
+            let lx = gradient * dt;
+            let lu = r * (u - self.cost.control_reference(t)) * dt;
             let qx = lx + a.tr_mul(&vx);
             let qu = lu + b.tr_mul(&vx);
-            let qxx = self.cost.q() * dt + a.tr_mul(&(vxx * a));
+            let qxx = hessian * dt + a.tr_mul(&(vxx * a));
             let vxx_reg = vxx + SMatrix::<f64, NX, NX>::identity() * mu;
             let quu = r * dt + b.tr_mul(&(vxx_reg * b));
             let qux = b.tr_mul(&(vxx_reg * a));
@@ -534,11 +549,13 @@ where
         let dt = self.horizon.dt();
         let mut lambda = self
             .cost
-            .terminal_gradient(t0 + n as f64 * dt, &self.states[n]);
+            .terminal_cost_gradient(t0 + n as f64 * dt, &self.states[n]);
         let mut sum = 0.0;
         for k in (0..n).rev() {
             let t = t0 + k as f64 * dt;
-            let mut g = self.cost.r() * self.controls[k] * dt + self.b[k].tr_mul(&lambda);
+            let mut g =
+                self.control_weight * (self.controls[k] - self.cost.control_reference(t)) * dt
+                    + self.b[k].tr_mul(&lambda);
             if let Some((lo, hi)) = &self.bounds {
                 for i in 0..NU {
                     let u = self.controls[k][i];
@@ -549,7 +566,7 @@ where
             }
             sum += g.norm_squared();
             lambda =
-                self.cost.running_gradient(t, &self.states[k]) * dt + self.a[k].tr_mul(&lambda);
+                self.cost.state_cost_gradient(t, &self.states[k]) * dt + self.a[k].tr_mul(&lambda);
         }
         sum.sqrt()
     }
@@ -559,15 +576,18 @@ where
     pub fn control_gradient(&self) -> Vec<SVector<f64, NU>> {
         let n = self.horizon.steps();
         let dt = self.horizon.dt();
-        let mut lambda = self.cost.terminal_gradient(n as f64 * dt, &self.states[n]);
+        let mut lambda = self
+            .cost
+            .terminal_cost_gradient(n as f64 * dt, &self.states[n]);
         let mut out = vec![SVector::zeros(); n];
         for k in (0..n).rev() {
+            let t = k as f64 * dt;
             let (_, a, b) = self
                 .model
                 .rk4_step_jacobians(&self.states[k], &self.controls[k], dt);
-            out[k] = self.cost.r() * self.controls[k] * dt + b.tr_mul(&lambda);
-            lambda =
-                self.cost.running_gradient(k as f64 * dt, &self.states[k]) * dt + a.tr_mul(&lambda);
+            out[k] = self.control_weight * (self.controls[k] - self.cost.control_reference(t)) * dt
+                + b.tr_mul(&lambda);
+            lambda = self.cost.state_cost_gradient(t, &self.states[k]) * dt + a.tr_mul(&lambda);
         }
         out
     }
@@ -700,8 +720,7 @@ where
             run.times.push((i + 1) as f64 * sample_time);
             run.states.push(x);
         }
-        run.total_cost = integrate::plus_terminal(
-            &self.cost,
+        run.total_cost = self.simulator().plus_terminal(
             samples as f64 * sample_time,
             running,
             &x,

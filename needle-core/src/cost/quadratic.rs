@@ -1,8 +1,10 @@
-//! Quadratic cost l(x, u) = ½‖x − x_d(t)‖²_Q + ½‖u‖²_R, m(x) = ½‖x − x_d(t_f)‖²_P₁.
+//! Quadratic cost l(x, u) = ½‖x − x_d(t)‖²_Q + ½‖u − u_ref‖²_R,
+//! m(x) = ½‖x − x_d(t_f)‖²_P₁, with closed-form derivatives.
 
+use super::{Cost, validate_weight, wrap, wrap_angle};
 use crate::error::Error;
+use crate::system::Scalar;
 use nalgebra::{SMatrix, SVector};
-use std::f64::consts::PI;
 use std::fmt;
 use std::sync::Arc;
 
@@ -36,6 +38,8 @@ pub struct QuadraticCost<const NX: usize, const NU: usize> {
     p1: SMatrix<f64, NX, NX>,
     x_desired: SVector<f64, NX>,
     reference: Option<ReferenceFn<NX>>,
+    /// u_ref, the control the effort is measured from (zero unless set).
+    control_reference: SVector<f64, NU>,
     angles: [bool; NX],
     /// Q's diagonal when Q is diagonal: Q·e is then an elementwise product (the same
     /// values, a quarter of the work for four states).
@@ -52,57 +56,10 @@ impl<const NX: usize, const NU: usize> fmt::Debug for QuadraticCost<NX, NU> {
             .field("p1", &self.p1)
             .field("x_desired", &self.x_desired)
             .field("time_varying_reference", &self.reference.is_some())
+            .field("control_reference", &self.control_reference)
             .field("angles", &self.angles)
             .finish_non_exhaustive()
     }
-}
-
-/// Checks that a weight is finite, symmetric and positive semidefinite.
-fn validate_weight<const N: usize>(
-    which: &'static str,
-    w: &SMatrix<f64, N, N>,
-) -> Result<(), Error> {
-    if w.iter().any(|v| !v.is_finite()) {
-        return Err(Error::InvalidWeight {
-            which,
-            reason: "has a non-finite entry".into(),
-        });
-    }
-    let scale = w.abs().max();
-    if scale == 0.0 {
-        return Ok(());
-    }
-    // Checked on W / max|Wᵢⱼ| so that no entry can overflow in the decomposition.
-    let w = w / scale;
-    let asym = (w - w.transpose()).abs().max();
-    if asym > 1e-12 {
-        return Err(Error::InvalidWeight {
-            which,
-            reason: format!("is not symmetric (largest |W − Wᵀ| entry {asym:e})"),
-        });
-    }
-    let min_eig = crate::mode_insertion::min_symmetric_eigenvalue(&((w + w.transpose()) * 0.5));
-    if min_eig.is_nan() || min_eig < -1e-12 {
-        return Err(Error::InvalidWeight {
-            which,
-            reason: format!(
-                "is not positive semidefinite (eigenvalue {:e})",
-                min_eig * scale
-            ),
-        });
-    }
-    Ok(())
-}
-
-/// Wraps an angle to (−π, π].
-#[inline]
-pub fn wrap_angle(a: f64) -> f64 {
-    if a > -PI && a <= PI {
-        return a;
-    }
-    let w = a - 2.0 * PI * ((a + PI) / (2.0 * PI)).floor();
-    // `w` is in [−π, π); move −π to π.
-    if w <= -PI { w + 2.0 * PI } else { w }
 }
 
 impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
@@ -146,6 +103,7 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
             p1,
             x_desired,
             reference: None,
+            control_reference: SVector::zeros(),
             angles: [false; NX],
             q_diagonal: off_diagonal_zero.then(|| q.diagonal()),
             nonnegative_terms,
@@ -178,6 +136,22 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     ) -> Self {
         self.reference = Some(Arc::new(reference));
         self
+    }
+
+    /// Measures the control effort from a constant u_ref instead of zero:
+    /// ½‖u − u_ref‖²_R (a hover thrust, a trim). Q, P₁ and the state reference are
+    /// unchanged.
+    ///
+    /// # Errors
+    /// [`Error::NonFinite`] for a non-finite `u_ref`.
+    pub fn with_control_reference(mut self, u_ref: SVector<f64, NU>) -> Result<Self, Error> {
+        if u_ref.iter().any(|v| !v.is_finite()) {
+            return Err(Error::NonFinite {
+                what: "control reference",
+            });
+        }
+        self.control_reference = u_ref;
+        Ok(self)
     }
 
     /// Q.
@@ -226,7 +200,8 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     /// l(x, u) at time t.
     pub fn running(&self, t: f64, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> f64 {
         let e = self.state_error(t, x);
-        0.5 * (e.dot(&(self.q * e)) + u.dot(&(self.r * u)))
+        let d = u - self.control_reference;
+        0.5 * (e.dot(&(self.q * e)) + d.dot(&(self.r * d)))
     }
 
     /// The state part of the running cost, ½‖x − x_d‖²_Q.
@@ -257,13 +232,15 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     /// Whether Q and P₁ equal their transposes exactly, not only to the 10⁻¹² that
     /// [`new`](Self::new) accepts: then the Ω equation keeps Ω exactly symmetric and
     /// the adjoint pass needs no symmetrization.
-    pub(crate) fn has_exactly_symmetric_state_weights(&self) -> bool {
+    fn has_exactly_symmetric_state_weights(&self) -> bool {
         self.symmetric_state_weights
     }
 
-    /// ½‖u‖²_R.
+    /// ½‖u − u_ref‖²_R (u_ref is zero unless
+    /// [`with_control_reference`](Self::with_control_reference) set it).
     pub fn control_energy(&self, u: &SVector<f64, NU>) -> f64 {
-        0.5 * u.dot(&(self.r * u))
+        let d = u - self.control_reference;
+        0.5 * d.dot(&(self.r * d))
     }
 
     /// (Dₓl)ᵀ = Q·(x − x_d(t)).
@@ -280,5 +257,93 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     /// (Dₓm)ᵀ = P₁·(x − x_d(t_f)).
     pub fn terminal_gradient(&self, t_final: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
         self.p1 * self.state_error(t_final, x)
+    }
+}
+
+impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
+    /// x − x_d(t) over any scalar, angle components wrapped.
+    fn state_error_of<S: Scalar>(&self, t: f64, x: &SVector<S, NX>) -> SVector<S, NX> {
+        let reference = self.reference(t);
+        SVector::from_fn(|k, _| {
+            let e = x[k] - reference[k];
+            if self.angles[k] { wrap(e) } else { e }
+        })
+    }
+}
+
+/// ½ eᵀWe over any scalar, skipping the zero entries of W.
+fn half_quadratic_form<S: Scalar, const N: usize>(w: &SMatrix<f64, N, N>, e: &SVector<S, N>) -> S {
+    let mut s = S::from(0.0);
+    for i in 0..N {
+        for j in 0..N {
+            if w[(i, j)] != 0.0 {
+                s += e[i] * e[j] * w[(i, j)];
+            }
+        }
+    }
+    s * 0.5
+}
+
+/// The quadratic cost through the generic interface: ℓ and m written over any scalar
+/// (as a user's cost would be), every quantity the solvers use in closed form, the
+/// same numbers as the inherent methods.
+impl<const NX: usize, const NU: usize> Cost<NX, NU> for QuadraticCost<NX, NU> {
+    fn state_cost<S: Scalar>(&self, t: f64, x: &SVector<S, NX>) -> S {
+        half_quadratic_form(&self.q, &self.state_error_of(t, x))
+    }
+    fn terminal_cost<S: Scalar>(&self, t_final: f64, x: &SVector<S, NX>) -> S {
+        half_quadratic_form(&self.p1, &self.state_error_of(t_final, x))
+    }
+    fn control_weight(&self) -> SMatrix<f64, NU, NU> {
+        self.r
+    }
+    fn control_reference(&self, _t: f64) -> SVector<f64, NU> {
+        self.control_reference
+    }
+    fn is_time_invariant(&self) -> bool {
+        QuadraticCost::is_time_invariant(self)
+    }
+    #[inline(always)]
+    fn state_cost_at(&self, t: f64, x: &SVector<f64, NX>) -> f64 {
+        self.running_state(t, x)
+    }
+    fn terminal_cost_at(&self, t_final: f64, x: &SVector<f64, NX>) -> f64 {
+        self.terminal(t_final, x)
+    }
+    #[inline(always)]
+    fn control_cost_at(&self, _t: f64, u: &SVector<f64, NU>) -> f64 {
+        self.control_energy(u)
+    }
+    fn running_cost_at(&self, t: f64, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> f64 {
+        self.running(t, x, u)
+    }
+    fn state_cost_gradient(&self, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
+        self.running_gradient(t, x)
+    }
+    fn state_cost_gradient_hessian(
+        &self,
+        t: f64,
+        x: &SVector<f64, NX>,
+    ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>) {
+        (self.running_gradient(t, x), self.q)
+    }
+    fn terminal_cost_gradient(&self, t_final: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
+        QuadraticCost::terminal_gradient(self, t_final, x)
+    }
+    fn terminal_cost_gradient_hessian(
+        &self,
+        t_final: f64,
+        x: &SVector<f64, NX>,
+    ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>) {
+        (QuadraticCost::terminal_gradient(self, t_final, x), self.p1)
+    }
+    fn control_reference_rate(&self, _t: f64) -> SVector<f64, NU> {
+        SVector::zeros()
+    }
+    fn has_nonnegative_terms(&self) -> bool {
+        QuadraticCost::has_nonnegative_terms(self)
+    }
+    fn has_symmetric_hessians(&self) -> bool {
+        self.has_exactly_symmetric_state_weights()
     }
 }
