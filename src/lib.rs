@@ -13,12 +13,12 @@ pub use needle_core::__private::num_dual;
 pub use needle_models as models;
 
 pub use needle_core::Error;
-pub use needle_macros::ControlAffine;
+pub use needle_macros::{ControlAffine, Cost};
 
 pub mod paper;
 
 /// Everything a user imports: `use needle::prelude::*;`.
 pub mod prelude {
     pub use needle_core::prelude::*;
-    pub use needle_macros::ControlAffine;
+    pub use needle_macros::{ControlAffine, Cost};
 }

@@ -10,7 +10,7 @@ use syn::{DeriveInput, Ident};
 /// Entry point of the derive.
 pub fn derive(input: &DeriveInput) -> TokenStream {
     let mut errors = Vec::new();
-    let syntax = parse::parse(input, &mut errors);
+    let syntax = parse::parse(input, "ControlAffine", &mut errors);
     let root = crate_root(syntax.crate_path.as_ref());
     let model = resolve::resolve(&syntax, &input.ident, &mut errors);
     if let (true, Some(model)) = (errors.is_empty(), &model) {
@@ -25,7 +25,7 @@ pub fn derive(input: &DeriveInput) -> TokenStream {
 }
 
 /// The path of needle-core as seen from the crate being compiled.
-fn crate_root(explicit: Option<&syn::Path>) -> TokenStream {
+pub fn crate_root(explicit: Option<&syn::Path>) -> TokenStream {
     use proc_macro_crate::{FoundCrate, crate_name};
     if let Some(path) = explicit {
         return quote!(#path);
@@ -86,21 +86,81 @@ fn syntax_stub(
 
 /// Generated Rust for one expression: f64 if it does not depend on the state,
 /// otherwise of the model's scalar type.
-struct Code {
-    tokens: TokenStream,
-    constant: bool,
+pub struct Code {
+    pub tokens: TokenStream,
+    pub constant: bool,
 }
 
-struct Emitter<'a> {
-    root: &'a TokenStream,
-    scalar: &'a Ident,
-    state_vars: Vec<Ident>,
-    define_vars: Vec<Ident>,
-    define_constant: Vec<bool>,
+/// Emits the Rust of resolved expressions over the generic scalar `scalar`, with the
+/// states bound to `state_vars` and the defines to `define_vars`.
+pub struct Emitter<'a> {
+    pub root: &'a TokenStream,
+    pub scalar: &'a Ident,
+    pub state_vars: Vec<Ident>,
+    pub define_vars: Vec<Ident>,
+    pub define_constant: Vec<bool>,
 }
 
-impl Emitter<'_> {
-    fn to_scalar(&self, code: Code) -> TokenStream {
+impl<'a> Emitter<'a> {
+    /// An emitter for expressions over `states` and `defines`, with hygienic names for
+    /// their bindings.
+    pub fn new(
+        root: &'a TokenStream,
+        scalar: &'a Ident,
+        states: &[Ident],
+        defines: &[(Ident, Node)],
+    ) -> Self {
+        let mut emitter = Emitter {
+            root,
+            scalar,
+            state_vars: states
+                .iter()
+                .map(|s| Ident::new(&format!("needle_state_{s}"), Span::mixed_site()))
+                .collect(),
+            define_vars: defines
+                .iter()
+                .map(|(d, _)| Ident::new(&format!("needle_define_{d}"), Span::mixed_site()))
+                .collect(),
+            define_constant: Vec::new(),
+        };
+        for (_, node) in defines {
+            let c = emitter.emit(node).constant;
+            emitter.define_constant.push(c);
+        }
+        emitter
+    }
+
+    /// The `let`s that bind the states (from `state_arg`) and defines that `roots`
+    /// need, and whether they need any state at all.
+    pub fn bindings(
+        &self,
+        state_arg: &Ident,
+        defines: &[(Ident, Node)],
+        roots: &[&Node],
+    ) -> (TokenStream, bool) {
+        let scalar = self.scalar;
+        let (states_needed, defines_needed) = needed(self.state_vars.len(), defines, roots);
+        let mut lets = TokenStream::new();
+        for (i, var) in self.state_vars.iter().enumerate() {
+            if states_needed[i] {
+                lets.extend(quote!(let #var: #scalar = #state_arg[#i];));
+            }
+        }
+        for (i, var) in self.define_vars.iter().enumerate() {
+            if defines_needed[i] {
+                let code = self.emit(&defines[i].1);
+                let t = code.tokens;
+                if code.constant {
+                    lets.extend(quote!(let #var: f64 = #t;));
+                } else {
+                    lets.extend(quote!(let #var: #scalar = #t;));
+                }
+            }
+        }
+        (lets, states_needed.iter().any(|b| *b))
+    }
+
+    pub fn to_scalar(&self, code: Code) -> TokenStream {
         let (root, s, tokens) = (self.root, self.scalar, code.tokens);
         if code.constant {
             quote!(#root::__private::constant::<#s>(#tokens))
@@ -109,7 +169,7 @@ impl Emitter<'_> {
         }
     }
 
-    fn emit(&self, node: &Node) -> Code {
+    pub fn emit(&self, node: &Node) -> Code {
         let root = self.root;
         match node {
             Node::Literal(v) => Code {
@@ -211,6 +271,14 @@ impl Emitter<'_> {
         let method = Ident::new(func.method_name(), Span::call_site());
         let constant = args.iter().all(|a| a.constant);
         let tokens = match func {
+            Func::Wrap if constant => {
+                let ts = args.into_iter().map(|a| a.tokens);
+                quote!(#root::cost::wrap_angle(#(#ts),*))
+            }
+            Func::Wrap => {
+                let ts = args.into_iter().map(|a| self.to_scalar(a));
+                quote!(#root::cost::wrap(#(#ts),*))
+            }
             Func::Powf => {
                 let p = args.pop().map(|c| (c.constant, c.tokens));
                 let base = args.pop();
@@ -243,17 +311,22 @@ impl Emitter<'_> {
     }
 }
 
-/// Which states and defines one set of expressions needs, transitively.
-fn needed(model: &Model, roots: &[&Node]) -> (Vec<bool>, Vec<bool>) {
-    let mut states = vec![false; model.states.len()];
-    let mut defines = vec![false; model.defines.len()];
+/// Which states and defines one set of expressions needs, transitively, given every
+/// define of the derive (`all_defines`) and the number of states.
+pub fn needed(
+    state_count: usize,
+    all_defines: &[(Ident, Node)],
+    roots: &[&Node],
+) -> (Vec<bool>, Vec<bool>) {
+    let mut states = vec![false; state_count];
+    let mut defines = vec![false; all_defines.len()];
     let mut stack: Vec<&Node> = roots.to_vec();
     while let Some(node) = stack.pop() {
         node.for_each_reference(&mut |r| match r {
             Node::State(i) => states[*i] = true,
             Node::Define(i) if !defines[*i] => {
                 defines[*i] = true;
-                stack.push(&model.defines[*i].1);
+                stack.push(&all_defines[*i].1);
             }
             _ => {}
         });
@@ -266,50 +339,8 @@ fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream
     let nu = model.inputs.len();
     let scalar = Ident::new("NeedleScalar", Span::mixed_site());
     let state_arg = Ident::new("needle_state", Span::mixed_site());
-    let state_vars: Vec<Ident> = model
-        .states
-        .iter()
-        .map(|s| Ident::new(&format!("needle_state_{s}"), Span::mixed_site()))
-        .collect();
-    let define_vars: Vec<Ident> = model
-        .defines
-        .iter()
-        .map(|(d, _)| Ident::new(&format!("needle_define_{d}"), Span::mixed_site()))
-        .collect();
-    let mut emitter = Emitter {
-        root,
-        scalar: &scalar,
-        state_vars: state_vars.clone(),
-        define_vars: define_vars.clone(),
-        define_constant: Vec::new(),
-    };
-    for (_, node) in &model.defines {
-        let c = emitter.emit(node).constant;
-        emitter.define_constant.push(c);
-    }
-
-    // The body that binds what `roots` need and then evaluates `component` for each.
-    let body = |roots: &[&Node]| -> (TokenStream, bool) {
-        let (states_needed, defines_needed) = needed(model, roots);
-        let mut lets = TokenStream::new();
-        for (i, var) in state_vars.iter().enumerate() {
-            if states_needed[i] {
-                lets.extend(quote!(let #var: #scalar = #state_arg[#i];));
-            }
-        }
-        for (i, var) in define_vars.iter().enumerate() {
-            if defines_needed[i] {
-                let code = emitter.emit(&model.defines[i].1);
-                let t = code.tokens;
-                if code.constant {
-                    lets.extend(quote!(let #var: f64 = #t;));
-                } else {
-                    lets.extend(quote!(let #var: #scalar = #t;));
-                }
-            }
-        }
-        (lets, states_needed.iter().any(|b| *b))
-    };
+    let emitter = Emitter::new(root, &scalar, &model.states, &model.defines);
+    let body = |roots: &[&Node]| emitter.bindings(&state_arg, &model.defines, roots);
     let zero = quote!(#root::__private::constant::<#scalar>(0.0));
     let component = |slot: &Option<Node>| -> TokenStream {
         match slot {

@@ -1,9 +1,10 @@
-//! The `#[derive(ControlAffine)]` macro of needle.
+//! The `#[derive(ControlAffine)]` and `#[derive(Cost)]` macros of needle.
 //!
 //! The DSL is documented in the README of the `needle` crate ("DSL reference"). This
 //! crate only holds the entry point; parsing, validation and code generation live in
 //! their own modules.
 
+mod cost;
 mod expand;
 mod parse;
 mod resolve;
@@ -16,4 +17,17 @@ use proc_macro::TokenStream;
 pub fn derive_control_affine(input: TokenStream) -> TokenStream {
     let input = syn::parse_macro_input!(input as syn::DeriveInput);
     expand::derive(&input).into()
+}
+
+/// Derives `Cost<NX, NU>` from `#[state]`, `#[input]`, `#[define]`, `#[running]`,
+/// `#[terminal]` and `#[control_weight]` attributes: ℓ(x), m(x) and a diagonal R, the
+/// expressions in the grammar of `#[derive(ControlAffine)]`. See the DSL reference in
+/// the `needle` README.
+#[proc_macro_derive(
+    Cost,
+    attributes(state, input, define, running, terminal, control_weight, needle)
+)]
+pub fn derive_cost(input: TokenStream) -> TokenStream {
+    let input = syn::parse_macro_input!(input as syn::DeriveInput);
+    cost::derive(&input).into()
 }

@@ -50,15 +50,33 @@ pub struct Parameter {
     pub ty: Type,
 }
 
-/// Everything the derive input says, before validation.
+/// One `#[running(expr)]` or `#[terminal(expr)]`, with the span of its name.
+pub struct CostExpr {
+    pub value: Expr,
+    pub span: Span,
+}
+
+/// Everything the derive input says, before validation: the attributes both derives
+/// share (`state`, `input`, `define`, `needle`), the model's (`drift`, `field`) and
+/// the cost's (`running`, `terminal`, `control_weight`). Each derive validates the
+/// ones it reads.
 pub struct ModelSyntax {
     pub states: Vec<NameList>,
     pub inputs: Vec<NameList>,
     pub defines: Vec<Assignment>,
     pub drift: Vec<Assignment>,
     pub fields: Vec<FieldAttr>,
+    pub running: Vec<CostExpr>,
+    pub terminal: Vec<CostExpr>,
+    pub control_weights: Vec<NamedWeights>,
     pub parameters: Vec<Parameter>,
     pub crate_path: Option<syn::Path>,
+}
+
+/// `#[control_weight(input = literal, ..)]`, with the span of its name.
+pub struct NamedWeights {
+    pub entries: Vec<Assignment>,
+    pub span: Span,
 }
 
 fn parse_name_list(attr: &Attribute) -> syn::Result<NameList> {
@@ -81,14 +99,18 @@ pub fn attr_span(attr: &Attribute) -> Span {
         .map_or(attr.pound_token.span, Ident::span)
 }
 
-/// Reads the derive input. Errors are collected, not returned at the first one.
-pub fn parse(input: &DeriveInput, errors: &mut Vec<syn::Error>) -> ModelSyntax {
+/// Reads the derive input for the derive called `derive` (`ControlAffine` or `Cost`,
+/// for the messages). Errors are collected, not returned at the first one.
+pub fn parse(input: &DeriveInput, derive: &str, errors: &mut Vec<syn::Error>) -> ModelSyntax {
     let mut model = ModelSyntax {
         states: Vec::new(),
         inputs: Vec::new(),
         defines: Vec::new(),
         drift: Vec::new(),
         fields: Vec::new(),
+        running: Vec::new(),
+        terminal: Vec::new(),
+        control_weights: Vec::new(),
         parameters: Vec::new(),
         crate_path: None,
     };
@@ -106,6 +128,26 @@ pub fn parse(input: &DeriveInput, errors: &mut Vec<syn::Error>) -> ModelSyntax {
                 .parse_args_with(Punctuated::<Assignment, Token![,]>::parse_terminated)
                 .map(|list| model.drift.extend(list)),
             "field" => attr.parse_args::<FieldAttr>().map(|f| model.fields.push(f)),
+            "running" => attr.parse_args::<Expr>().map(|value| {
+                model.running.push(CostExpr {
+                    value,
+                    span: attr_span(attr),
+                })
+            }),
+            "terminal" => attr.parse_args::<Expr>().map(|value| {
+                model.terminal.push(CostExpr {
+                    value,
+                    span: attr_span(attr),
+                })
+            }),
+            "control_weight" => attr
+                .parse_args_with(Punctuated::<Assignment, Token![,]>::parse_terminated)
+                .map(|list| {
+                    model.control_weights.push(NamedWeights {
+                        entries: list.into_iter().collect(),
+                        span: attr_span(attr),
+                    })
+                }),
             "needle" => attr.parse_nested_meta(|meta| {
                 if meta.path.is_ident("crate") {
                     let lit: syn::LitStr = meta.value()?.parse()?;
@@ -136,17 +178,19 @@ pub fn parse(input: &DeriveInput, errors: &mut Vec<syn::Error>) -> ModelSyntax {
             syn::Fields::Unit => {}
             syn::Fields::Unnamed(unnamed) => errors.push(syn::Error::new_spanned(
                 unnamed,
-                "ControlAffine needs a struct with named parameter fields (or a unit struct): \
-                 expressions refer to parameters by name",
+                format!(
+                    "{derive} needs a struct with named parameter fields (or a unit struct): \
+                     expressions refer to parameters by name"
+                ),
             )),
         },
         syn::Data::Enum(e) => errors.push(syn::Error::new(
             e.enum_token.span,
-            "ControlAffine can only be derived for a struct",
+            format!("{derive} can only be derived for a struct"),
         )),
         syn::Data::Union(u) => errors.push(syn::Error::new(
             u.union_token.span,
-            "ControlAffine can only be derived for a struct",
+            format!("{derive} can only be derived for a struct"),
         )),
     }
     model

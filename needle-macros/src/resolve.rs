@@ -34,6 +34,7 @@ pub enum Func {
     Abs,
     Powi,
     Powf,
+    Wrap,
 }
 
 /// Every function name of the DSL with its `Func` and number of arguments.
@@ -54,6 +55,7 @@ const FUNCTIONS: &[(&str, Func, usize)] = &[
     ("abs", Func::Abs, 1),
     ("powi", Func::Powi, 2),
     ("powf", Func::Powf, 2),
+    ("wrap", Func::Wrap, 1),
 ];
 
 impl Func {
@@ -108,7 +110,17 @@ impl Node {
     }
 }
 
-struct Symbols<'a> {
+/// Where expressions are being resolved: what a derive's messages call them.
+#[derive(Clone, Copy)]
+pub enum Role {
+    /// `#[derive(ControlAffine)]`: drift, fields and defines.
+    Model,
+    /// `#[derive(Cost)]`: running and terminal costs and defines.
+    Cost,
+}
+
+pub struct Symbols<'a> {
+    role: Role,
     states: &'a [Ident],
     inputs: &'a [Ident],
     parameters: &'a [crate::parse::Parameter],
@@ -118,7 +130,7 @@ struct Symbols<'a> {
     defines_visible: usize,
 }
 
-fn list_names(names: &[Ident]) -> String {
+pub fn list_names(names: &[Ident]) -> String {
     if names.is_empty() {
         "(none)".to_owned()
     } else {
@@ -188,13 +200,18 @@ impl Symbols<'_> {
             return Node::Parameter(p.name.clone());
         }
         if self.inputs.iter().any(|u| *u == name) {
-            errors.push(syn::Error::new(
-                ident.span(),
-                format!(
+            let message = match self.role {
+                Role::Model => format!(
                     "input `{name}` cannot appear in a drift, field or define: the system must \
                      be control-affine, ẋ = g(x) + h(x)·u, with g and h functions of the state only"
                 ),
-            ));
+                Role::Cost => format!(
+                    "input `{name}` cannot appear in a running or terminal cost or a define: \
+                     ℓ and m are functions of the state only, and the control cost is \
+                     ½(u − u_ref)ᵀR(u − u_ref) with R from #[control_weight]"
+                ),
+            };
+            errors.push(syn::Error::new(ident.span(), message));
             return Node::Literal(0.0);
         }
         if name == "PI" {
@@ -207,7 +224,7 @@ impl Symbols<'_> {
         Node::Literal(0.0)
     }
 
-    fn resolve(&self, expr: &Expr, errors: &mut Vec<syn::Error>, defines: &[String]) -> Node {
+    pub fn resolve(&self, expr: &Expr, errors: &mut Vec<syn::Error>, defines: &[String]) -> Node {
         match expr {
             Expr::Lit(lit) => match &lit.lit {
                 Lit::Float(f) if f.suffix().is_empty() || f.suffix() == "f64" => {
@@ -384,7 +401,7 @@ fn is_f64(ty: &syn::Type) -> bool {
 
 /// Checks one `#[state]` or `#[input]` list: exactly one attribute, not empty, no
 /// name twice.
-fn name_list(
+pub fn name_list(
     lists: &[NameList],
     what: &str,
     struct_ident: &Ident,
@@ -454,13 +471,42 @@ fn components(
     slots
 }
 
-/// Validates the whole model. Returns `None` only if the state or input list is
-/// unusable; otherwise the model, possibly alongside errors.
-pub fn resolve(
-    syntax: &ModelSyntax,
+/// What both derives resolve the same way: the state and input lists, the defines,
+/// and the symbols their expressions may use.
+pub struct Common<'a> {
+    pub states: Vec<Ident>,
+    pub inputs: Vec<Ident>,
+    /// Defines in order: name and expression.
+    pub defines: Vec<(Ident, Node)>,
+    pub define_names: Vec<String>,
+    pub parameters: &'a [crate::parse::Parameter],
+    /// Every define by name, with its position.
+    all_defines: HashMap<String, usize>,
+    /// Whether the state and input lists are usable (non-empty, no clashes).
+    pub lists_ok: bool,
+}
+
+impl Common<'_> {
+    /// The symbols every define is visible through (for the derive's own expressions).
+    pub fn symbols(&self, role: Role) -> Symbols<'_> {
+        Symbols {
+            role,
+            states: &self.states,
+            inputs: &self.inputs,
+            parameters: self.parameters,
+            all_defines: self.all_defines.clone(),
+            defines_visible: self.define_names.len(),
+        }
+    }
+}
+
+/// Resolves the state and input lists and the defines, collecting every error.
+pub fn resolve_common<'a>(
+    syntax: &'a ModelSyntax,
     struct_ident: &Ident,
+    role: Role,
     errors: &mut Vec<syn::Error>,
-) -> Option<Model> {
+) -> Common<'a> {
     let errors_before = errors.len();
     let states = name_list(&syntax.states, "state", struct_ident, errors);
     let inputs = name_list(&syntax.inputs, "input", struct_ident, errors);
@@ -505,26 +551,44 @@ pub fn resolve(
         .iter()
         .map(|d| d.target.to_string())
         .collect();
-    let mut symbols = Symbols {
-        states: &states,
-        inputs: &inputs,
+    let mut common = Common {
+        states,
+        inputs,
+        defines: Vec::new(),
+        define_names,
         parameters: &syntax.parameters,
         all_defines,
-        defines_visible: 0,
+        lists_ok,
     };
     let mut defines = Vec::new();
-    for (i, d) in syntax.defines.iter().enumerate() {
-        symbols.defines_visible = i;
-        let node = symbols.resolve(&d.value, errors, &define_names);
-        defines.push((d.target.clone(), node));
+    {
+        let mut symbols = common.symbols(role);
+        for (i, d) in syntax.defines.iter().enumerate() {
+            symbols.defines_visible = i;
+            let node = symbols.resolve(&d.value, errors, &common.define_names);
+            defines.push((d.target.clone(), node));
+        }
     }
-    symbols.defines_visible = syntax.defines.len();
+    common.defines = defines;
+    common
+}
 
-    let drift = components(&syntax.drift, "drift", &symbols, &define_names, errors);
+/// Validates the whole model. Returns `None` only if the state or input list is
+/// unusable; otherwise the model, possibly alongside errors.
+pub fn resolve(
+    syntax: &ModelSyntax,
+    struct_ident: &Ident,
+    errors: &mut Vec<syn::Error>,
+) -> Option<Model> {
+    let common = resolve_common(syntax, struct_ident, Role::Model, errors);
+    let symbols = common.symbols(Role::Model);
+    let define_names = &common.define_names;
+    let inputs = &common.inputs;
+    let drift = components(&syntax.drift, "drift", &symbols, define_names, errors);
     let mut fields: Vec<Option<Vec<Option<Node>>>> = inputs.iter().map(|_| None).collect();
     for field in &syntax.fields {
         let what = format!("field of `{}`", field.input);
-        let slots = components(&field.entries, &what, &symbols, &define_names, errors);
+        let slots = components(&field.entries, &what, &symbols, define_names, errors);
         let name = field.input.to_string();
         match inputs.iter().position(|u| *u == name) {
             Some(i) if fields[i].is_some() => errors.push(syn::Error::new(
@@ -536,7 +600,7 @@ pub fn resolve(
                 field.input.span(),
                 format!(
                     "#[field] for unknown input `{name}`; inputs: {}",
-                    list_names(&inputs)
+                    list_names(inputs)
                 ),
             )),
         }
@@ -549,17 +613,18 @@ pub fn resolve(
             ));
         }
     }
-    if !lists_ok {
+    if !common.lists_ok {
         return None;
     }
+    let states = common.states.clone();
     let fields = fields
         .into_iter()
         .map(|f| f.unwrap_or_else(|| states.iter().map(|_| None).collect()))
         .collect();
     Some(Model {
         states,
-        inputs,
-        defines,
+        inputs: common.inputs.clone(),
+        defines: common.defines,
         drift,
         fields,
     })

@@ -1,6 +1,7 @@
 //! Integration tests of needle, in one binary to keep link time low.
 
 mod controller;
+mod cost_dsl;
 mod derivatives_by_finite_differences;
 mod derivatives_by_hand;
 mod dsl;

@@ -1,0 +1,9 @@
+use needle::prelude::*;
+
+#[derive(Cost)]
+#[state(x, v)]
+#[input(a)]
+#[running(x * x)]
+pub struct NoWeight;
+
+fn main() {}

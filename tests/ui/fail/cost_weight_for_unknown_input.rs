@@ -1,0 +1,10 @@
+use needle::prelude::*;
+
+#[derive(Cost)]
+#[state(x, y, theta)]
+#[input(speed, turn)]
+#[running(x * x + y * y)]
+#[control_weight(speed = 0.1, turn = 0.1, brake = 1.0)]
+pub struct ToOrigin;
+
+fn main() {}
