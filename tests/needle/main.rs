@@ -5,6 +5,7 @@ mod cost_dsl;
 mod derivatives_by_finite_differences;
 mod derivatives_by_hand;
 mod dsl;
+mod general_cost;
 mod ilqr;
 mod mode_insertion;
 mod paper_claims;
