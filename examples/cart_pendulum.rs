@@ -51,6 +51,16 @@ enum Scenario {
         #[arg(long)]
         quick: bool,
     },
+    /// Not in the paper: the swing-up of Figs. 8 and 10 under the energy-shaped cost
+    /// ℓ = w(1 − cos θ) + ½·c·x² (a general cost) instead of the wrapped quadratic error
+    Energy {
+        /// λ₀ of the second-order model
+        #[arg(long, default_value_t = 1e-3)]
+        lambda: f64,
+        /// Initial angle (rad); at exactly π the energy cost gives no direction
+        #[arg(long, default_value_t = paper::ENERGY_THETA0)]
+        theta0: f64,
+    },
     /// Fig. 9: second order from every initial angle, time until every state stays within 0.01
     Sweep {
         /// Angle step (degrees)
@@ -77,6 +87,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Scenario::Robustness { quick } => robustness(
             &Output::new("cart_pendulum", "robustness", &cli.output)?,
             quick,
+        ),
+        Scenario::Energy { lambda, theta0 } => energy(
+            &Output::new("cart_pendulum", "energy", &cli.output)?,
+            lambda,
+            theta0,
         ),
         Scenario::Sweep { step_deg, duration } => sweep(
             &Output::new("cart_pendulum", "sweep", &cli.output)?,
@@ -668,6 +683,86 @@ fn robustness(out: &Output, quick: bool) -> Result<(), Box<dyn std::error::Error
         json!(trials.len() / methods.len()),
     );
     out.json(&serde_json::Value::Object(report));
+    out.say(format!("wrote {}", out.dir.display()));
+    Ok(())
+}
+
+fn energy(out: &Output, lambda: f64, theta0: f64) -> Result<(), Box<dyn std::error::Error>> {
+    let run = |order, theta| paper::cart_pendulum_energy_swing_up_from(order, lambda, theta);
+    let first = run(Order::First, theta0)?;
+    let second = run(Order::Second, theta0)?;
+    let exact_first = run(Order::First, std::f64::consts::PI)?;
+    let exact_second = run(Order::Second, std::f64::consts::PI)?;
+    let headline = |run: &ClosedLoop<4, 1>| {
+        let time = paper::time_to_invert(run);
+        json!({
+            "inverted": time.is_some(),
+            "time_to_invert_s": time,
+            "total_cost": run.total_cost,
+        })
+    };
+    for (label, run) in [("first_order", &first), ("second_order", &second)] {
+        out.csv(
+            &format!("trajectory_{label}"),
+            &["t", "theta", "theta_wrapped", "omega", "x", "v", "u"],
+            trajectory_rows(run),
+        )?;
+    }
+    let angle = |run: &ClosedLoop<4, 1>| {
+        broken_at_wraps(
+            run.times
+                .iter()
+                .zip(&run.states)
+                .map(|(t, x)| (*t, wrap_angle(x[0]))),
+        )
+    };
+    line_plot(
+        &out.svg("theta"),
+        &format!("Energy-shaped swing-up from θ = {theta0:.3} (λ₀ = {lambda:e})"),
+        "t (s)",
+        "θ wrapped (rad)",
+        &[
+            Series::new("first order", angle(&first)),
+            Series::new("second order", angle(&second)),
+        ],
+        false,
+    )?;
+    snapshots(
+        &out.svg("snapshots"),
+        &[("first order", &first), ("second order", &second)],
+    )?;
+    out.json(&json!({
+        "lambda": lambda,
+        "theta0": theta0,
+        "first_order": headline(&first),
+        "second_order": headline(&second),
+        "from_exactly_hanging": {
+            "first_order": headline(&exact_first),
+            "second_order": headline(&exact_second),
+        },
+    }));
+    out.say(format!(
+        "cart pendulum swing-up under ℓ = w(1 − cos θ) + ½·c·x² from θ = {theta0:.4}: T = 1.2 s, R = 0.3, |u| ≤ 20, λ₀ = {lambda:e}, 10 s"
+    ));
+    out.say(format!(
+        "{:<30} {:>9} {:>17} {:>11}",
+        "method", "inverted", "time to invert", "total cost"
+    ));
+    for (name, run) in [
+        ("first order".to_owned(), &first),
+        ("second order".to_owned(), &second),
+        ("first order, from θ = π".to_owned(), &exact_first),
+        ("second order, from θ = π".to_owned(), &exact_second),
+    ] {
+        let t = paper::time_to_invert(run);
+        out.say(format!(
+            "{name:<30} {:>9} {:>17} {:>11.2}",
+            t.is_some(),
+            t.map_or("-".into(), |t| format!("{t:.2} s")),
+            run.total_cost
+        ));
+    }
+    out.say("at exactly θ = π the pendulum rests on a critical point of 1 − cos θ: ∇ℓ = 0, ρ = 0, and neither order moves");
     out.say(format!("wrote {}", out.dir.display()));
     Ok(())
 }

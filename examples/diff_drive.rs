@@ -53,6 +53,9 @@ enum Scenario {
         #[arg(long, default_value_t = 20.0)]
         wheel_limit: f64,
     },
+    /// Not in the paper: SI units, from the origin heading at a round obstacle to a goal
+    /// behind it, under a general cost (Gaussian bump over the obstacle), |u| ≤ 20 rad/s
+    Obstacle,
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -76,6 +79,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             &Output::new("diff_drive", "to-target", &cli.output)?,
             wheel_limit,
         ),
+        Scenario::Obstacle => obstacle(&Output::new("diff_drive", "obstacle", &cli.output)?),
     }
 }
 
@@ -503,6 +507,7 @@ fn to_target(out: &Output, wheel_limit: f64) -> Result<(), Box<dyn std::error::E
             &paths,
             &poses,
             Some((800.0, 1100.0)),
+            None,
         )?;
         line_plot(
             &out.svg(&format!("distance{suffix}")),
@@ -523,6 +528,99 @@ fn to_target(out: &Output, wheel_limit: f64) -> Result<(), Box<dyn std::error::E
         }
     }
     report.insert("units".to_owned(), json!("mm"));
+    out.json(&serde_json::Value::Object(report));
+    out.say(format!("wrote {}", out.dir.display()));
+    Ok(())
+}
+
+fn obstacle(out: &Output) -> Result<(), Box<dyn std::error::Error>> {
+    let first = paper::diff_drive_obstacle(Order::First)?;
+    let second = paper::diff_drive_obstacle(Order::Second)?;
+    let ilqr = paper::diff_drive_obstacle_ilqr()?;
+    let ilqr_times: Vec<f64> = (0..ilqr.states.len())
+        .map(|k| k as f64 * paper::DT)
+        .collect();
+    let rows = [
+        Trajectory::closed_loop("first_order", &first),
+        Trajectory::closed_loop("second_order", &second),
+        Trajectory {
+            name: "ilqr",
+            times: &ilqr_times,
+            states: &ilqr.states,
+            controls: &ilqr.controls,
+            total_cost: ilqr.total_cost,
+        },
+    ];
+    let cost = paper::AroundObstacle::default();
+    let (cx, cy, radius) = paper::OBSTACLE;
+    out.say(format!(
+        "differential drive (m) from the origin to ({}, {}) past an obstacle at ({cx}, {cy}), radius {radius} m; T = 1 s, λ₀ = 0.1, |u| ≤ {} rad/s, {} s",
+        cost.gx,
+        cost.gy,
+        paper::OBSTACLE_WHEEL_LIMIT,
+        paper::OBSTACLE_DURATION
+    ));
+    out.say(format!(
+        "{:<14} {:>18} {:>20} {:>10} {:>12}",
+        "method", "min clearance (m)", "final error (m)", "collided", "total cost"
+    ));
+    let mut report = serde_json::Map::new();
+    let mut paths = Vec::new();
+    let mut poses = Vec::new();
+    for (m, row) in rows.iter().enumerate() {
+        let x = row.states.last().expect("states");
+        let clearance = paper::obstacle_clearance(row.states);
+        let error = ((x[0] - cost.gx).powi(2) + (x[1] - cost.gy).powi(2)).sqrt();
+        out.say(format!(
+            "{:<14} {clearance:>18.3} {error:>20.3} {:>10} {:>12.4}",
+            row.name,
+            clearance < 0.0,
+            row.total_cost
+        ));
+        report.insert(
+            row.name.to_owned(),
+            json!({
+                "min_clearance_m": clearance,
+                "final_position_error_m": error,
+                "total_cost": row.total_cost,
+                "collided": clearance < 0.0,
+            }),
+        );
+        out.csv(
+            &format!("trajectory_{}", row.name),
+            &["t", "x_m", "y_m", "theta", "u_r", "u_l"],
+            row.times
+                .iter()
+                .zip(row.states.iter())
+                .enumerate()
+                .map(|(k, (t, x))| {
+                    let u = row
+                        .controls
+                        .get(k)
+                        .copied()
+                        .unwrap_or(SVector::from([f64::NAN, f64::NAN]));
+                    vec![*t, x[0], x[1], x[2], u[0], u[1]]
+                }),
+        )?;
+        paths.push(Series::new(
+            row.name.replace('_', " "),
+            row.states.iter().map(|x| (x[0], x[1])).collect(),
+        ));
+        for snapshot in [0.0, 1.0, 2.0, 3.0, 4.0, 6.0] {
+            let k = ((snapshot / paper::DT) as usize).min(row.states.len() - 1);
+            poses.push((m, row.states[k][0], row.states[k][1], row.states[k][2]));
+        }
+    }
+    path_plot(
+        &out.svg("paths"),
+        "Around an obstacle: paths, poses at 0, 1, 2, 3, 4, 6 s",
+        "m",
+        &paths,
+        &poses,
+        Some((cost.gx, cost.gy)),
+        Some(paper::OBSTACLE),
+    )?;
+    report.insert("units".to_owned(), json!("m"));
     out.json(&serde_json::Value::Object(report));
     out.say(format!("wrote {}", out.dir.display()));
     Ok(())

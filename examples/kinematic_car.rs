@@ -97,6 +97,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &paths,
         &poses,
         Some((0.0, 0.0)),
+        None,
     )?;
     line_plot(
         &out.svg("sideways_offset"),

@@ -278,7 +278,8 @@ where
 }
 
 /// A planar path plot with equal axis scales: each series is a path (x, y), and
-/// `poses` (series index, x, y, heading) are drawn as arrows (robot snapshots).
+/// `poses` (series index, x, y, heading) are drawn as arrows (robot snapshots);
+/// `obstacle` (centre x, y, radius) is drawn as a grey disc.
 pub fn path_plot(
     path: &Path,
     title: &str,
@@ -286,6 +287,7 @@ pub fn path_plot(
     series: &[Series],
     poses: &[(usize, f64, f64, f64)],
     target: Option<(f64, f64)>,
+    obstacle: Option<(f64, f64, f64)>,
 ) -> io::Result<()> {
     let root = SVGBackend::new(path, (800, 700)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
@@ -318,6 +320,24 @@ pub fn path_plot(
         .y_desc(format!("y ({unit})"))
         .draw()
         .map_err(plot_error)?;
+    if let Some((ox, oy, radius)) = obstacle {
+        let disc: Vec<(f64, f64)> = (0..=72)
+            .map(|k| {
+                let a = k as f64 * std::f64::consts::TAU / 72.0;
+                (ox + radius * a.cos(), oy + radius * a.sin())
+            })
+            .collect();
+        chart
+            .draw_series([Polygon::new(disc.clone(), BLACK.mix(0.25).filled())])
+            .map_err(plot_error)?
+            .label("obstacle")
+            .legend(|(x, y)| {
+                Rectangle::new([(x, y - 5), (x + 15, y + 5)], BLACK.mix(0.25).filled())
+            });
+        chart
+            .draw_series([PathElement::new(disc, BLACK.stroke_width(1))])
+            .map_err(plot_error)?;
+    }
     for (i, s) in series.iter().enumerate() {
         let c = colour(i);
         chart
