@@ -302,43 +302,43 @@ fn around_bump() -> AroundBump {
 /// The cases of the MIG/MIH test, each run through `check(name, model, cost, …)`.
 macro_rules! for_each_case {
     ($check:ident) => {{
-        let mut rows = Vec::new();
-        rows.push($check(
-            "CartPendulum, energy",
-            &CartPendulum::default(),
-            swing_energy(),
-            SVector::from([2.5, 0.3, 0.1, 0.0]),
-            &[SVector::from([2.0]), SVector::from([-5.0])],
-            SVector::from([3.0]),
-        ));
-        rows.push($check(
-            "DiffDrive (SI), Gaussian bump",
-            &DiffDrive::default(),
-            around_bump(),
-            SVector::from([0.1, -0.05, 0.4]),
-            &[SVector::from([3.0, 1.0]), SVector::from([-2.0, 4.0])],
-            SVector::from([2.0, -1.0]),
-        ));
-        rows.push($check(
-            "Acrobot, pseudo-Huber, u_ref = 0.5",
-            &Acrobot::default(),
-            PseudoHuberUpright {
-                delta: 0.3,
-                u_ref: 0.5,
-            },
-            SVector::from([0.3, -0.2, 0.1, 0.2]),
-            &[SVector::from([1.0]), SVector::from([-2.0])],
-            SVector::from([0.5]),
-        ));
-        rows.push($check(
-            "KinematicCar, time-varying u_ref",
-            &KinematicCar,
-            FeedForwardCar,
-            SVector::from([0.2, 0.5, 0.3]),
-            &[SVector::from([1.0, 0.5]), SVector::from([-0.5, -1.0])],
-            SVector::from([0.5, 0.3]),
-        ));
-        rows
+        vec![
+            $check(
+                "CartPendulum, energy",
+                &CartPendulum::default(),
+                swing_energy(),
+                SVector::from([2.5, 0.3, 0.1, 0.0]),
+                &[SVector::from([2.0]), SVector::from([-5.0])],
+                SVector::from([3.0]),
+            ),
+            $check(
+                "DiffDrive (SI), Gaussian bump",
+                &DiffDrive::default(),
+                around_bump(),
+                SVector::from([0.1, -0.05, 0.4]),
+                &[SVector::from([3.0, 1.0]), SVector::from([-2.0, 4.0])],
+                SVector::from([2.0, -1.0]),
+            ),
+            $check(
+                "Acrobot, pseudo-Huber, u_ref = 0.5",
+                &Acrobot::default(),
+                PseudoHuberUpright {
+                    delta: 0.3,
+                    u_ref: 0.5,
+                },
+                SVector::from([0.3, -0.2, 0.1, 0.2]),
+                &[SVector::from([1.0]), SVector::from([-2.0])],
+                SVector::from([0.5]),
+            ),
+            $check(
+                "KinematicCar, time-varying u_ref",
+                &KinematicCar,
+                FeedForwardCar,
+                SVector::from([0.2, 0.5, 0.3]),
+                &[SVector::from([1.0, 0.5]), SVector::from([-0.5, -1.0])],
+                SVector::from([0.5, 0.3]),
+            ),
+        ]
     }};
 }
 
