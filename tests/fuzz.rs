@@ -26,6 +26,37 @@ fn unit_cart_cost() -> QuadraticCost<4, 1> {
     .unwrap()
 }
 
+/// A general cost with wild parameters: a bump of height `w` and width `s` on the cart
+/// position, ln(1 + k·ω²) on the rate, 1 − cos θ, R = r (any sign, any value).
+#[derive(Clone, Debug)]
+struct WildCost {
+    w: f64,
+    s: f64,
+    k: f64,
+    r: f64,
+    u_ref: f64,
+}
+
+impl Cost<4, 1> for WildCost {
+    fn state_cost<S: Scalar>(&self, _t: f64, x: &SVector<S, 4>) -> S {
+        (S::from(1.0) - x[0].cos()) * 2.0
+            + (-(x[2] * x[2]) / (2.0 * self.s * self.s)).exp() * self.w
+            + (x[1] * x[1] * self.k + 1.0).ln()
+    }
+    fn terminal_cost<S: Scalar>(&self, _t: f64, x: &SVector<S, 4>) -> S {
+        x[2] * x[2] * self.k
+    }
+    fn control_weight(&self) -> SMatrix<f64, 1, 1> {
+        SMatrix::from_element(self.r)
+    }
+    fn control_reference(&self, _t: f64) -> SVector<f64, 1> {
+        SVector::from([self.u_ref])
+    }
+    fn is_time_invariant(&self) -> bool {
+        true
+    }
+}
+
 /// Arbitrary f64s with the awkward ones over-represented.
 fn wild() -> impl Strategy<Value = f64> {
     prop_oneof![
@@ -211,6 +242,46 @@ proptest! {
         if let Ok(sol) = solver.solve(&x0, Some(&initial)) {
             prop_assert!(sol.total_cost.is_finite() && sol.states.iter().all(finite) && sol.controls.iter().all(finite));
             prop_assert!(sol.iterations.iter().all(|i| i.cost.is_finite() && i.gradient_norm.is_finite()));
+        }
+    }
+
+    #[test]
+    fn general_cost_through_rollout_controller_and_ilqr(w in wild(), sigma in wild(), k in wild(), r in wild(),
+                                                        u_ref in wild(), x0 in wild_vec::<4>(), tau in wild(),
+                                                        order in prop_oneof![Just(Order::First), Just(Order::Second)]) {
+        let cost = WildCost { w, s: sigma, k, r, u_ref };
+        let model = CartPendulum::default();
+        let h = Horizon::new(0.3, 0.01).unwrap();
+        if let Ok(rollout) = Rollout::new(&model, &cost, &h, x0, &Nominal::zero(&h)) {
+            prop_assert!(rollout.cost().is_finite());
+            prop_assert!(rollout.rho().iter().all(finite) && rollout.omega().iter().all(finite));
+            if let Ok(s) = rollout.insertion_at(tau) {
+                let a = s.first_order_action();
+                let _ = (s.mig(&a), s.mih(&a));
+                if let Ok(a) = s.second_order_action(1e-3) {
+                    prop_assert!(finite(&a));
+                }
+            }
+        }
+        let built = NeedleController::builder(model.clone(), cost.clone())
+            .order(order)
+            .horizon(0.3)
+            .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+            .on_failure(FailurePolicy::KeepDefaultControl)
+            .build();
+        match built {
+            Ok(mut controller) => match controller.run(x0, 0.1) {
+                Ok(run) => check_run(&run)?,
+                Err(e) => prop_assert!(matches!(e, Error::NonFinite { .. } | Error::Diverged { .. }), "{e}"),
+            },
+            Err(e) => prop_assert!(matches!(e, Error::InvalidWeight { which: "R", .. }), "{e}"),
+        }
+        if let Ok(solver) = Ilqr::new(model, cost, h, Some((SVector::from([-20.0]), SVector::from([20.0])))) {
+            let settings = IlqrSettings { max_iterations: 3, ..IlqrSettings::default() };
+            let mut solver = solver.clone().with_settings(settings).unwrap_or(solver);
+            if let Ok(sol) = solver.solve(&x0, None) {
+                prop_assert!(sol.total_cost.is_finite() && sol.states.iter().all(finite) && sol.controls.iter().all(finite));
+            }
         }
     }
 }
