@@ -172,6 +172,77 @@ fn ad_overhead(c: &mut Criterion) {
     group.finish();
 }
 
+/// The quadratic swing-up cost through the generic interface only (ℓ and m over any
+/// scalar): every derivative from num-dual, as for a cost a user writes.
+#[derive(Clone)]
+struct QuadraticThroughAd(QuadraticCost<4, 1>);
+
+impl Cost<4, 1> for QuadraticThroughAd {
+    fn state_cost<S: Scalar>(&self, t: f64, x: &SVector<S, 4>) -> S {
+        self.0.state_cost(t, x)
+    }
+    fn terminal_cost<S: Scalar>(&self, t: f64, x: &SVector<S, 4>) -> S {
+        self.0.terminal_cost(t, x)
+    }
+    fn control_weight(&self) -> SMatrix<f64, 1, 1> {
+        *self.0.r()
+    }
+    fn is_time_invariant(&self) -> bool {
+        true
+    }
+}
+
+/// One second-order step of the cart pendulum with the swing-up cost in closed form
+/// (`QuadraticCost`), the same cost through num-dual, and the energy-shaped derived cost
+/// of `cart_pendulum -- energy`, each warmed 1 s into its swing-up and stepped from the
+/// closed-form run's state.
+fn generic_cost(c: &mut Criterion) {
+    fn build<C: Cost<4, 1>>(cost: C) -> NeedleController<CartPendulum, 4, 1, C> {
+        NeedleController::builder(CartPendulum::default(), cost)
+            .horizon(1.2)
+            .dt(0.01)
+            .lambda(1e-3)
+            .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+            .reuse_rollout(false)
+            .build()
+            .unwrap()
+    }
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let (closed, x) = warmed(second_order_cart(CartPendulum::default()), x0, 1.0);
+    let mut through_ad = build(QuadraticThroughAd(cart_cost()));
+    through_ad.run(x0, 1.0).unwrap();
+    let mut energy = build(needle::paper::CartPendulumEnergy::default());
+    energy
+        .run(
+            Vector4::new(needle::paper::ENERGY_THETA0, 0.0, 0.0, 0.0),
+            1.0,
+        )
+        .unwrap();
+    let mut group = c.benchmark_group("cost_cart_pendulum_step_Second");
+    group.bench_function("quadratic_closed_form", |b| {
+        b.iter_batched_ref(
+            || closed.clone(),
+            |c| c.step(1.0, black_box(&x)).unwrap(),
+            BatchSize::SmallInput,
+        )
+    });
+    group.bench_function("quadratic_through_num_dual", |b| {
+        b.iter_batched_ref(
+            || through_ad.clone(),
+            |c| c.step(1.0, black_box(&x)).unwrap(),
+            BatchSize::SmallInput,
+        )
+    });
+    group.bench_function("energy_derived", |b| {
+        b.iter_batched_ref(
+            || energy.clone(),
+            |c| c.step(1.0, black_box(&x)).unwrap(),
+            BatchSize::SmallInput,
+        )
+    });
+    group.finish();
+}
+
 fn ilqr(c: &mut Criterion) {
     let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
     let (_, x) = warmed(cart_controller(Order::Second, true), x0, 1.0);
@@ -410,6 +481,7 @@ criterion_group!(
     bench,
     line_search_choices,
     ad_overhead,
+    generic_cost,
     ilqr,
     scaling_in_steps,
     scaling_in_states
