@@ -260,10 +260,10 @@ impl AdjointWorkspace {
 
 /// What the adjoint rates need at one point of a step, computed once for all the RK4
 /// stages that use the point: Dₓf₁ (with the step's control), ∇ℓ and (for Ω) ∇²ℓ.
-struct StagePoint<const NX: usize> {
+struct StagePoint<'a, const NX: usize> {
     a: SMatrix<f64, NX, NX>,
     running_gradient: SVector<f64, NX>,
-    running_hessian: SMatrix<f64, NX, NX>,
+    running_hessian: &'a SMatrix<f64, NX, NX>,
 }
 
 /// The right-hand side of the adjoint equations at one point:
@@ -275,7 +275,7 @@ struct StagePoint<const NX: usize> {
 /// transpose, Ω being symmetric.
 #[inline(always)]
 fn adjoint_rates<const NX: usize, const NU: usize>(
-    point: &StagePoint<NX>,
+    point: &StagePoint<'_, NX>,
     second: &[f64],
     pairs: &[(usize, usize)],
     v: &SVector<f64, NU>,
@@ -306,7 +306,7 @@ fn adjoint_rates<const NX: usize, const NU: usize>(
     let rho_dot = -point.running_gradient - a_t_rho;
     let omega_dot = match omega {
         Some(_) => {
-            let mut rate = -(omega_a.transpose() + omega_a) - point.running_hessian;
+            let mut rate = -(omega_a.transpose() + omega_a) - *point.running_hessian;
             for (p, &(i, j)) in pairs.iter().enumerate() {
                 let s = weighted_pair_value(second, p, rho, v);
                 rate[(i, j)] -= s;
@@ -415,17 +415,17 @@ impl<M, C> Simulator<'_, M, C> {
             let next = StagePoint {
                 a: pd_next.dynamics_jacobian(v),
                 running_gradient: node_gradients[k + 1],
-                running_hessian: next_hessian,
+                running_hessian: &next_hessian,
             };
             let mid = StagePoint {
                 a: pd_mid.dynamics_jacobian(v),
                 running_gradient: mid_gradient,
-                running_hessian: mid_hessian,
+                running_hessian: &mid_hessian,
             };
             let here = StagePoint {
                 a: pd_k.dynamics_jacobian(v),
                 running_gradient: k_gradient,
-                running_hessian: k_hessian,
+                running_hessian: &k_hessian,
             };
             let rho1 = rho[k + 1];
             let omega1 = match omega.as_deref() {
@@ -433,7 +433,7 @@ impl<M, C> Simulator<'_, M, C> {
                 None => SMatrix::zeros(),
             };
             let om = |o: SMatrix<f64, NX, NX>| if with_omega { Some(o) } else { None };
-            let rates = |point: &StagePoint<NX>,
+            let rates = |point: &StagePoint<'_, NX>,
                          second: &[f64],
                          r: &SVector<f64, NX>,
                          o: SMatrix<f64, NX, NX>| {
