@@ -1,0 +1,261 @@
+//! The drivers around the step: the fixed-horizon mode (`optimize`) and the
+//! receding-horizon closed loops (`run`, `run_with_plant`, `run_observed`,
+//! `run_measured`), with the receding of the stored control (`advance`).
+
+use super::step::check_finite;
+use super::{
+    ClosedLoop, FailurePolicy, FixedHorizonRun, IterationRecord, MAX_SAMPLES, NeedleController,
+    Observer,
+};
+use crate::cost::Cost;
+use crate::error::Error;
+use crate::integrate::{self, Record, Simulator};
+use crate::system::ControlAffine;
+use nalgebra::SVector;
+
+impl<S, C, const NX: usize, const NU: usize> NeedleController<S, NX, NU, C>
+where
+    S: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
+{
+    /// The fixed-horizon mode (section IV.A): iterates on one horizon from `x0`, each
+    /// accepted action becoming part of the default control, for at most `iterations`
+    /// iterations or until ‖∇ᵤJ̃‖ ≤ the tolerance.
+    ///
+    /// # Errors
+    /// As [`step`](Self::step).
+    pub fn optimize(
+        &mut self,
+        x0: &SVector<f64, NX>,
+        iterations: usize,
+    ) -> Result<FixedHorizonRun<NU>, Error> {
+        self.optimize_observed(x0, iterations, &mut ())
+    }
+
+    /// [`optimize`](Self::optimize), reporting every iteration to `observer`.
+    ///
+    /// # Errors
+    /// As [`step`](Self::step).
+    pub fn optimize_observed(
+        &mut self,
+        x0: &SVector<f64, NX>,
+        iterations: usize,
+        observer: &mut impl Observer<NU>,
+    ) -> Result<FixedHorizonRun<NU>, Error> {
+        let mut records = Vec::with_capacity(iterations);
+        for iteration in 0..iterations {
+            let report = self.step(0.0, x0)?;
+            observer.on_step(&report);
+            let record = IterationRecord {
+                iteration,
+                cost: report.cost_before,
+                gradient_norm: report.gradient_norm,
+                tau: report.tau,
+                action: report.action,
+                cost_after: report.cost_after,
+            };
+            observer.on_iteration(&record);
+            records.push(record);
+            if report.gradient_norm <= self.settings.options.tolerance || !report.accepted {
+                break;
+            }
+        }
+        self.states[0] = *x0;
+        let record = Record {
+            increments: Some(&mut self.running_increments),
+            ..Record::default()
+        };
+        let final_cost = Simulator {
+            model: &self.model,
+            cost: &self.cost,
+            dt: self.settings.horizon.dt(),
+        }
+        .simulate(0.0, &self.controls, &mut self.states, record)?;
+        self.prediction =
+            (self.settings.options.reuse_rollout && self.cost.is_time_invariant()).then_some(0);
+        Ok(FixedHorizonRun {
+            iterations: records,
+            controls: self.controls.clone(),
+            final_cost,
+        })
+    }
+
+    /// The receding-horizon mode (section IV.B) against the model itself.
+    ///
+    /// # Errors
+    /// As [`run_with_plant`](Self::run_with_plant).
+    pub fn run(&mut self, x0: SVector<f64, NX>, duration: f64) -> Result<ClosedLoop<NX, NU>, Error>
+    where
+        S: Clone,
+    {
+        let plant = self.model.clone();
+        self.run_observed(&plant, x0, duration, &mut ())
+    }
+
+    /// The receding-horizon mode against a different plant (e.g. with mismatched
+    /// parameters): each sample, one control step on the model from the plant's
+    /// state, then the plant advances one sample time under the stored control.
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] for a duration that is not a positive whole number
+    /// of sample times; [`Error::NonFinite`] for a non-finite `x0`;
+    /// [`Error::Diverged`] if the plant's state becomes non-finite (with the time);
+    /// any error of [`step`](Self::step).
+    pub fn run_with_plant<P>(
+        &mut self,
+        plant: &P,
+        x0: SVector<f64, NX>,
+        duration: f64,
+    ) -> Result<ClosedLoop<NX, NU>, Error>
+    where
+        P: ControlAffine<NX, NU>,
+    {
+        self.run_observed(plant, x0, duration, &mut ())
+    }
+
+    /// [`run_with_plant`](Self::run_with_plant), reporting every step to `observer`.
+    ///
+    /// # Errors
+    /// As [`run_with_plant`](Self::run_with_plant).
+    pub fn run_observed<P>(
+        &mut self,
+        plant: &P,
+        x0: SVector<f64, NX>,
+        duration: f64,
+        observer: &mut impl Observer<NU>,
+    ) -> Result<ClosedLoop<NX, NU>, Error>
+    where
+        P: ControlAffine<NX, NU>,
+    {
+        self.run_measured(plant, x0, duration, |_, x| *x, 0, observer)
+    }
+
+    /// The receding-horizon loop against `plant` with what a real loop has: each step
+    /// sees `measure(t, x)` instead of the plant's state x (noise, quantization,
+    /// faults), and the plant receives the control `delay` samples late (the first
+    /// `delay` samples get zero).
+    ///
+    /// With [`FailurePolicy::KeepDefaultControl`], a step that fails on a non-finite
+    /// value (a NaN measurement, a diverging rollout) is reported to
+    /// [`Observer::on_fallback`] and listed in [`ClosedLoop::fallbacks`], and the plant
+    /// receives the stored default control instead; it is never sent a non-finite
+    /// control.
+    ///
+    /// # Errors
+    /// As [`run_with_plant`](Self::run_with_plant); with [`FailurePolicy::Error`], the
+    /// first failed step's error.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run_measured<P>(
+        &mut self,
+        plant: &P,
+        x0: SVector<f64, NX>,
+        duration: f64,
+        mut measure: impl FnMut(f64, &SVector<f64, NX>) -> SVector<f64, NX>,
+        delay: usize,
+        observer: &mut impl Observer<NU>,
+    ) -> Result<ClosedLoop<NX, NU>, Error>
+    where
+        P: ControlAffine<NX, NU>,
+    {
+        check_finite("initial state", &x0)?;
+        let ts = self.settings.sample_time;
+        let samples = duration / ts;
+        if !duration.is_finite()
+            || duration <= 0.0
+            || (samples - samples.round()).abs() > 1e-9 * samples.max(1.0)
+            || samples.round() > MAX_SAMPLES as f64
+        {
+            return Err(Error::InvalidArgument {
+                what: "duration",
+                reason: format!(
+                    "{duration} must be a positive whole number of sample times {ts}, at most {MAX_SAMPLES} of them"
+                ),
+            });
+        }
+        let samples = samples.round() as usize;
+        let dt = self.settings.horizon.dt();
+        let cells = (ts / dt).round() as usize;
+        let capacity = samples.min(1 << 16);
+        let mut run = ClosedLoop {
+            times: Vec::with_capacity(capacity + 1),
+            states: Vec::with_capacity(capacity + 1),
+            controls: Vec::with_capacity(capacity),
+            horizon_costs: Vec::with_capacity(capacity),
+            total_cost: 0.0,
+            reports: Vec::with_capacity(capacity),
+            fallbacks: Vec::new(),
+        };
+        let mut plant_states = vec![x0; cells + 1];
+        // Controls on their way to the plant: `delay` samples of `cells` cells.
+        let mut pipeline = vec![SVector::<f64, NU>::zeros(); (delay + 1) * cells];
+        let mut x = x0;
+        let mut running = 0.0;
+        run.times.push(0.0);
+        run.states.push(x);
+        for i in 0..samples {
+            let t = i as f64 * ts;
+            let measured = measure(t, &x);
+            match self.step(t, &measured) {
+                Ok(report) => {
+                    observer.on_step(&report);
+                    run.horizon_costs.push(report.cost_before);
+                    run.reports.push(report);
+                }
+                Err(error @ (Error::Diverged { .. } | Error::NonFinite { .. }))
+                    if self.settings.options.failure == FailurePolicy::KeepDefaultControl =>
+                {
+                    observer.on_fallback(t, &error);
+                    run.fallbacks.push((t, error));
+                }
+                Err(error) => return Err(error),
+            }
+            if self.controls[..cells]
+                .iter()
+                .any(|u| u.iter().any(|v| !v.is_finite()))
+            {
+                return Err(Error::Diverged {
+                    what: "control",
+                    time: t,
+                });
+            }
+            pipeline.rotate_left(cells);
+            let end = pipeline.len();
+            pipeline[end - cells..].copy_from_slice(&self.controls[..cells]);
+            let applied = &pipeline[..cells];
+            run.controls.push(applied[0]);
+            plant_states[0] = x;
+            running +=
+                integrate::advance_plant(plant, &self.cost, t, dt, applied, &mut plant_states)?;
+            x = plant_states[cells];
+            self.advance();
+            run.times.push((i + 1) as f64 * ts);
+            run.states.push(x);
+        }
+        run.total_cost = Simulator {
+            model: plant,
+            cost: &self.cost,
+            dt,
+        }
+        .plus_terminal(samples as f64 * ts, running, &x, "closed-loop cost")?;
+        Ok(run)
+    }
+
+    /// Moves the stored default control on by one sample time (the receding of the
+    /// horizon), filling the end with zero. [`run`](Self::run) does this after every
+    /// step; a hand-written loop calls it after applying `controls()[..cells]`.
+    pub fn advance(&mut self) {
+        let cells = self.sample_cells();
+        self.controls.rotate_left(cells);
+        let n = self.controls.len();
+        self.controls[n - cells..].fill(SVector::zeros());
+        self.prediction = self
+            .prediction
+            .map(|shift| shift + cells)
+            .filter(|&shift| shift <= n);
+    }
+
+    /// How many control cells (steps of dt) one sample time spans.
+    pub fn sample_cells(&self) -> usize {
+        ((self.settings.sample_time / self.settings.horizon.dt()).round() as usize).max(1)
+    }
+}

@@ -1,0 +1,270 @@
+//! The settings of a controller and the builder that validates them.
+
+use super::{
+    ApplicationTime, FailurePolicy, LineSearch, NeedleController, NonConvexPolicy, Order, Window,
+};
+use crate::cost::{Cost, QuadraticCost, check_cost_for_model};
+use crate::derivatives::Derivatives;
+use crate::error::Error;
+use crate::horizon::Horizon;
+use crate::integrate;
+use crate::system::ControlAffine;
+use nalgebra::{SMatrix, SVector};
+
+/// The settings a builder takes as given.
+#[derive(Clone, Debug)]
+pub(super) struct Options<const NU: usize> {
+    pub(super) order: Order,
+    pub(super) lambda: f64,
+    pub(super) bounds: Option<(SVector<f64, NU>, SVector<f64, NU>)>,
+    pub(super) line_search: LineSearch,
+    pub(super) application_time: ApplicationTime,
+    pub(super) window: Window,
+    pub(super) clipped_newton: bool,
+    pub(super) non_convex: NonConvexPolicy,
+    pub(super) tolerance: f64,
+    pub(super) failure: FailurePolicy,
+    pub(super) reuse_rollout: bool,
+}
+
+/// The validated settings of a built controller: the builder's options plus the grid.
+#[derive(Clone, Debug)]
+pub(super) struct Settings<const NU: usize> {
+    pub(super) options: Options<NU>,
+    pub(super) horizon: Horizon,
+    pub(super) sample_time: f64,
+}
+
+/// Builds a [`NeedleController`], validating every setting in [`build`](Self::build).
+#[derive(Clone, Debug)]
+pub struct NeedleControllerBuilder<S, const NX: usize, const NU: usize, C = QuadraticCost<NX, NU>> {
+    pub(super) model: S,
+    pub(super) cost: C,
+    pub(super) horizon: f64,
+    pub(super) dt: f64,
+    pub(super) sample_time: Option<f64>,
+    pub(super) options: Options<NU>,
+}
+
+impl<S, C, const NX: usize, const NU: usize> NeedleControllerBuilder<S, NX, NU, C>
+where
+    S: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
+{
+    /// First or second order (default second).
+    pub fn order(mut self, order: Order) -> Self {
+        self.options.order = order;
+        self
+    }
+    /// The horizon length T in seconds (default 1.2).
+    pub fn horizon(mut self, length: f64) -> Self {
+        self.horizon = length;
+        self
+    }
+    /// The integration step dt (default 0.01 s).
+    pub fn dt(mut self, dt: f64) -> Self {
+        self.dt = dt;
+        self
+    }
+    /// The sample time tₛ of the receding-horizon loop, a multiple of dt (default dt).
+    pub fn sample_time(mut self, ts: f64) -> Self {
+        self.sample_time = Some(ts);
+        self
+    }
+    /// λ₀, the duration the second-order model is built for (default 1e-3 s).
+    pub fn lambda(mut self, lambda: f64) -> Self {
+        self.options.lambda = lambda;
+        self
+    }
+    /// Input bounds u_min ≤ u ≤ u_max (default none).
+    pub fn bounds(mut self, u_min: SVector<f64, NU>, u_max: SVector<f64, NU>) -> Self {
+        self.options.bounds = Some((u_min, u_max));
+        self
+    }
+    /// The line search (default: over the duration from 0.1 s, 12 halvings, c = 1e-3).
+    pub fn line_search(mut self, line_search: LineSearch) -> Self {
+        self.options.line_search = line_search;
+        self
+    }
+    /// How τ is chosen (default: minimize the model over the horizon).
+    pub fn application_time(mut self, application_time: ApplicationTime) -> Self {
+        self.options.application_time = application_time;
+        self
+    }
+    /// Where actions are stored (default [`Window::Centered`]).
+    pub fn window(mut self, window: Window) -> Self {
+        self.options.window = window;
+        self
+    }
+    /// The paper's literal Algorithm 1 for second order: take the unconstrained
+    /// minimizer (9) and clip it to the bounds, instead of minimizing the model over
+    /// the bounds box (default false).
+    pub fn clipped_newton(mut self, clipped: bool) -> Self {
+        self.options.clipped_newton = clipped;
+        self
+    }
+    /// What to do where the second-order model has no minimizer (default
+    /// [`NonConvexPolicy::FirstOrderFallback`]).
+    pub fn non_convex(mut self, policy: NonConvexPolicy) -> Self {
+        self.options.non_convex = policy;
+        self
+    }
+    /// What a run does when a step fails on a non-finite value (default
+    /// [`FailurePolicy::Error`]).
+    pub fn on_failure(mut self, policy: FailurePolicy) -> Self {
+        self.options.failure = policy;
+        self
+    }
+    /// The fixed-horizon mode stops once ‖∇ᵤJ̃‖ ≤ tolerance (default 0: never early).
+    pub fn tolerance(mut self, tolerance: f64) -> Self {
+        self.options.tolerance = tolerance;
+        self
+    }
+    /// Whether a step may reuse the trajectory the previous step predicted instead of
+    /// simulating the default control again (default true).
+    ///
+    /// After each step the controller keeps the states and per-step running costs of
+    /// the trajectory under its new default control. If the next step starts at the
+    /// state that trajectory predicts for its time, bit for bit, with the default
+    /// control only moved on by [`advance`](NeedleController::advance) (or not at
+    /// all, as in [`optimize`](NeedleController::optimize)), and the cost is
+    /// [time-invariant](Cost::is_time_invariant), the nominal rollout is those
+    /// states and costs plus a simulation of the new end of the horizon: exactly the
+    /// numbers a full simulation would give, so turning this off changes no result,
+    /// only the time. It applies when the plant is the model itself, as in
+    /// [`run`](NeedleController::run) and every simulation study; a measured state
+    /// from a real plant (or noise, a delay, another plant) never matches, and the
+    /// step simulates in full.
+    pub fn reuse_rollout(mut self, reuse: bool) -> Self {
+        self.options.reuse_rollout = reuse;
+        self
+    }
+
+    /// Validates the settings and allocates every buffer of the controller.
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] for an invalid horizon, a sample time that is not a
+    /// positive multiple of dt no longer than the horizon, λ₀ not finite and > 0, a bad
+    /// line search or a fixed τ outside [0, T); [`Error::InvalidBounds`] for min > max
+    /// or NaN bounds; [`Error::InvalidWeight`] for a cost whose R is not finite,
+    /// symmetric and positive semidefinite; [`Error::NamesMismatch`] for a cost that
+    /// names states or inputs other than the model's.
+    pub fn build(self) -> Result<NeedleController<S, NX, NU, C>, Error> {
+        check_cost_for_model::<S, C, NX, NU>(&self.cost)?;
+        let invalid = |what: &'static str, reason: String| Error::InvalidArgument { what, reason };
+        let horizon = Horizon::new(self.horizon, self.dt)?;
+        let ts = self.sample_time.unwrap_or(self.dt);
+        if !ts.is_finite() || ts <= 0.0 || ts > horizon.length() * (1.0 + 1e-12) {
+            return Err(invalid(
+                "sample time",
+                format!(
+                    "{ts} must be > 0 and no longer than the horizon {}",
+                    horizon.length()
+                ),
+            ));
+        }
+        let ratio = ts / self.dt;
+        if (ratio - ratio.round()).abs() > 1e-9 * ratio.max(1.0) || ratio.round() < 1.0 {
+            return Err(invalid(
+                "sample time",
+                format!("{ts} is not a whole multiple of dt = {}", self.dt),
+            ));
+        }
+        if !self.options.lambda.is_finite() || self.options.lambda <= 0.0 {
+            return Err(invalid(
+                "lambda",
+                format!("{} must be finite and > 0", self.options.lambda),
+            ));
+        }
+        if let Some((lo, hi)) = &self.options.bounds {
+            for i in 0..NU {
+                if lo[i].is_nan() || hi[i].is_nan() || lo[i] > hi[i] {
+                    return Err(Error::InvalidBounds {
+                        index: i,
+                        min: lo[i],
+                        max: hi[i],
+                    });
+                }
+            }
+        }
+        let (initial, trust, halvings, armijo) = match self.options.line_search {
+            LineSearch::Duration {
+                initial,
+                halvings,
+                armijo,
+            } => (initial, 1.0, halvings, armijo),
+            LineSearch::ModelGuidedDuration {
+                initial,
+                halvings,
+                armijo,
+                trust,
+            } => (initial, trust, halvings, armijo),
+            LineSearch::Magnitude { halvings, armijo } => (1.0, 1.0, halvings, armijo),
+        };
+        if !initial.is_finite() || initial <= 0.0 {
+            return Err(invalid(
+                "line search",
+                format!("initial duration {initial} must be > 0"),
+            ));
+        }
+        if trust.is_nan() || trust < 1.0 {
+            return Err(invalid(
+                "line search",
+                format!("trust factor {trust} must be ≥ 1"),
+            ));
+        }
+        if halvings > 60 || !(0.0..1.0).contains(&armijo) {
+            return Err(invalid(
+                "line search",
+                format!("halvings {halvings} must be ≤ 60 and armijo {armijo} in [0, 1)"),
+            ));
+        }
+        if let ApplicationTime::Fixed(tau) = self.options.application_time
+            && (!tau.is_finite() || tau < 0.0 || tau >= horizon.length())
+        {
+            return Err(Error::OutsideHorizon {
+                tau,
+                length: horizon.length(),
+            });
+        }
+        if self.options.tolerance.is_nan() || self.options.tolerance < 0.0 {
+            return Err(invalid(
+                "tolerance",
+                format!("{} must be ≥ 0", self.options.tolerance),
+            ));
+        }
+        let n = horizon.steps();
+        let x0 = SVector::<f64, NX>::zeros();
+        let pd = self.model.point_derivatives(&x0);
+        let hessian_pairs = self
+            .model
+            .hessian_pairs(&crate::derivatives::probe_states());
+        Ok(NeedleController {
+            settings: Settings {
+                options: self.options,
+                horizon,
+                sample_time: ts,
+            },
+            model: self.model,
+            control_weight: self.cost.control_weight(),
+            cost: self.cost,
+            controls: vec![SVector::zeros(); n],
+            candidate: vec![SVector::zeros(); n],
+            best_candidate: vec![SVector::zeros(); n],
+            states: vec![x0; n + 1],
+            candidate_states: vec![x0; n + 1],
+            rho: vec![SVector::zeros(); n + 1],
+            omega: vec![SMatrix::zeros(); n + 1],
+            node_derivatives: vec![pd; n + 1],
+            node_gradients: vec![SVector::zeros(); n + 1],
+            running_before: vec![0.0; n + 1],
+            running_increments: vec![0.0; n],
+            candidate_increments: vec![0.0; n],
+            best_candidate_states: vec![x0; n + 1],
+            best_candidate_increments: vec![0.0; n],
+            prediction: None,
+            adjoint_workspace: integrate::AdjointWorkspace::new(hessian_pairs.len(), NX, NU),
+            hessian_pairs,
+        })
+    }
+}

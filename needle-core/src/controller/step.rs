@@ -1,0 +1,530 @@
+//! One control step of Algorithm 1: the nominal rollout (simulated, or reused from the
+//! previous step's prediction), the adjoints, the action at every node and the choice
+//! of τ, the line search over the duration, and storing the action.
+
+use super::{
+    ActionKind, ApplicationTime, LineSearch, NeedleController, NonConvexPolicy, Order, StepReport,
+    Window,
+};
+use crate::cost::Cost;
+use crate::error::Error;
+use crate::integrate::{AdjointTrajectory, Record, Simulator};
+use crate::mode_insertion::InsertionTerms;
+use crate::system::ControlAffine;
+use nalgebra::SVector;
+
+/// The action the order's model gives at one node: u, its kind, the change in cost the
+/// model predicts for it, and the model's gradient at the default control (whose norm
+/// the step reports).
+struct NodeAction<const NU: usize> {
+    u: SVector<f64, NU>,
+    kind: ActionKind,
+    predicted: f64,
+    gradient: SVector<f64, NU>,
+}
+
+/// Whether two states are the same floating-point numbers, bit for bit (so 0 and −0
+/// differ): the condition for reusing a predicted trajectory exactly.
+fn same_bits<const NX: usize>(a: &SVector<f64, NX>, b: &SVector<f64, NX>) -> bool {
+    a.iter()
+        .zip(b.iter())
+        .all(|(p, q)| p.to_bits() == q.to_bits())
+}
+
+/// How many leading durations initial·½ʲ of a [`LineSearch::ModelGuidedDuration`] to
+/// skip: those longer than `trust` times the longest duration whose second-order
+/// prediction J₀ + d·MIG + ½d²·MIH passes the Armijo test, at most `halvings`.
+fn first_plausible_halving(
+    initial: f64,
+    halvings: u32,
+    armijo: f64,
+    mig: f64,
+    mih: f64,
+    trust: f64,
+) -> u32 {
+    if !(mig < 0.0 && mih > 0.0) {
+        return 0;
+    }
+    let longest = trust * 2.0 * (1.0 - armijo) * (-mig) / mih;
+    let mut skipped = 0;
+    let mut d = initial;
+    while skipped < halvings && d > longest {
+        d *= 0.5;
+        skipped += 1;
+    }
+    skipped
+}
+
+pub(super) fn check_finite<const N: usize>(
+    what: &'static str,
+    x: &SVector<f64, N>,
+) -> Result<(), Error> {
+    if x.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::NonFinite { what })
+    }
+}
+
+impl<S, C, const NX: usize, const NU: usize> NeedleController<S, NX, NU, C>
+where
+    S: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
+{
+    fn saturate(&self, u: SVector<f64, NU>) -> SVector<f64, NU> {
+        match &self.settings.options.bounds {
+            Some((lo, hi)) => u.sup(lo).inf(hi),
+            None => u,
+        }
+    }
+
+    /// The action at one node (application time `tau`).
+    #[inline(always)]
+    fn action_at(
+        &self,
+        insertion: &InsertionTerms<'_, NX, NU>,
+        tau: f64,
+    ) -> Result<NodeAction<NU>, Error> {
+        let lambda = self.settings.options.lambda;
+        match self.settings.options.order {
+            Order::First => {
+                let u = self.saturate(insertion.first_order_action());
+                Ok(NodeAction {
+                    u,
+                    kind: ActionKind::FirstOrder,
+                    predicted: insertion.mig(&u),
+                    gradient: insertion.mig_gradient_at_default() * lambda,
+                })
+            }
+            Order::Second => {
+                let model = insertion.quadratic_model(lambda);
+                let boxed = match (
+                    &self.settings.options.bounds,
+                    self.settings.options.clipped_newton,
+                ) {
+                    (Some((lo, hi)), false) => Some(model.minimize_in_box(lo, hi)),
+                    _ => None,
+                };
+                let (u, kind) = match boxed {
+                    Some(u) => (u, ActionKind::SecondOrder),
+                    None => match model.minimizer() {
+                        Some(u) => (self.saturate(u), ActionKind::SecondOrder),
+                        None => match self.settings.options.non_convex {
+                            NonConvexPolicy::FirstOrderFallback => (
+                                self.saturate(insertion.first_order_action()),
+                                ActionKind::FirstOrderFallback,
+                            ),
+                            NonConvexPolicy::Error => {
+                                return Err(Error::NotConvex {
+                                    tau,
+                                    lambda,
+                                    min_eigenvalue: crate::mode_insertion::min_symmetric_eigenvalue(
+                                        &model.hessian,
+                                    ) / lambda,
+                                });
+                            }
+                        },
+                    },
+                };
+                Ok(NodeAction {
+                    u,
+                    kind,
+                    predicted: model.value(&u),
+                    gradient: model.gradient,
+                })
+            }
+        }
+    }
+
+    /// Blends `u` into `controls` over [a, b] (relative times) into `out`, scaling the
+    /// change by `gamma`: a cell covered by a fraction φ of its length gets
+    /// v + φ·γ·(u − v).
+    fn blend(
+        dt: f64,
+        controls: &[SVector<f64, NU>],
+        out: &mut [SVector<f64, NU>],
+        a: f64,
+        b: f64,
+        u: &SVector<f64, NU>,
+        gamma: f64,
+    ) {
+        out.copy_from_slice(controls);
+        let first = ((a / dt).floor().max(0.0)) as usize;
+        let last = ((b / dt).ceil() as usize).min(controls.len());
+        for k in first..last {
+            let (c0, c1) = (k as f64 * dt, (k + 1) as f64 * dt);
+            let overlap = (b.min(c1) - a.max(c0)).max(0.0) / dt;
+            if overlap > 0.0 {
+                out[k] = controls[k] + (u - controls[k]) * (overlap.min(1.0) * gamma);
+            }
+        }
+    }
+
+    /// One control step on the horizon that starts at absolute time `t0` in state
+    /// `x0`: synthesizes one action and stores it in the default control. Allocates
+    /// nothing.
+    ///
+    /// # Errors
+    /// [`Error::NonFinite`] for a non-finite `x0` or `t0`; [`Error::Diverged`] if the
+    /// default control's rollout diverges; [`Error::NotConvex`] under
+    /// [`NonConvexPolicy::Error`].
+    ///
+    /// On an x86-64 processor with AVX2 the step runs as code compiled for it (chosen
+    /// at run time); the numbers are the same bit for bit, only the time differs
+    /// (`docs/performance.md`).
+    pub fn step(&mut self, t0: f64, x0: &SVector<f64, NX>) -> Result<StepReport<NU>, Error> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor supports AVX2, as just checked.
+            return unsafe { self.step_with_avx2(t0, x0) };
+        }
+        self.step_portable(t0, x0)
+    }
+
+    /// [`step`](Self::step) compiled for AVX2: IEEE arithmetic is the same at every
+    /// vector width and nothing is contracted into fused multiply-adds, so the results
+    /// equal [`step_portable`](Self::step_portable)'s bit for bit.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn step_with_avx2(&mut self, t0: f64, x0: &SVector<f64, NX>) -> Result<StepReport<NU>, Error> {
+        self.step_portable(t0, x0)
+    }
+
+    /// [`step`](Self::step) for the baseline instruction set of the target.
+    #[inline(always)]
+    fn step_portable(&mut self, t0: f64, x0: &SVector<f64, NX>) -> Result<StepReport<NU>, Error> {
+        check_finite("state", x0)?;
+        if !t0.is_finite() {
+            return Err(Error::NonFinite { what: "time" });
+        }
+        let horizon = self.settings.horizon;
+        let (dt, n) = (horizon.dt(), horizon.steps());
+        // Whether this step keeps its trajectory for the next one to reuse.
+        let predicting = self.settings.options.reuse_rollout && self.cost.is_time_invariant();
+        let j0 = match self.prediction.take() {
+            Some(shift) if predicting && shift <= n && same_bits(&self.states[shift], x0) => {
+                self.rollout_from_prediction(t0, shift)?
+            }
+            _ => {
+                self.states[0] = *x0;
+                let record = Record {
+                    running_start: 0.0,
+                    cumulative: Some(&mut self.running_before),
+                    increments: predicting.then_some(&mut self.running_increments[..]),
+                };
+                Simulator {
+                    model: &self.model,
+                    cost: &self.cost,
+                    dt,
+                }
+                .simulate(t0, &self.controls, &mut self.states, record)?
+            }
+        };
+        let with_omega = self.settings.options.order == Order::Second;
+        let simulator = Simulator {
+            model: &self.model,
+            cost: &self.cost,
+            dt,
+        };
+        simulator.adjoints(
+            t0,
+            &self.controls,
+            &self.states,
+            AdjointTrajectory {
+                node_derivatives: &mut self.node_derivatives,
+                node_gradients: &mut self.node_gradients,
+                rho: &mut self.rho,
+                omega: if with_omega {
+                    Some(&mut self.omega)
+                } else {
+                    None
+                },
+            },
+            &self.hessian_pairs,
+            &mut self.adjoint_workspace,
+        )?;
+
+        let nodes = match self.settings.options.application_time {
+            ApplicationTime::MinimizeModel => 0..n,
+            ApplicationTime::Fixed(tau) => {
+                let k = horizon.step_at(tau);
+                k..k + 1
+            }
+        };
+        let mut best: Option<(usize, NodeAction<NU>)> = None;
+        for k in nodes {
+            let insertion = self.insertion_at_node(t0, k);
+            let action = self.action_at(&insertion, horizon.time(k))?;
+            if !action.predicted.is_finite() || action.u.iter().any(|v| !v.is_finite()) {
+                return Err(Error::Diverged {
+                    what: "action",
+                    time: t0 + horizon.time(k),
+                });
+            }
+            if best
+                .as_ref()
+                .is_none_or(|(_, b)| action.predicted < b.predicted)
+            {
+                best = Some((k, action));
+            }
+        }
+        let Some((
+            k,
+            NodeAction {
+                u,
+                kind,
+                predicted,
+                gradient,
+            },
+        )) = best
+        else {
+            return Err(Error::InvalidArgument {
+                what: "horizon",
+                reason: "has no grid node".into(),
+            });
+        };
+        let insertion = self.insertion_at_node(t0, k);
+        let mig = insertion.mig(&u);
+        let mih = if with_omega { insertion.mih(&u) } else { 0.0 };
+        let gradient_norm = gradient.norm();
+        let tau = horizon.time(k);
+        if !(mig.is_finite() && mih.is_finite() && gradient_norm.is_finite()) {
+            return Err(Error::Diverged {
+                what: "mode insertion gradient or Hessian",
+                time: t0 + tau,
+            });
+        }
+        let mut report = StepReport {
+            time: t0,
+            tau: t0 + tau,
+            action: u,
+            kind,
+            duration: 0.0,
+            mig,
+            mih,
+            gradient_norm,
+            cost_before: j0,
+            cost_after: j0,
+            accepted: false,
+            line_search_trials: 0,
+        };
+        if predicted >= 0.0 && mig >= 0.0 {
+            self.prediction = predicting.then_some(0);
+            return Ok(report);
+        }
+
+        let length = horizon.length();
+        let window = |d: f64| match self.settings.options.window {
+            Window::Centered => ((tau - d / 2.0).max(0.0), (tau + d / 2.0).min(length)),
+            Window::Forward => (tau, (tau + d).min(length)),
+        };
+        let (durations, gammas, armijo, halvings) = match self.settings.options.line_search {
+            LineSearch::Duration {
+                initial,
+                halvings,
+                armijo,
+            } => (initial, false, armijo, halvings),
+            LineSearch::ModelGuidedDuration {
+                initial,
+                halvings,
+                armijo,
+                ..
+            } => (initial, false, armijo, halvings),
+            LineSearch::Magnitude { halvings, armijo } => {
+                (self.settings.options.lambda, true, armijo, halvings)
+            }
+        };
+        let mut best_j = j0;
+        let mut best_duration = 0.0;
+        let mut best_first = 0;
+        let mut accepted = false;
+        // Candidates the second-order model rules out by more than `trust` are skipped.
+        let skipped = match self.settings.options.line_search {
+            LineSearch::ModelGuidedDuration { trust, .. } => {
+                first_plausible_halving(durations, halvings, armijo, mig, mih, trust)
+            }
+            _ => 0,
+        };
+        let mut scale = 0.5f64.powi(skipped as i32);
+        for _ in skipped..=halvings {
+            report.line_search_trials += 1;
+            let (d, gamma) = if gammas {
+                (durations, scale)
+            } else {
+                (durations * scale, 1.0)
+            };
+            let (a, b) = window(d);
+            Self::blend(dt, &self.controls, &mut self.candidate, a, b, &u, gamma);
+            // Cells before the window are the default control's: start from its state
+            // and running cost there.
+            let first = ((a / dt).floor().max(0.0) as usize).min(n - 1);
+            self.candidate_states[first] = self.states[first];
+            let sufficient_change = armijo * (b - a) * gamma * mig.min(0.0);
+            // A candidate matters if it is the best so far or is accepted at once; both
+            // tests fail for every larger J, so the simulation may stop early.
+            let wanted = |j: f64| j < best_j || (j < j0 && j - j0 <= sufficient_change);
+            let trial = Simulator {
+                model: &self.model,
+                cost: &self.cost,
+                dt,
+            }
+            .simulate_candidate(
+                t0 + first as f64 * dt,
+                &self.candidate[first..],
+                &mut self.candidate_states[first..],
+                self.running_before[first],
+                predicting.then_some(&mut self.candidate_increments[first..]),
+                wanted,
+            );
+            if let Ok(Some(j)) = trial {
+                if j < best_j {
+                    best_j = j;
+                    best_duration = b - a;
+                    best_first = first;
+                    std::mem::swap(&mut self.best_candidate, &mut self.candidate);
+                    std::mem::swap(&mut self.best_candidate_states, &mut self.candidate_states);
+                    std::mem::swap(
+                        &mut self.best_candidate_increments,
+                        &mut self.candidate_increments,
+                    );
+                }
+                if j < j0 && j - j0 <= sufficient_change {
+                    accepted = true;
+                    break;
+                }
+            }
+            scale *= 0.5;
+        }
+        if best_j < j0 {
+            accepted = true;
+            std::mem::swap(&mut self.controls, &mut self.best_candidate);
+            if predicting {
+                // The new default control's trajectory: the nominal one up to the
+                // candidate's first cell, the candidate's from there.
+                self.states[best_first..]
+                    .copy_from_slice(&self.best_candidate_states[best_first..]);
+                self.running_increments[best_first..]
+                    .copy_from_slice(&self.best_candidate_increments[best_first..]);
+            }
+        }
+        self.prediction = predicting.then_some(0);
+        report.accepted = accepted;
+        if accepted {
+            report.cost_after = best_j;
+            report.duration = best_duration;
+        }
+        Ok(report)
+    }
+
+    /// The nominal rollout from the prediction `shift` cells old: its states and
+    /// per-step costs from node `shift` on, and a simulation of the last `shift` steps;
+    /// the running costs are summed again in the same order, so J₀ and every partial
+    /// sum are those of a full simulation.
+    fn rollout_from_prediction(&mut self, t0: f64, shift: usize) -> Result<f64, Error> {
+        let (dt, n) = (self.settings.horizon.dt(), self.settings.horizon.steps());
+        let kept = n - shift;
+        self.states.copy_within(shift..=n, 0);
+        self.running_increments.copy_within(shift..n, 0);
+        let mut running = 0.0;
+        for k in 0..kept {
+            self.running_before[k] = running;
+            running += self.running_increments[k];
+        }
+        let record = Record {
+            running_start: running,
+            cumulative: Some(&mut self.running_before[kept..]),
+            increments: Some(&mut self.running_increments[kept..]),
+        };
+        Simulator {
+            model: &self.model,
+            cost: &self.cost,
+            dt,
+        }
+        .simulate(
+            t0 + kept as f64 * dt,
+            &self.controls[kept..],
+            &mut self.states[kept..],
+            record,
+        )
+    }
+
+    /// The mode insertion at node `k` of the last rollout (of the horizon that starts
+    /// at absolute time `t0`), borrowed from the buffers.
+    fn insertion_at_node(&self, t0: f64, k: usize) -> InsertionTerms<'_, NX, NU> {
+        let tau = t0 + self.settings.horizon.time(k);
+        InsertionTerms {
+            rho: &self.rho[k],
+            omega: &self.omega[k],
+            v: &self.controls[k],
+            derivatives: &self.node_derivatives[k],
+            running_gradient: &self.node_gradients[k],
+            r: &self.control_weight,
+            control_reference: self.cost.control_reference(tau),
+            control_reference_rate: self.cost.control_reference_rate(tau),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_models::{Pendulum, pendulum_swing_up_cost};
+    use nalgebra::Vector2;
+
+    /// The AVX2 build of a step must compute what the portable one computes, bit for
+    /// bit: 300 receding-horizon steps of a pendulum swing-up through each, compared by
+    /// their reports and stored controls printed exactly.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_step_and_the_portable_step_agree_bit_for_bit() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this processor: only the portable step exists here");
+            return;
+        }
+        let controller = NeedleController::builder(Pendulum, pendulum_swing_up_cost())
+            .horizon(1.0)
+            .bounds(SVector::from([-2.0]), SVector::from([2.0]))
+            .build()
+            .unwrap();
+        let mut traces = [String::new(), String::new()];
+        for (avx2, trace) in [false, true].into_iter().zip(&mut traces) {
+            let mut c = controller.clone();
+            let mut x = Vector2::new(0.0, 0.0);
+            for i in 0..300 {
+                let t = i as f64 * 0.01;
+                let report = if avx2 {
+                    // SAFETY: AVX2 was detected above.
+                    unsafe { c.step_with_avx2(t, &x) }
+                } else {
+                    c.step_portable(t, &x)
+                };
+                *trace += &format!("{:?}\n", report.unwrap());
+                x = crate::derivatives::rk4_step(&Pendulum, &x, &c.controls()[0], 0.01);
+                c.advance();
+            }
+            *trace += &format!("{:?}", c.controls());
+        }
+        assert!(traces[0].contains("accepted: true"), "the steps did work");
+        assert_eq!(traces[0], traces[1]);
+    }
+
+    #[test]
+    fn the_guided_line_search_skips_the_durations_the_model_rules_out() {
+        // J₀ + d·MIG + ½d²·MIH with MIG = −1, MIH = 100, c = 0 passes for d ≤ 0.02:
+        // of 0.1, 0.05, 0.025, 0.0125 the first three are longer.
+        assert_eq!(first_plausible_halving(0.1, 12, 0.0, -1.0, 100.0, 1.0), 3);
+        // trust 4: d ≤ 0.08, so only 0.1 is skipped; trust ∞ skips nothing.
+        assert_eq!(first_plausible_halving(0.1, 12, 0.0, -1.0, 100.0, 4.0), 1);
+        assert_eq!(
+            first_plausible_halving(0.1, 12, 0.0, -1.0, 100.0, f64::INFINITY),
+            0
+        );
+        // c = 0.5 halves the admissible duration: d ≤ 0.01 → 0.00625 (4 skipped).
+        assert_eq!(first_plausible_halving(0.1, 12, 0.5, -1.0, 100.0, 1.0), 4);
+        // Never more than the halvings; nothing without MIG < 0 < MIH.
+        assert_eq!(first_plausible_halving(0.1, 2, 0.0, -1.0, 1e9, 1.0), 2);
+        assert_eq!(first_plausible_halving(0.1, 12, 0.0, -1.0, 0.0, 1.0), 0);
+        assert_eq!(first_plausible_halving(0.1, 12, 0.0, -1.0, -5.0, 1.0), 0);
+        assert_eq!(first_plausible_halving(0.1, 12, 0.0, 0.0, 100.0, 1.0), 0);
+    }
+}
