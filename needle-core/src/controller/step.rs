@@ -23,6 +23,15 @@ struct NodeAction<const NU: usize> {
     gradient: SVector<f64, NU>,
 }
 
+/// The best line-search candidate: its J, stored duration and first cell, and whether
+/// it passed the acceptance test (rather than only lowering J).
+struct BestCandidate {
+    cost: f64,
+    duration: f64,
+    first: usize,
+    accepted: bool,
+}
+
 /// Whether two states are the same floating-point numbers, bit for bit (so 0 and −0
 /// differ): the condition for reusing a predicted trajectory exactly.
 fn same_bits<const NX: usize>(a: &SVector<f64, NX>, b: &SVector<f64, NX>) -> bool {
@@ -197,13 +206,35 @@ where
         if !t0.is_finite() {
             return Err(Error::NonFinite { what: "time" });
         }
-        let horizon = self.settings.horizon;
-        let (dt, n) = (horizon.dt(), horizon.steps());
         // Whether this step keeps its trajectory for the next one to reuse.
         let predicting = self.settings.options.reuse_rollout && self.cost.is_time_invariant();
-        let j0 = match self.prediction.take() {
+        let j0 = self.simulate_nominal(t0, x0, predicting)?;
+        self.integrate_adjoints(t0)?;
+        let (k, action) = self.choose_application_time(t0)?;
+        let mut report = self.report_at(t0, j0, k, &action)?;
+        if action.predicted >= 0.0 && report.mig >= 0.0 {
+            self.prediction = predicting.then_some(0);
+            return Ok(report);
+        }
+        let best = self.search_duration(t0, j0, k, &action.u, predicting, &mut report);
+        self.store(best, predicting, &mut report);
+        self.prediction = predicting.then_some(0);
+        Ok(report)
+    }
+
+    /// Step 1: x and the running cost under the default control from `x0`, reused from
+    /// the previous step's prediction where it is exact; returns J₀.
+    #[inline(always)]
+    fn simulate_nominal(
+        &mut self,
+        t0: f64,
+        x0: &SVector<f64, NX>,
+        predicting: bool,
+    ) -> Result<f64, Error> {
+        let n = self.settings.horizon.steps();
+        match self.prediction.take() {
             Some(shift) if predicting && shift <= n && same_bits(&self.states[shift], x0) => {
-                self.rollout_from_prediction(t0, shift)?
+                self.rollout_from_prediction(t0, shift)
             }
             _ => {
                 self.states[0] = *x0;
@@ -215,18 +246,23 @@ where
                 Simulator {
                     model: &self.model,
                     cost: &self.cost,
-                    dt,
+                    dt: self.settings.horizon.dt(),
                 }
-                .simulate(t0, &self.controls, &mut self.states, record)?
+                .simulate(t0, &self.controls, &mut self.states, record)
             }
-        };
+        }
+    }
+
+    /// Step 2: ρ (and for second order Ω) backward along the nominal trajectory.
+    #[inline(always)]
+    fn integrate_adjoints(&mut self, t0: f64) -> Result<(), Error> {
         let with_omega = self.settings.options.order == Order::Second;
-        let simulator = Simulator {
+        Simulator {
             model: &self.model,
             cost: &self.cost,
-            dt,
-        };
-        simulator.adjoints(
+            dt: self.settings.horizon.dt(),
+        }
+        .adjoints(
             t0,
             &self.controls,
             &self.states,
@@ -242,10 +278,16 @@ where
             },
             &self.hessian_pairs,
             &mut self.adjoint_workspace,
-        )?;
+        )
+    }
 
+    /// Step 3: the order's action at every candidate node and the node where its model
+    /// predicts the largest decrease.
+    #[inline(always)]
+    fn choose_application_time(&self, t0: f64) -> Result<(usize, NodeAction<NU>), Error> {
+        let horizon = &self.settings.horizon;
         let nodes = match self.settings.options.application_time {
-            ApplicationTime::MinimizeModel => 0..n,
+            ApplicationTime::MinimizeModel => 0..horizon.steps(),
             ApplicationTime::Fixed(tau) => {
                 let k = horizon.step_at(tau);
                 k..k + 1
@@ -268,37 +310,43 @@ where
                 best = Some((k, action));
             }
         }
-        let Some((
-            k,
-            NodeAction {
-                u,
-                kind,
-                predicted,
-                gradient,
-            },
-        )) = best
-        else {
-            return Err(Error::InvalidArgument {
-                what: "horizon",
-                reason: "has no grid node".into(),
-            });
-        };
+        best.ok_or_else(|| Error::InvalidArgument {
+            what: "horizon",
+            reason: "has no grid node".into(),
+        })
+    }
+
+    /// The report of the action chosen at node `k`: its MIG and MIH at τ, before any
+    /// line search.
+    #[inline(always)]
+    fn report_at(
+        &self,
+        t0: f64,
+        j0: f64,
+        k: usize,
+        action: &NodeAction<NU>,
+    ) -> Result<StepReport<NU>, Error> {
         let insertion = self.insertion_at_node(t0, k);
+        let u = action.u;
         let mig = insertion.mig(&u);
-        let mih = if with_omega { insertion.mih(&u) } else { 0.0 };
-        let gradient_norm = gradient.norm();
-        let tau = horizon.time(k);
+        let mih = if self.settings.options.order == Order::Second {
+            insertion.mih(&u)
+        } else {
+            0.0
+        };
+        let gradient_norm = action.gradient.norm();
+        let tau = self.settings.horizon.time(k);
         if !(mig.is_finite() && mih.is_finite() && gradient_norm.is_finite()) {
             return Err(Error::Diverged {
                 what: "mode insertion gradient or Hessian",
                 time: t0 + tau,
             });
         }
-        let mut report = StepReport {
+        Ok(StepReport {
             time: t0,
             tau: t0 + tau,
             action: u,
-            kind,
+            kind: action.kind,
             duration: 0.0,
             mig,
             mih,
@@ -307,13 +355,26 @@ where
             cost_after: j0,
             accepted: false,
             line_search_trials: 0,
-        };
-        if predicted >= 0.0 && mig >= 0.0 {
-            self.prediction = predicting.then_some(0);
-            return Ok(report);
-        }
+        })
+    }
 
-        let length = horizon.length();
+    /// Step 4: the line search over the duration (or magnitude) of `u` stored around
+    /// node `k`, each candidate simulated from its window on; the best candidate stays
+    /// in `best_candidate` (and its trajectory in `best_candidate_states`).
+    #[inline(always)]
+    fn search_duration(
+        &mut self,
+        t0: f64,
+        j0: f64,
+        k: usize,
+        u: &SVector<f64, NU>,
+        predicting: bool,
+        report: &mut StepReport<NU>,
+    ) -> BestCandidate {
+        let horizon = self.settings.horizon;
+        let (dt, n) = (horizon.dt(), horizon.steps());
+        let (tau, length) = (horizon.time(k), horizon.length());
+        let (mig, mih) = (report.mig, report.mih);
         let window = |d: f64| match self.settings.options.window {
             Window::Centered => ((tau - d / 2.0).max(0.0), (tau + d / 2.0).min(length)),
             Window::Forward => (tau, (tau + d).min(length)),
@@ -334,10 +395,12 @@ where
                 (self.settings.options.lambda, true, armijo, halvings)
             }
         };
-        let mut best_j = j0;
-        let mut best_duration = 0.0;
-        let mut best_first = 0;
-        let mut accepted = false;
+        let mut best = BestCandidate {
+            cost: j0,
+            duration: 0.0,
+            first: 0,
+            accepted: false,
+        };
         // Candidates the second-order model rules out by more than `trust` are skipped.
         let skipped = match self.settings.options.line_search {
             LineSearch::ModelGuidedDuration { trust, .. } => {
@@ -354,7 +417,7 @@ where
                 (durations * scale, 1.0)
             };
             let (a, b) = window(d);
-            Self::blend(dt, &self.controls, &mut self.candidate, a, b, &u, gamma);
+            Self::blend(dt, &self.controls, &mut self.candidate, a, b, u, gamma);
             // Cells before the window are the default control's: start from its state
             // and running cost there.
             let first = ((a / dt).floor().max(0.0) as usize).min(n - 1);
@@ -362,6 +425,7 @@ where
             let sufficient_change = armijo * (b - a) * gamma * mig.min(0.0);
             // A candidate matters if it is the best so far or is accepted at once; both
             // tests fail for every larger J, so the simulation may stop early.
+            let best_j = best.cost;
             let wanted = |j: f64| j < best_j || (j < j0 && j - j0 <= sufficient_change);
             let trial = Simulator {
                 model: &self.model,
@@ -377,10 +441,10 @@ where
                 wanted,
             );
             if let Ok(Some(j)) = trial {
-                if j < best_j {
-                    best_j = j;
-                    best_duration = b - a;
-                    best_first = first;
+                if j < best.cost {
+                    best.cost = j;
+                    best.duration = b - a;
+                    best.first = first;
                     std::mem::swap(&mut self.best_candidate, &mut self.candidate);
                     std::mem::swap(&mut self.best_candidate_states, &mut self.candidate_states);
                     std::mem::swap(
@@ -389,31 +453,36 @@ where
                     );
                 }
                 if j < j0 && j - j0 <= sufficient_change {
-                    accepted = true;
+                    best.accepted = true;
                     break;
                 }
             }
             scale *= 0.5;
         }
-        if best_j < j0 {
-            accepted = true;
+        best
+    }
+
+    /// Step 5: the best candidate, if it lowers J, becomes the default control (and its
+    /// trajectory the prediction for the next step).
+    #[inline(always)]
+    fn store(&mut self, best: BestCandidate, predicting: bool, report: &mut StepReport<NU>) {
+        let accepted = best.accepted || best.cost < report.cost_before;
+        if best.cost < report.cost_before {
             std::mem::swap(&mut self.controls, &mut self.best_candidate);
             if predicting {
                 // The new default control's trajectory: the nominal one up to the
                 // candidate's first cell, the candidate's from there.
-                self.states[best_first..]
-                    .copy_from_slice(&self.best_candidate_states[best_first..]);
-                self.running_increments[best_first..]
-                    .copy_from_slice(&self.best_candidate_increments[best_first..]);
+                let first = best.first;
+                self.states[first..].copy_from_slice(&self.best_candidate_states[first..]);
+                self.running_increments[first..]
+                    .copy_from_slice(&self.best_candidate_increments[first..]);
             }
         }
-        self.prediction = predicting.then_some(0);
         report.accepted = accepted;
         if accepted {
-            report.cost_after = best_j;
-            report.duration = best_duration;
+            report.cost_after = best.cost;
+            report.duration = best.duration;
         }
-        Ok(report)
     }
 
     /// The nominal rollout from the prediction `shift` cells old: its states and
