@@ -23,6 +23,13 @@ struct NodeAction<const NU: usize> {
     gradient: SVector<f64, NU>,
 }
 
+/// The control reference u_ref at one application time and its rate u̇_ref.
+#[derive(Clone, Copy)]
+struct ControlReference<const NU: usize> {
+    value: SVector<f64, NU>,
+    rate: SVector<f64, NU>,
+}
+
 /// The best line-search candidate: its J, stored duration and first cell, and whether
 /// it passed the acceptance test (rather than only lowering J).
 struct BestCandidate {
@@ -293,9 +300,16 @@ where
                 k..k + 1
             }
         };
+        // A time-invariant cost has one u_ref for the whole horizon (and u̇_ref = 0).
+        let constant = self
+            .cost
+            .is_time_invariant()
+            .then(|| self.control_reference_at(t0));
         let mut best: Option<(usize, NodeAction<NU>)> = None;
         for k in nodes {
-            let insertion = self.insertion_at_node(t0, k);
+            let reference =
+                constant.unwrap_or_else(|| self.control_reference_at(t0 + horizon.time(k)));
+            let insertion = self.insertion_at_node(k, reference);
             let action = self.action_at(&insertion, horizon.time(k))?;
             if !action.predicted.is_finite() || action.u.iter().any(|v| !v.is_finite()) {
                 return Err(Error::Diverged {
@@ -326,7 +340,8 @@ where
         k: usize,
         action: &NodeAction<NU>,
     ) -> Result<StepReport<NU>, Error> {
-        let insertion = self.insertion_at_node(t0, k);
+        let tau = self.settings.horizon.time(k);
+        let insertion = self.insertion_at_node(k, self.control_reference_at(t0 + tau));
         let u = action.u;
         let mig = insertion.mig(&u);
         let mih = if self.settings.options.order == Order::Second {
@@ -335,7 +350,6 @@ where
             0.0
         };
         let gradient_norm = action.gradient.norm();
-        let tau = self.settings.horizon.time(k);
         if !(mig.is_finite() && mih.is_finite() && gradient_norm.is_finite()) {
             return Err(Error::Diverged {
                 what: "mode insertion gradient or Hessian",
@@ -519,8 +533,11 @@ where
 
     /// The mode insertion at node `k` of the last rollout (of the horizon that starts
     /// at absolute time `t0`), borrowed from the buffers.
-    fn insertion_at_node(&self, t0: f64, k: usize) -> InsertionTerms<'_, NX, NU> {
-        let tau = t0 + self.settings.horizon.time(k);
+    fn insertion_at_node(
+        &self,
+        k: usize,
+        reference: ControlReference<NU>,
+    ) -> InsertionTerms<'_, NX, NU> {
         InsertionTerms {
             rho: &self.rho[k],
             omega: &self.omega[k],
@@ -528,8 +545,17 @@ where
             derivatives: &self.node_derivatives[k],
             running_gradient: &self.node_gradients[k],
             r: &self.control_weight,
-            control_reference: self.cost.control_reference(tau),
-            control_reference_rate: self.cost.control_reference_rate(tau),
+            control_reference: reference.value,
+            control_reference_rate: reference.rate,
+        }
+    }
+
+    /// u_ref and u̇_ref at absolute time t.
+    #[inline(always)]
+    fn control_reference_at(&self, t: f64) -> ControlReference<NU> {
+        ControlReference {
+            value: self.cost.control_reference(t),
+            rate: self.cost.control_reference_rate(t),
         }
     }
 }
