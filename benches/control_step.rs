@@ -192,8 +192,20 @@ impl Cost<4, 1> for QuadraticThroughAd {
     }
 }
 
+/// The swing-up cost of Figs. 8 and 10 written with the derive macro: ½·20·wrap(θ)² +
+/// ½·5·x², m = ½·0.1·wrap(θ)² + ½·5·x², R = 0.3 — the same functional as
+/// `cart_cost()`, its derivatives by num-dual on the structural Hessian pairs.
+#[derive(Cost, Clone)]
+#[state(theta, omega, x, v)]
+#[input(a)]
+#[running(10.0 * powi(wrap(theta), 2) + 2.5 * x * x)]
+#[terminal(0.05 * powi(wrap(theta), 2) + 2.5 * x * x)]
+#[control_weight(a = 0.3)]
+struct DerivedSwingUp;
+
 /// One second-order step of the cart pendulum with the swing-up cost in closed form
-/// (`QuadraticCost`), the same cost through num-dual, and the energy-shaped derived cost
+/// (`QuadraticCost`), the same cost through num-dual (dense Hessians) and derived
+/// (Hessians on the structural pairs), and the energy-shaped derived cost
 /// of `cart_pendulum -- energy`, each warmed 1 s into its swing-up and stepped from the
 /// closed-form run's state.
 fn generic_cost(c: &mut Criterion) {
@@ -211,6 +223,8 @@ fn generic_cost(c: &mut Criterion) {
     let (closed, x) = warmed(second_order_cart(CartPendulum::default()), x0, 1.0);
     let mut through_ad = build(QuadraticThroughAd(cart_cost()));
     through_ad.run(x0, 1.0).unwrap();
+    let mut derived = build(DerivedSwingUp);
+    derived.run(x0, 1.0).unwrap();
     let mut energy = build(needle::paper::CartPendulumEnergy::default());
     energy
         .run(
@@ -229,6 +243,13 @@ fn generic_cost(c: &mut Criterion) {
     group.bench_function("quadratic_through_num_dual", |b| {
         b.iter_batched_ref(
             || through_ad.clone(),
+            |c| c.step(1.0, black_box(&x)).unwrap(),
+            BatchSize::SmallInput,
+        )
+    });
+    group.bench_function("quadratic_derived", |b| {
+        b.iter_batched_ref(
+            || derived.clone(),
             |c| c.step(1.0, black_box(&x)).unwrap(),
             BatchSize::SmallInput,
         )

@@ -55,3 +55,5 @@ pub fn powf_dual<S: Scalar>(x: S, p: S) -> S {
 pub fn constant<S: Scalar>(c: f64) -> S {
     S::from(c)
 }
+
+pub use crate::derivatives::gradient_hessian_on_pairs;

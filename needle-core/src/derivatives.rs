@@ -454,3 +454,25 @@ pub(crate) fn gradient_hessian_by_ad<const NX: usize>(
     let (_, gradient, h) = hessian(|y| phi(&y), x);
     (gradient, (h + h.transpose()) * 0.5)
 }
+
+/// ∇φ(x) by one forward-mode pass and the entries of ∇²φ(x) on `pairs` (i ≤ j; every
+/// other entry zero) by one pass with scalar hyper-dual numbers each: the Hessian of a
+/// function whose second derivatives are known to vanish off `pairs` (as the derive
+/// macro knows for the costs it writes), at a fraction of a dense second-order pass.
+/// The two closures are the same function at the two scalar types.
+#[doc(hidden)]
+pub fn gradient_hessian_on_pairs<const NX: usize>(
+    phi_dual: impl Fn(&SVector<DualSVec64<NX>, NX>) -> DualSVec64<NX>,
+    phi_hyper_dual: impl Fn(&SVector<HyperDual64, NX>) -> HyperDual64,
+    x: &SVector<f64, NX>,
+    pairs: &[(usize, usize)],
+) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>) {
+    let gradient = gradient_by_ad(phi_dual, x);
+    let mut hessian = SMatrix::<f64, NX, NX>::zeros();
+    for &(i, j) in pairs {
+        let h = phi_hyper_dual(&seeded_pair(x, i, j)).eps1eps2;
+        hessian[(i, j)] = h;
+        hessian[(j, i)] = h;
+    }
+    (gradient, hessian)
+}

@@ -5,6 +5,7 @@
 use crate::expand::{Emitter, crate_root};
 use crate::parse::{self, CostExpr, ModelSyntax};
 use crate::resolve::{self, Node, Role, list_names};
+use crate::structure::{define_structures, structure};
 use proc_macro2::{Span, TokenStream};
 use quote::quote;
 use syn::{DeriveInput, Expr, Ident, Lit};
@@ -246,6 +247,18 @@ fn expand(input: &DeriveInput, cost: &CostModel, root: &TokenStream) -> TokenStr
     };
     let (running_body, running_arg) = function(Some(&cost.running));
     let (terminal_body, terminal_arg) = function(cost.terminal.as_ref());
+    // The second derivatives the expressions can have, known here: the Hessians are
+    // evaluated on those pairs only.
+    let defines = define_structures(&cost.defines);
+    let pairs = |node: Option<&Node>| -> TokenStream {
+        let pairs = node
+            .map(|n| structure(n, &defines).pairs)
+            .unwrap_or_default();
+        let entries = pairs.iter().map(|(i, j)| quote!((#i, #j)));
+        quote!(&[#(#entries),*])
+    };
+    let (running_pairs, terminal_pairs) =
+        (pairs(Some(&cost.running)), pairs(cost.terminal.as_ref()));
     let weights = &cost.weights;
     let state_names = cost.states.iter().map(|s| s.to_string());
     let input_names = cost.inputs.iter().map(|s| s.to_string());
@@ -286,6 +299,38 @@ fn expand(input: &DeriveInput, cost: &CostModel, root: &TokenStream) -> TokenStr
 
             fn is_time_invariant(&self) -> bool {
                 true
+            }
+
+            fn state_cost_gradient_hessian(
+                &self,
+                t: f64,
+                x: &#root::__private::SVector<f64, #nx>,
+            ) -> (
+                #root::__private::SVector<f64, #nx>,
+                #root::__private::SMatrix<f64, #nx, #nx>,
+            ) {
+                #root::__private::gradient_hessian_on_pairs(
+                    |y| self.state_cost(t, y),
+                    |y| self.state_cost(t, y),
+                    x,
+                    #running_pairs,
+                )
+            }
+
+            fn terminal_cost_gradient_hessian(
+                &self,
+                t_final: f64,
+                x: &#root::__private::SVector<f64, #nx>,
+            ) -> (
+                #root::__private::SVector<f64, #nx>,
+                #root::__private::SMatrix<f64, #nx, #nx>,
+            ) {
+                #root::__private::gradient_hessian_on_pairs(
+                    |y| self.terminal_cost(t_final, y),
+                    |y| self.terminal_cost(t_final, y),
+                    x,
+                    #terminal_pairs,
+                )
             }
         }
     }

@@ -8,6 +8,7 @@ mod cost;
 mod expand;
 mod parse;
 mod resolve;
+mod structure;
 
 use proc_macro::TokenStream;
 

@@ -104,3 +104,80 @@ fn wrap_in_a_cost_wraps_the_value_and_keeps_the_derivative() {
     // No terminal attribute: m = 0.
     assert_eq!(c.terminal_cost_at(0.0, &x), 0.0);
 }
+
+/// Every construct whose second derivatives the derive's structural analysis must see:
+/// products of different states, a quotient, a nonlinear call of two states, powers,
+/// a define, wrap, abs and a constant factor.
+#[derive(Cost)]
+#[state(a, b, c, d)]
+#[input(u)]
+#[define(r2 = a * a + powi(b - k, 2))]
+#[running(a * b + c / (1.0 + d * d) + atan2(b, c) + powf(abs(d) + 1.0, 1.5) + k * sqrt(r2 + 1.0) + wrap(c) * 3.0)]
+#[terminal(exp(a - d) + powi(c, 3) + 2.0 * b)]
+#[control_weight(u = 1)]
+pub struct Everything {
+    pub k: f64,
+}
+
+/// Each coupling through one construct only, so that a pair the analysis misses shows.
+#[derive(Cost)]
+#[state(a, b, c, d)]
+#[input(u)]
+#[running(a * b + c / d)]
+#[terminal(powi(a - c, 2) + atan2(b, d))]
+#[control_weight(u = 1)]
+pub struct Couplings;
+
+/// Only the required methods of a cost: its Hessians by the dense num-dual default.
+struct Dense<'a, C>(&'a C);
+
+impl<C: Cost<4, 1>> Cost<4, 1> for Dense<'_, C> {
+    fn state_cost<S: Scalar>(&self, t: f64, x: &SVector<S, 4>) -> S {
+        self.0.state_cost(t, x)
+    }
+    fn terminal_cost<S: Scalar>(&self, t: f64, x: &SVector<S, 4>) -> S {
+        self.0.terminal_cost(t, x)
+    }
+    fn control_weight(&self) -> SMatrix<f64, 1, 1> {
+        self.0.control_weight()
+    }
+}
+
+/// The derived Hessians, evaluated on the pairs the macro found, equal the dense
+/// num-dual Hessians at 200 states: no nonzero second derivative is missed.
+#[test]
+fn derived_cost_hessians_on_their_structural_pairs_equal_the_dense_ones() {
+    let cost = Everything { k: 0.7 };
+    let dense = Dense(&cost);
+    for p in 0..200 {
+        let x = SVector::<f64, 4>::from_fn(|i, _| {
+            1.9 * ((i as f64 + 1.0) * 1.618_034 + p as f64 * 0.414_213_6).sin() + 0.05
+        });
+        let (g, h) = cost.state_cost_gradient_hessian(0.0, &x);
+        let (gd, hd) = dense.state_cost_gradient_hessian(0.0, &x);
+        assert!((g - gd).abs().max() < 1e-12 * (1.0 + gd.abs().max()), "{x}");
+        assert!(
+            (h - hd).abs().max() < 1e-12 * (1.0 + hd.abs().max()),
+            "{x}: {h} vs {hd}"
+        );
+        let (gm, hm) = cost.terminal_cost_gradient_hessian(0.0, &x);
+        let (gmd, hmd) = dense.terminal_cost_gradient_hessian(0.0, &x);
+        assert!((gm - gmd).abs().max() < 1e-12 * (1.0 + gmd.abs().max()));
+        assert!((hm - hmd).abs().max() < 1e-12 * (1.0 + hmd.abs().max()));
+    }
+    let couplings = Couplings;
+    let dense = Dense(&couplings);
+    let x = SVector::<f64, 4>::from([0.3, -1.2, 0.8, 1.7]);
+    let (_, h) = couplings.state_cost_gradient_hessian(0.0, &x);
+    let (_, hd) = dense.state_cost_gradient_hessian(0.0, &x);
+    assert!((h - hd).abs().max() < 1e-12, "{h} vs {hd}");
+    assert_eq!(h[(0, 1)], 1.0); // ∂²(ab)/∂a∂b
+    let (_, hm) = couplings.terminal_cost_gradient_hessian(0.0, &x);
+    let (_, hmd) = dense.terminal_cost_gradient_hessian(0.0, &x);
+    assert!((hm - hmd).abs().max() < 1e-12, "{hm} vs {hmd}");
+    // And the same for the example, with its cross term in the bump.
+    let obstacle = obstacle();
+    let x = SVector::<f64, 6>::from([0.5, -0.1, 1.0, 0.2, 0.3, -0.4]);
+    let (_, h) = obstacle.state_cost_gradient_hessian(0.0, &x);
+    assert!(h[(0, 1)] != 0.0 && h[(0, 1)] == h[(1, 0)]);
+}

@@ -1,0 +1,88 @@
+//! Structural sparsity of the DSL's expressions, known at compile time: which states an
+//! expression depends on, and which second derivatives ∂²/∂xᵢ∂xⱼ can be nonzero.
+//!
+//! Conservative: a pair is listed whenever the expression's form allows a nonzero
+//! second derivative (a product of two state-dependent factors, a nonlinear function of
+//! a state-dependent argument); sums, negation, scaling by a constant, `wrap` and `abs`
+//! (piecewise linear) add none of their own.
+
+use crate::resolve::{Func, Node, Op};
+use proc_macro2::Ident;
+use std::collections::BTreeSet;
+
+/// The states an expression depends on and the pairs (i ≤ j) of its possibly nonzero
+/// second derivatives.
+#[derive(Clone, Default)]
+pub struct Structure {
+    pub states: BTreeSet<usize>,
+    pub pairs: BTreeSet<(usize, usize)>,
+}
+
+impl Structure {
+    fn union(mut self, other: &Structure) -> Self {
+        self.states.extend(&other.states);
+        self.pairs.extend(&other.pairs);
+        self
+    }
+
+    /// Every pair of states of this structure: the form of a nonlinear function of it.
+    fn all_pairs(mut self) -> Self {
+        let states: Vec<usize> = self.states.iter().copied().collect();
+        for (a, &i) in states.iter().enumerate() {
+            for &j in &states[a..] {
+                self.pairs.insert((i, j));
+            }
+        }
+        self
+    }
+
+    fn is_constant(&self) -> bool {
+        self.states.is_empty()
+    }
+}
+
+/// The structure of `node`, with `defines` the structures of the defines it may use.
+pub fn structure(node: &Node, defines: &[Structure]) -> Structure {
+    match node {
+        Node::Literal(_) | Node::Pi | Node::Parameter(_) => Structure::default(),
+        Node::State(i) => Structure {
+            states: BTreeSet::from([*i]),
+            pairs: BTreeSet::new(),
+        },
+        Node::Define(d) => defines[*d].clone(),
+        Node::Neg(a) => structure(a, defines),
+        Node::Binary(op, a, b) => {
+            let (sa, sb) = (structure(a, defines), structure(b, defines));
+            match op {
+                Op::Add | Op::Sub => sa.union(&sb),
+                Op::Mul if sa.is_constant() || sb.is_constant() => sa.union(&sb),
+                Op::Div if sb.is_constant() => sa,
+                Op::Mul | Op::Div => sa.union(&sb).all_pairs(),
+            }
+        }
+        Node::Powi(a, n) => match n {
+            0 => Structure::default(),
+            1 => structure(a, defines),
+            _ => structure(a, defines).all_pairs(),
+        },
+        Node::Call(func, args) => {
+            let s = args
+                .iter()
+                .fold(Structure::default(), |s, a| s.union(&structure(a, defines)));
+            match func {
+                Func::Wrap | Func::Abs => s,
+                _ => s.all_pairs(),
+            }
+        }
+    }
+}
+
+/// The structures of every define, in order (each may use the earlier ones).
+pub fn define_structures(defines: &[(Ident, Node)]) -> Vec<Structure> {
+    let mut out = Vec::with_capacity(defines.len());
+    for (_, node) in defines {
+        let s = structure(node, &out);
+        out.push(s);
+    }
+    out
+}
