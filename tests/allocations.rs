@@ -1,27 +1,40 @@
 //! A control step allocates nothing: a counting global allocator, 1000 receding-horizon
-//! steps of the cart pendulum after warm-up, zero allocations. In its own test binary
-//! so that no other test allocates concurrently.
+//! steps of the cart pendulum after warm-up, zero allocations. Only the allocations of
+//! the thread that steps are counted (the test harness's own threads allocate now and
+//! then: one run in a dozen saw 4 foreign allocations when all threads were counted).
 
 use needle::models::CartPendulum;
 use needle::nalgebra::{SVector, Vector4};
 use needle::prelude::*;
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// Whether this thread's allocations are counted.
+    static COUNTED: Cell<bool> = const { Cell::new(false) };
+}
+
+fn count() {
+    if COUNTED.try_with(Cell::get).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -72,12 +85,14 @@ fn a_control_step_does_not_allocate() {
         for i in 0..10 {
             step(&mut controller, i);
         }
+        COUNTED.set(true);
         let before = ALLOCATIONS.load(Ordering::Relaxed);
         let mut accepted = 0;
         for i in 10..1010 {
             accepted += usize::from(step(&mut controller, i));
         }
         let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
+        COUNTED.set(false);
         assert_eq!(
             allocations, 0,
             "{order:?}, {plant:?}: {allocations} allocations in 1000 steps"

@@ -31,6 +31,35 @@ pub struct ModeInsertion<const NX: usize, const NU: usize> {
     control_reference_rate: SVector<f64, NU>,
 }
 
+/// Up to this many inputs [`QuadraticModel::minimize_in_box`] enumerates the 3^NU faces
+/// of the box for every model (9 for NU = 2): exact, and as cheap as any iteration.
+pub const ENUMERATED_INPUTS: usize = 2;
+
+/// Up to this many inputs a non-convex model is minimized by enumeration (729 faces
+/// for NU = 6); beyond, by [`QuadraticModel::local_minimum_in_box`].
+pub const ENUMERATED_NONCONVEX_INPUTS: usize = 6;
+
+/// The Newton step on the inputs not `held`, −K_ff⁻¹∇_f, zero on the held ones; `None`
+/// if K_ff is not positive definite.
+fn masked_newton_step<const NU: usize>(
+    k: &SMatrix<f64, NU, NU>,
+    grad: &SVector<f64, NU>,
+    held: &[bool; NU],
+) -> Option<SVector<f64, NU>> {
+    let mut masked = SMatrix::<f64, NU, NU>::identity();
+    let mut rhs = SVector::<f64, NU>::zeros();
+    for i in 0..NU {
+        if held[i] {
+            continue;
+        }
+        rhs[i] = -grad[i];
+        for j in 0..NU {
+            masked[(i, j)] = if held[j] { 0.0 } else { k[(i, j)] };
+        }
+    }
+    Some(masked.cholesky()?.solve(&rhs))
+}
+
 /// The quadratic model J̃(u) − J₀ = λ·MIG(u) + λ²/2·MIH(u) of eq. (7), written in
 /// δ = u − v as gᵀδ + ½δᵀKδ. It is exactly quadratic because f is affine in u.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -61,14 +90,209 @@ impl<const NU: usize> QuadraticModel<NU> {
         Some(self.v - chol.solve(&self.gradient))
     }
 
-    /// The exact minimizer over the box [u_min, u_max], convex or not.
+    /// The minimizer over the box [u_min, u_max], convex or not, by the method that
+    /// suits NU and the model:
+    ///
+    /// - NU ≤ [`ENUMERATED_INPUTS`]: every face ([`minimize_in_box_by_enumeration`]),
+    ///   exact, 3^NU small solves;
+    /// - larger NU, K ≻ 0 (strictly convex): projected Newton
+    ///   ([`minimize_convex_in_box`]), exact once its active set settles, a few
+    ///   Cholesky solves; if it does not settle, enumeration;
+    /// - larger NU, not convex: enumeration up to [`ENUMERATED_NONCONVEX_INPUTS`],
+    ///   beyond it the local method [`local_minimum_in_box`] from the best vertex and
+    ///   the clipped default control.
+    ///
+    /// [`minimize_in_box_by_enumeration`]: Self::minimize_in_box_by_enumeration
+    /// [`minimize_convex_in_box`]: Self::minimize_convex_in_box
+    /// [`local_minimum_in_box`]: Self::local_minimum_in_box
+    pub fn minimize_in_box(
+        &self,
+        u_min: &SVector<f64, NU>,
+        u_max: &SVector<f64, NU>,
+    ) -> SVector<f64, NU> {
+        if NU <= ENUMERATED_INPUTS {
+            return self.minimize_in_box_by_enumeration(u_min, u_max);
+        }
+        if let Some(u) = self.minimize_convex_in_box(u_min, u_max) {
+            return u;
+        }
+        if NU <= ENUMERATED_NONCONVEX_INPUTS {
+            return self.minimize_in_box_by_enumeration(u_min, u_max);
+        }
+        self.local_minimum_in_box(u_min, u_max)
+    }
+
+    /// The exact minimizer over the box of a strictly convex model (K ≻ 0) by projected
+    /// Newton (Tassa, Mansard & Todorov, *Control-limited differential dynamic
+    /// programming*, ICRA 2014): at each iterate, the inputs at a bound whose gradient
+    /// pushes outward are held, a Newton step is taken on the others, and the step is
+    /// projected on the box with a backtracking line search. Stops when the Newton step
+    /// on the free inputs vanishes, and returns the point only if it satisfies the
+    /// optimality (KKT) conditions, which for a convex quadratic make it the global
+    /// minimizer; `None` if K is not positive definite or the iteration did not settle
+    /// (at most 4·NU + 20 iterations).
+    pub fn minimize_convex_in_box(
+        &self,
+        u_min: &SVector<f64, NU>,
+        u_max: &SVector<f64, NU>,
+    ) -> Option<SVector<f64, NU>> {
+        self.hessian.cholesky()?;
+        let lo = u_min - self.v;
+        let hi = u_max - self.v;
+        let clamp = |d: SVector<f64, NU>| d.sup(&lo).inf(&hi);
+        let value = |d: &SVector<f64, NU>| self.gradient.dot(d) + 0.5 * d.dot(&(self.hessian * d));
+        let scale = 1.0 + self.gradient.abs().max() + self.hessian.abs().max();
+        let mut delta = clamp(SVector::zeros());
+        let mut current = value(&delta);
+        for _ in 0..4 * NU + 20 {
+            let grad = self.gradient + self.hessian * delta;
+            let held: [bool; NU] = std::array::from_fn(|i| {
+                (delta[i] <= lo[i] && grad[i] > 0.0) || (delta[i] >= hi[i] && grad[i] < 0.0)
+            });
+            let step = masked_newton_step(&self.hessian, &grad, &held)?;
+            let size = step.abs().max();
+            if size <= 1e-15 * (1.0 + delta.abs().max()) {
+                return self
+                    .satisfies_box_kkt(&delta, &lo, &hi, scale)
+                    .then(|| (self.v + delta).sup(u_min).inf(u_max));
+            }
+            // Backtracking on the projected step (Armijo with c = 1e-12: any decrease).
+            let mut alpha = 1.0;
+            let mut moved = false;
+            for _ in 0..40 {
+                let trial = clamp(delta + step * alpha);
+                let v = value(&trial);
+                if v < current || (alpha == 1.0 && v <= current) {
+                    delta = trial;
+                    current = v;
+                    moved = true;
+                    break;
+                }
+                alpha *= 0.5;
+            }
+            if !moved {
+                return self
+                    .satisfies_box_kkt(&delta, &lo, &hi, scale)
+                    .then(|| (self.v + delta).sup(u_min).inf(u_max));
+            }
+        }
+        None
+    }
+
+    /// Whether δ satisfies the optimality conditions of min gᵀδ + ½δᵀKδ over
+    /// [lo, hi]: ∇ = g + Kδ vanishes on the inputs strictly inside, is ≥ 0 at a lower
+    /// bound and ≤ 0 at an upper bound (to 10⁻⁹ of the model's scale).
+    fn satisfies_box_kkt(
+        &self,
+        delta: &SVector<f64, NU>,
+        lo: &SVector<f64, NU>,
+        hi: &SVector<f64, NU>,
+        scale: f64,
+    ) -> bool {
+        let grad = self.gradient + self.hessian * delta;
+        let tol = 1e-9 * scale * (1.0 + delta.abs().max());
+        (0..NU).all(|i| {
+            let at_lo = delta[i] <= lo[i];
+            let at_hi = delta[i] >= hi[i];
+            match (at_lo, at_hi) {
+                (true, true) => true,
+                (true, false) => grad[i] >= -tol,
+                (false, true) => grad[i] <= tol,
+                (false, false) => grad[i].abs() <= tol,
+            }
+        })
+    }
+
+    /// A local minimizer over the box for any model, convex or not, in polynomial time:
+    /// exact coordinate minimization (each input's one-dimensional quadratic minimized
+    /// over its interval in turn, until no input moves), started from the best of the
+    /// clipped default control, the clipped unconstrained minimizer (if the model is
+    /// convex) and every vertex of the box (2^NU, for NU ≤ 12; beyond, the two
+    /// vertices nearest and farthest along −g). Exact for a convex model up to the
+    /// coordinate descent's convergence; for a non-convex one the best local minimum
+    /// among those starts.
+    pub fn local_minimum_in_box(
+        &self,
+        u_min: &SVector<f64, NU>,
+        u_max: &SVector<f64, NU>,
+    ) -> SVector<f64, NU> {
+        let lo = u_min - self.v;
+        let hi = u_max - self.v;
+        let clamp = |d: SVector<f64, NU>| d.sup(&lo).inf(&hi);
+        let value = |d: &SVector<f64, NU>| self.gradient.dot(d) + 0.5 * d.dot(&(self.hessian * d));
+        let finite_or = |b: f64, fallback: f64| if b.is_finite() { b } else { fallback };
+        let mut best = clamp(SVector::zeros());
+        let mut best_value = value(&best);
+        let consider = |d: SVector<f64, NU>, best: &mut SVector<f64, NU>, best_value: &mut f64| {
+            let v = value(&d);
+            if v < *best_value {
+                *best = d;
+                *best_value = v;
+            }
+        };
+        if let Some(chol) = self.hessian.cholesky() {
+            consider(
+                clamp(-chol.solve(&self.gradient)),
+                &mut best,
+                &mut best_value,
+            );
+        }
+        let vertex = |bits: u64| {
+            SVector::<f64, NU>::from_fn(|i, _| {
+                if bits >> i & 1 == 1 {
+                    finite_or(hi[i], 0.0)
+                } else {
+                    finite_or(lo[i], 0.0)
+                }
+            })
+        };
+        if NU <= 12 {
+            for bits in 0..(1u64 << NU) {
+                consider(clamp(vertex(bits)), &mut best, &mut best_value);
+            }
+        } else {
+            let downhill = (0..NU).fold(0u64, |b, i| b | (u64::from(self.gradient[i] < 0.0) << i));
+            consider(clamp(vertex(downhill)), &mut best, &mut best_value);
+            consider(clamp(vertex(!downhill)), &mut best, &mut best_value);
+        }
+        let mut delta = best;
+        for _ in 0..100 * NU {
+            let mut moved = false;
+            for i in 0..NU {
+                // Minimize over δᵢ ∈ [loᵢ, hiᵢ] with the others held.
+                let gi =
+                    self.gradient[i] + (self.hessian * delta)[i] - self.hessian[(i, i)] * delta[i];
+                let kii = self.hessian[(i, i)];
+                let candidate = if kii > 0.0 {
+                    (-gi / kii).clamp(lo[i], hi[i])
+                } else {
+                    // Concave or linear along δᵢ: the better end.
+                    let at = |x: f64| gi * x + 0.5 * kii * x * x;
+                    let (a, b) = (finite_or(lo[i], delta[i]), finite_or(hi[i], delta[i]));
+                    if at(a) <= at(b) { a } else { b }
+                };
+                let mut trial = delta;
+                trial[i] = candidate;
+                if value(&trial) < value(&delta) {
+                    delta = trial;
+                    moved = true;
+                }
+            }
+            if !moved {
+                break;
+            }
+        }
+        (self.v + delta).sup(u_min).inf(u_max)
+    }
+
+    /// The exact minimizer over the box [u_min, u_max], convex or not, by enumeration.
     ///
     /// Every face of the box (each input free, at its lower or at its upper bound: 3^NU
     /// faces) is tried: where the model restricted to the face is strictly convex, its
     /// stationary point is a candidate if it lies in the face; the best candidate wins.
     /// A minimum over a compact box is attained at such a point of some face (a
     /// vertex being a face with no free input), so the result is exact.
-    pub fn minimize_in_box(
+    pub fn minimize_in_box_by_enumeration(
         &self,
         u_min: &SVector<f64, NU>,
         u_max: &SVector<f64, NU>,

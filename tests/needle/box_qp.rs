@@ -1,0 +1,136 @@
+//! The box-constrained minimization of the quadratic model: projected Newton and the
+//! local method against the exact enumeration of every face, on random models.
+
+use needle::nalgebra::{SMatrix, SVector};
+use needle::prelude::*;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// A random model: K = AᵀA + shift·I (convex for shift > 0, possibly indefinite for
+/// shift < 0), g and v uniform, bounds of random width around v (some infinite).
+fn random_model<const NU: usize>(
+    rng: &mut ChaCha8Rng,
+    shift: f64,
+) -> (QuadraticModel<NU>, SVector<f64, NU>, SVector<f64, NU>) {
+    let a = SMatrix::<f64, NU, NU>::from_fn(|_, _| rng.random_range(-2.0..2.0));
+    let hessian = a.transpose() * a + SMatrix::identity() * shift;
+    let gradient = SVector::from_fn(|_, _| rng.random_range(-5.0..5.0));
+    let v = SVector::from_fn(|_, _| rng.random_range(-1.0..1.0));
+    let lo = SVector::from_fn(|i, _| {
+        if rng.random_range(0.0..1.0) < 0.05 && shift > 0.0 {
+            f64::NEG_INFINITY
+        } else {
+            v[i] - rng.random_range(0.0..2.0)
+        }
+    });
+    let hi = SVector::from_fn(|i, _| v[i] + rng.random_range(0.0..2.0) + 1e-3 * i as f64);
+    (
+        QuadraticModel {
+            v,
+            gradient,
+            hessian,
+        },
+        lo,
+        hi,
+    )
+}
+
+fn relative(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs().max(1.0)
+}
+
+/// Convex models: projected Newton settles and returns the enumeration's (unique)
+/// minimizer, for NU = 1…4, 2,000 models each.
+fn convex_cases<const NU: usize>(seed: u64) -> (f64, f64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut worst_u, mut worst_value): (f64, f64) = (0.0, 0.0);
+    for _ in 0..2000 {
+        let shift = rng.random_range(0.05..3.0);
+        let (model, lo, hi) = random_model::<NU>(&mut rng, shift);
+        let exact = model.minimize_in_box_by_enumeration(&lo, &hi);
+        let newton = model
+            .minimize_convex_in_box(&lo, &hi)
+            .expect("projected Newton settles on a convex model");
+        assert_eq!(
+            model.minimize_in_box(&lo, &hi),
+            if NU <= 2 { exact } else { newton }
+        );
+        worst_u = worst_u.max((newton - exact).abs().max() / (1.0 + exact.abs().max()));
+        worst_value = worst_value.max(relative(model.value(&newton), model.value(&exact)));
+    }
+    (worst_u, worst_value)
+}
+
+#[test]
+fn projected_newton_returns_the_enumerations_minimizer_on_random_convex_models() {
+    let results = [
+        convex_cases::<1>(1),
+        convex_cases::<2>(2),
+        convex_cases::<3>(3),
+        convex_cases::<4>(4),
+    ];
+    for (nu, (u, value)) in results.iter().enumerate() {
+        println!(
+            "NU = {}: worst |Δu| {u:.1e}, worst relative Δvalue {value:.1e}",
+            nu + 1
+        );
+        assert!(
+            *u < 1e-12 && *value < 1e-12,
+            "NU = {}: {u:e}, {value:e}",
+            nu + 1
+        );
+    }
+}
+
+/// Indefinite models: `minimize_in_box` has the enumeration's minimum for NU ≤ 4; the
+/// local method is never better than the exact minimum and never worse than its
+/// starts, and how often it finds the global minimum is printed.
+fn indefinite_cases<const NU: usize>(seed: u64) -> (usize, usize) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut cases, mut global) = (0, 0);
+    for _ in 0..2000 {
+        let shift = rng.random_range(-4.0..-0.05);
+        let (model, lo, hi) = random_model::<NU>(&mut rng, shift);
+        let exact = model.minimize_in_box_by_enumeration(&lo, &hi);
+        // (A model with a negative shift may still be convex: then projected Newton.)
+        let chosen = model.minimize_in_box(&lo, &hi);
+        assert!(relative(model.value(&chosen), model.value(&exact)) < 1e-12);
+        let local = model.local_minimum_in_box(&lo, &hi);
+        assert!(
+            local
+                .iter()
+                .zip(lo.iter().zip(hi.iter()))
+                .all(|(u, (l, h))| u >= l && u <= h)
+        );
+        let (vl, ve) = (model.value(&local), model.value(&exact));
+        assert!(
+            vl >= ve - 1e-9 * ve.abs().max(1.0),
+            "local {vl} below the exact {ve}"
+        );
+        let clipped = model.v.sup(&lo).inf(&hi);
+        assert!(vl <= model.value(&clipped) + 1e-12);
+        cases += 1;
+        if relative(vl, ve) < 1e-12 {
+            global += 1;
+        }
+    }
+    (cases, global)
+}
+
+#[test]
+fn the_enumeration_is_used_for_small_indefinite_models_and_the_local_method_is_sound() {
+    for (nu, (cases, global)) in [
+        indefinite_cases::<1>(11),
+        indefinite_cases::<2>(12),
+        indefinite_cases::<3>(13),
+        indefinite_cases::<4>(14),
+    ]
+    .iter()
+    .enumerate()
+    {
+        println!(
+            "NU = {}: the local method found the global minimum in {global} of {cases} indefinite models",
+            nu + 1
+        );
+    }
+}
