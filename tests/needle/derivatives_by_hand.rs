@@ -138,3 +138,77 @@ fn structural_hessian_sparsity_of_the_cart_pendulum_is_theta_theta_only() {
     let pairs = DiffDrive::default().hessian_pairs(&needle::core::derivatives::probe_states());
     assert_eq!(pairs, vec![(2, 2)]);
 }
+
+/// The quadrotor's drift and thrust-field Jacobians against the ones derived by hand.
+#[test]
+fn quadrotor_jacobians_match_the_hand_derived_ones() {
+    use needle::models::Quadrotor;
+    let quad = Quadrotor {
+        m: 0.7,
+        g: 9.81,
+        ix: 2.1e-3,
+        iy: 2.9e-3,
+        iz: 4.4e-3,
+    };
+    let (m, ix, iy, iz) = (quad.m, quad.ix, quad.iy, quad.iz);
+    for k in 0..50 {
+        let x = SVector::<f64, 12>::from_fn(|i, _| {
+            0.9 * ((i as f64 + 1.0) * 1.618_034 + k as f64 * 0.414_213_6).sin()
+        });
+        let (phi, theta, psi) = (x[3], x[4], x[5]);
+        let (p, q, r) = (x[9], x[10], x[11]);
+        let (sf, cf, st, ct, ss, cs) = (
+            phi.sin(),
+            phi.cos(),
+            theta.sin(),
+            theta.cos(),
+            psi.sin(),
+            psi.cos(),
+        );
+        let turn = q * sf + r * cf;
+        let dturn = q * cf - r * sf; // ∂turn/∂φ
+        let mut a = SMatrix::<f64, 12, 12>::zeros();
+        for i in 0..3 {
+            a[(i, 6 + i)] = 1.0;
+        }
+        // φ̇ = p + turn·tan θ, θ̇ = q cos φ − r sin φ, ψ̇ = turn / cos θ.
+        a[(3, 3)] = dturn * st / ct;
+        a[(3, 4)] = turn / (ct * ct);
+        a[(3, 9)] = 1.0;
+        a[(3, 10)] = sf * st / ct;
+        a[(3, 11)] = cf * st / ct;
+        a[(4, 3)] = -q * sf - r * cf;
+        a[(4, 10)] = cf;
+        a[(4, 11)] = -sf;
+        a[(5, 3)] = dturn / ct;
+        a[(5, 4)] = turn * st / (ct * ct);
+        a[(5, 10)] = sf / ct;
+        a[(5, 11)] = cf / ct;
+        // Gyroscopic terms.
+        a[(9, 10)] = (iy - iz) * r / ix;
+        a[(9, 11)] = (iy - iz) * q / ix;
+        a[(10, 9)] = (iz - ix) * r / iy;
+        a[(10, 11)] = (iz - ix) * p / iy;
+        a[(11, 9)] = (ix - iy) * q / iz;
+        a[(11, 10)] = (ix - iy) * p / iz;
+        assert_close("quadrotor Dₓg", &quad.drift_jacobian(&x), &a);
+        // h_T = R·e_z / m.
+        let mut dh = SMatrix::<f64, 12, 12>::zeros();
+        dh[(6, 3)] = (-cs * st * sf + ss * cf) / m;
+        dh[(6, 4)] = cs * ct * cf / m;
+        dh[(6, 5)] = (-ss * st * cf + cs * sf) / m;
+        dh[(7, 3)] = (-ss * st * sf - cs * cf) / m;
+        dh[(7, 4)] = ss * ct * cf / m;
+        dh[(7, 5)] = (cs * st * cf + ss * sf) / m;
+        dh[(8, 3)] = -ct * sf / m;
+        dh[(8, 4)] = -st * cf / m;
+        assert_close("quadrotor Dₓh_T", &quad.field_jacobian(0, &x), &dh);
+        for i in 1..4 {
+            assert_close(
+                "quadrotor Dₓh_τ",
+                &quad.field_jacobian(i, &x),
+                &SMatrix::zeros(),
+            );
+        }
+    }
+}

@@ -1,0 +1,370 @@
+//! A 12-state, 4-input quadrotor (not in the paper): hover from an offset position and
+//! yaw, and tracking a horizontal circle, for first order, second order and iLQR-MPC,
+//! each run in the control loop a robot would run (measure, step, apply the first cell,
+//! advance) with every step timed.
+//!
+//! `cargo run --release --example quadrotor -- hover` (or `track`; add `--json`, `--out DIR`).
+
+mod support;
+
+use clap::{Parser, Subcommand};
+use needle::core::baselines::Ilqr;
+use needle::core::derivatives::rk4_step;
+use needle::models::Quadrotor;
+use needle::nalgebra::SVector;
+use needle::paper;
+use needle::prelude::*;
+use serde_json::json;
+use std::time::Instant;
+use support::{Output, Series, line_plot, path_plot};
+
+#[derive(Parser)]
+#[command(about = "Quadrotor: hover and circle tracking with needle variations and iLQR-MPC")]
+struct Cli {
+    #[command(subcommand)]
+    scenario: Scenario,
+    #[command(flatten)]
+    output: support::OutputArgs,
+}
+
+#[derive(Subcommand)]
+enum Scenario {
+    /// From (1, 1, −0.5) m (1.5 m off) with yaw 0.5 rad to hover at the origin, 8 s
+    Hover,
+    /// Along a horizontal circle of radius 1 m at 1 rad/s (a time-varying reference), 8 s
+    Track,
+}
+
+const DURATION: f64 = 8.0;
+const STEPS: usize = (DURATION / paper::DT) as usize;
+
+/// One closed loop: the plant's states, the applied controls and every step's time.
+struct Run {
+    name: &'static str,
+    states: Vec<SVector<f64, 12>>,
+    controls: Vec<SVector<f64, 4>>,
+    step_us: Vec<f64>,
+}
+
+/// The loop a robot runs with a needle controller: measure (here: the simulated
+/// plant's state), step, apply the first control cell for one sample, advance.
+fn needle_loop(
+    name: &'static str,
+    order: Order,
+    x0: SVector<f64, 12>,
+    reference: Option<fn(f64) -> SVector<f64, 12>>,
+) -> Result<Run, needle::Error> {
+    let model = Quadrotor::default();
+    let mut controller =
+        paper::quadrotor_controller(order, paper::quadrotor_cost(&model, reference))?;
+    let mut run = Run {
+        name,
+        states: vec![x0],
+        controls: Vec::with_capacity(STEPS),
+        step_us: Vec::with_capacity(STEPS),
+    };
+    let mut x = x0;
+    for i in 0..STEPS {
+        let t = i as f64 * paper::DT;
+        let start = Instant::now();
+        controller.step(t, &x)?;
+        run.step_us.push(start.elapsed().as_secs_f64() * 1e6);
+        let u = controller.controls()[0];
+        x = rk4_step(&model, &x, &u, paper::DT);
+        controller.advance();
+        run.controls.push(u);
+        run.states.push(x);
+    }
+    Ok(run)
+}
+
+/// The same loop with iLQR as MPC, two iterations per sample, warm-started and shifted.
+fn ilqr_loop(
+    x0: SVector<f64, 12>,
+    reference: Option<fn(f64) -> SVector<f64, 12>>,
+) -> Result<Run, needle::Error> {
+    let model = Quadrotor::default();
+    let bounds = paper::quadrotor_bounds(&model);
+    let cost = paper::quadrotor_cost(&model, reference);
+    let mut ilqr = Ilqr::new(
+        model.clone(),
+        cost,
+        Horizon::new(1.0, paper::DT)?,
+        Some(bounds),
+    )?;
+    let mut log = Vec::with_capacity(paper::ILQR_MPC_ITERATIONS);
+    let mut run = Run {
+        name: "ilqr_mpc",
+        states: vec![x0],
+        controls: Vec::with_capacity(STEPS),
+        step_us: Vec::with_capacity(STEPS),
+    };
+    let mut x = x0;
+    for i in 0..STEPS {
+        let t = i as f64 * paper::DT;
+        let start = Instant::now();
+        ilqr.mpc_step(t, &x, paper::ILQR_MPC_ITERATIONS, &mut log)?;
+        run.step_us.push(start.elapsed().as_secs_f64() * 1e6);
+        let u = ilqr.controls()[0];
+        x = rk4_step(&model, &x, &u, paper::DT);
+        ilqr.shift(1);
+        run.controls.push(u);
+        run.states.push(x);
+    }
+    Ok(run)
+}
+
+/// ẋ of the quadrotor written out by hand in f64: the unit of compute.
+fn dynamics_by_hand(m: &Quadrotor, x: &[f64; 12], u: &[f64; 4]) -> [f64; 12] {
+    let (sf, cf) = x[3].sin_cos();
+    let (st, ct) = x[4].sin_cos();
+    let (ss, cs) = x[5].sin_cos();
+    let (p, q, r) = (x[9], x[10], x[11]);
+    let turn = q * sf + r * cf;
+    let a = u[0] / m.m;
+    [
+        x[6],
+        x[7],
+        x[8],
+        p + turn * st / ct,
+        q * cf - r * sf,
+        turn / ct,
+        (cs * st * cf + ss * sf) * a,
+        (ss * st * cf - cs * sf) * a,
+        ct * cf * a - m.g,
+        ((m.iy - m.iz) * q * r + u[1]) / m.ix,
+        ((m.iz - m.ix) * p * r + u[2]) / m.iy,
+        ((m.ix - m.iy) * p * q + u[3]) / m.iz,
+    ]
+}
+
+/// One forward RK4 simulation of the 1 s horizon (100 steps) by hand.
+fn forward_by_hand(m: &Quadrotor, x0: &[f64; 12], u: &[f64; 4]) -> [f64; 12] {
+    let dt = paper::DT;
+    let mut x = *x0;
+    let axpy = |x: &[f64; 12], k: &[f64; 12], h: f64| std::array::from_fn(|i| x[i] + h * k[i]);
+    for _ in 0..100 {
+        let k1 = dynamics_by_hand(m, &x, u);
+        let k2 = dynamics_by_hand(m, &axpy(&x, &k1, dt / 2.0), u);
+        let k3 = dynamics_by_hand(m, &axpy(&x, &k2, dt / 2.0), u);
+        let k4 = dynamics_by_hand(m, &axpy(&x, &k3, dt), u);
+        x = std::array::from_fn(|i| x[i] + dt / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]));
+    }
+    x
+}
+
+/// The median time of [`forward_by_hand`] (µs), over 301 batches of 20 runs.
+fn forward_simulation_us() -> f64 {
+    let m = Quadrotor::default();
+    let x0 = [
+        0.1, -0.2, 0.3, 0.05, -0.04, 0.3, 0.1, 0.0, -0.1, 0.2, -0.1, 0.05,
+    ];
+    let u = [m.hover_thrust(), 0.001, -0.001, 0.0005];
+    let mut times: Vec<f64> = (0..301)
+        .map(|_| {
+            let start = Instant::now();
+            for _ in 0..20 {
+                std::hint::black_box(forward_by_hand(&m, std::hint::black_box(&x0), &u));
+            }
+            start.elapsed().as_secs_f64() * 1e6 / 20.0
+        })
+        .collect();
+    median(&mut times)
+}
+
+fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values[values.len() / 2]
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let cli = Cli::parse();
+    let (scenario, x0, reference): (&str, SVector<f64, 12>, Option<fn(f64) -> SVector<f64, 12>>) =
+        match cli.scenario {
+            Scenario::Hover => {
+                let mut x0 = SVector::zeros();
+                x0[0] = 1.0;
+                x0[1] = 1.0;
+                x0[2] = -0.5;
+                x0[5] = 0.5;
+                ("hover", x0, None)
+            }
+            Scenario::Track => (
+                "track",
+                paper::quadrotor_circle(0.0),
+                Some(paper::quadrotor_circle),
+            ),
+        };
+    let out = Output::new("quadrotor", scenario, &cli.output)?;
+    let forward = forward_simulation_us();
+    let runs = [
+        needle_loop("first_order", Order::First, x0, reference)?,
+        needle_loop("second_order", Order::Second, x0, reference)?,
+        ilqr_loop(x0, reference)?,
+    ];
+    let target = |t: f64| reference.map_or(SVector::zeros(), |f| f(t));
+    let distance = |k: usize, x: &SVector<f64, 12>| {
+        (x.fixed_rows::<3>(0) - target(k as f64 * paper::DT).fixed_rows::<3>(0)).norm()
+    };
+    out.say(format!(
+        "quadrotor {scenario}: T = 1 s, dt = tₛ = 0.01 s, λ₀ = 1e-3, {DURATION} s; one hand-written forward RK4 simulation of the horizon: {forward:.1} µs"
+    ));
+    out.say(format!(
+        "{:<14} {:>14} {:>16} {:>13} {:>14} {:>12} {:>10} {:>10}",
+        "method",
+        "final dist (m)",
+        "within 5 cm (s)",
+        "max tilt (rad)",
+        "rms error (m)",
+        "median µs",
+        "max µs",
+        "× forward"
+    ));
+    let mut report = serde_json::Map::new();
+    let mut top = Vec::new();
+    let mut side = Vec::new();
+    let mut thrusts = Vec::new();
+    for run in &runs {
+        let distances: Vec<f64> = run
+            .states
+            .iter()
+            .enumerate()
+            .map(|(k, x)| distance(k, x))
+            .collect();
+        let within = match distances.iter().rposition(|d| *d >= 0.05) {
+            None => Some(0.0),
+            Some(k) if k + 1 < distances.len() => Some((k + 1) as f64 * paper::DT),
+            Some(_) => None,
+        };
+        let tilt = run
+            .states
+            .iter()
+            .map(|x| (x[3].cos() * x[4].cos()).clamp(-1.0, 1.0).acos())
+            .fold(0.0, f64::max);
+        let rms = (distances.iter().map(|d| d * d).sum::<f64>() / distances.len() as f64).sqrt();
+        let mut times = run.step_us.clone();
+        let step_median = median(&mut times);
+        let step_max = times.iter().copied().fold(0.0, f64::max);
+        let final_distance = *distances.last().expect("states");
+        out.say(format!(
+            "{:<14} {final_distance:>14.4} {:>16} {tilt:>13.3} {rms:>14.4} {step_median:>12.1} {step_max:>10.1} {:>10.1}",
+            run.name,
+            within.map_or("-".to_owned(), |t| format!("{t:.2}")),
+            step_median / forward
+        ));
+        report.insert(
+            run.name.to_owned(),
+            json!({
+                "final_distance_m": final_distance,
+                "time_within_5cm_s": within,
+                "max_tilt_rad": tilt,
+                "rms_tracking_error_m": rms,
+                "step_us_median": step_median,
+                "step_us_max": step_max,
+                "step_over_forward": step_median / forward,
+            }),
+        );
+        out.csv(
+            &format!("trajectory_{}", run.name),
+            &[
+                "t", "px", "py", "pz", "phi", "theta", "psi", "vx", "vy", "vz", "p", "q", "r",
+                "thrust", "tau_x", "tau_y", "tau_z", "step_us",
+            ],
+            run.states.iter().enumerate().map(|(k, x)| {
+                let mut row = vec![k as f64 * paper::DT];
+                row.extend(x.iter());
+                let u = run
+                    .controls
+                    .get(k)
+                    .copied()
+                    .unwrap_or(SVector::from([f64::NAN; 4]));
+                row.extend(u.iter());
+                row.push(run.step_us.get(k).copied().unwrap_or(f64::NAN));
+                row
+            }),
+        )?;
+        let label = run.name.replace('_', " ");
+        top.push(Series::new(
+            label.clone(),
+            run.states.iter().map(|x| (x[0], x[1])).collect(),
+        ));
+        side.push(Series::new(
+            label.clone(),
+            run.states.iter().map(|x| (x[0], x[2])).collect(),
+        ));
+        thrusts.push(Series::new(
+            label,
+            run.controls
+                .iter()
+                .enumerate()
+                .map(|(k, u)| (k as f64 * paper::DT, u[0]))
+                .collect(),
+        ));
+    }
+    if let Some(f) = reference {
+        let circle: Vec<SVector<f64, 12>> = (0..=STEPS).map(|k| f(k as f64 * paper::DT)).collect();
+        top.push(Series::new(
+            "reference",
+            circle.iter().map(|x| (x[0], x[1])).collect(),
+        ));
+        side.push(Series::new(
+            "reference",
+            circle.iter().map(|x| (x[0], x[2])).collect(),
+        ));
+    }
+    let goal = reference.is_none().then_some((0.0, 0.0));
+    path_plot(
+        &out.svg("path_top"),
+        &format!("Quadrotor {scenario}: path seen from above (x, y)"),
+        "m",
+        &top,
+        &[],
+        goal,
+        None,
+    )?;
+    path_plot(
+        &out.svg("path_side"),
+        &format!("Quadrotor {scenario}: path seen from the side (x, z)"),
+        "m",
+        &side,
+        &[],
+        goal,
+        None,
+    )?;
+    line_plot(
+        &out.svg("thrust"),
+        "Thrust",
+        "t (s)",
+        "T (N)",
+        &thrusts,
+        false,
+    )?;
+    let second = &runs[1];
+    let torques: Vec<Series> = ["τ_x", "τ_y", "τ_z"]
+        .iter()
+        .enumerate()
+        .map(|(i, name)| {
+            Series::new(
+                *name,
+                second
+                    .controls
+                    .iter()
+                    .enumerate()
+                    .map(|(k, u)| (k as f64 * paper::DT, u[1 + i]))
+                    .collect(),
+            )
+        })
+        .collect();
+    line_plot(
+        &out.svg("torques_second_order"),
+        "Body torques, second order",
+        "t (s)",
+        "τ (N·m)",
+        &torques,
+        false,
+    )?;
+    report.insert("forward_simulation_us".to_owned(), json!(forward));
+    out.json(&serde_json::Value::Object(report));
+    out.say(format!("wrote {}", out.dir.display()));
+    Ok(())
+}
