@@ -35,6 +35,9 @@ enum Scenario {
     Track,
 }
 
+/// A state reference x_d(t), if the scenario tracks one.
+type Reference = Option<fn(f64) -> SVector<f64, 12>>;
+
 const DURATION: f64 = 8.0;
 const STEPS: usize = (DURATION / paper::DT) as usize;
 
@@ -52,7 +55,7 @@ fn needle_loop(
     name: &'static str,
     order: Order,
     x0: SVector<f64, 12>,
-    reference: Option<fn(f64) -> SVector<f64, 12>>,
+    reference: Reference,
 ) -> Result<Run, needle::Error> {
     let model = Quadrotor::default();
     let mut controller =
@@ -79,10 +82,7 @@ fn needle_loop(
 }
 
 /// The same loop with iLQR as MPC, two iterations per sample, warm-started and shifted.
-fn ilqr_loop(
-    x0: SVector<f64, 12>,
-    reference: Option<fn(f64) -> SVector<f64, 12>>,
-) -> Result<Run, needle::Error> {
+fn ilqr_loop(x0: SVector<f64, 12>, reference: Reference) -> Result<Run, needle::Error> {
     let model = Quadrotor::default();
     let bounds = paper::quadrotor_bounds(&model);
     let cost = paper::quadrotor_cost(&model, reference);
@@ -179,22 +179,21 @@ fn median(values: &mut [f64]) -> f64 {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cli = Cli::parse();
-    let (scenario, x0, reference): (&str, SVector<f64, 12>, Option<fn(f64) -> SVector<f64, 12>>) =
-        match cli.scenario {
-            Scenario::Hover => {
-                let mut x0 = SVector::zeros();
-                x0[0] = 1.0;
-                x0[1] = 1.0;
-                x0[2] = -0.5;
-                x0[5] = 0.5;
-                ("hover", x0, None)
-            }
-            Scenario::Track => (
-                "track",
-                paper::quadrotor_circle(0.0),
-                Some(paper::quadrotor_circle),
-            ),
-        };
+    let (scenario, x0, reference): (&str, SVector<f64, 12>, Reference) = match cli.scenario {
+        Scenario::Hover => {
+            let mut x0 = SVector::zeros();
+            x0[0] = 1.0;
+            x0[1] = 1.0;
+            x0[2] = -0.5;
+            x0[5] = 0.5;
+            ("hover", x0, None)
+        }
+        Scenario::Track => (
+            "track",
+            paper::quadrotor_circle(0.0),
+            Some(paper::quadrotor_circle),
+        ),
+    };
     let out = Output::new("quadrotor", scenario, &cli.output)?;
     let forward = forward_simulation_us();
     let runs = [
