@@ -12,6 +12,8 @@
 //! `cargo bench --bench control_step`
 
 mod chains;
+#[path = "../examples/support/quadrotor_by_hand.rs"]
+mod quadrotor_by_hand;
 
 use criterion::{BatchSize, BenchmarkId, Criterion, criterion_group, criterion_main};
 use needle::core::baselines::{Ilqr, IlqrSettings};
@@ -497,9 +499,45 @@ fn line_search_choices(c: &mut Criterion) {
     group.finish();
 }
 
+/// The quadrotor (12 states, 4 inputs), T = 1 s, dt = 0.01: one hand-written forward
+/// RK4 simulation of the horizon (the unit) and one control step of each order, warmed
+/// 1 s into the hover from (1, 1, −0.5) m with yaw 0.5 rad.
+fn quadrotor(c: &mut Criterion) {
+    use needle::models::Quadrotor;
+    let model = Quadrotor::default();
+    let mut group = c.benchmark_group("quadrotor_T1_dt0.01");
+    let x0 = [
+        0.1, -0.2, 0.3, 0.05, -0.04, 0.3, 0.1, 0.0, -0.1, 0.2, -0.1, 0.05,
+    ];
+    let u = [model.hover_thrust(), 0.001, -0.001, 0.0005];
+    group.bench_function("forward_rk4_by_hand", |b| {
+        b.iter(|| quadrotor_by_hand::forward_by_hand(&model, black_box(&x0), &u))
+    });
+    let mut start = SVector::<f64, 12>::zeros();
+    start[0] = 1.0;
+    start[1] = 1.0;
+    start[2] = -0.5;
+    start[5] = 0.5;
+    for order in [Order::First, Order::Second] {
+        let controller =
+            needle::paper::quadrotor_controller(order, needle::paper::quadrotor_cost(&model, None))
+                .unwrap();
+        let (warm, x) = warmed(controller, start, 1.0);
+        group.bench_function(format!("control_step_{order:?}"), |b| {
+            b.iter_batched_ref(
+                || warm.clone(),
+                |c| c.step(1.0, black_box(&x)).unwrap(),
+                BatchSize::SmallInput,
+            )
+        });
+    }
+    group.finish();
+}
+
 criterion_group!(
     benches,
     bench,
+    quadrotor,
     line_search_choices,
     ad_overhead,
     generic_cost,

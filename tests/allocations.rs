@@ -103,3 +103,44 @@ fn a_control_step_does_not_allocate() {
         );
     }
 }
+
+/// The quadrotor's step (12 states, 4 inputs: projected Newton in the box minimization)
+/// allocates nothing either, first and second order.
+#[test]
+fn a_quadrotor_step_does_not_allocate() {
+    use needle::models::Quadrotor;
+    for order in [Order::First, Order::Second] {
+        let model = Quadrotor::default();
+        let mut controller =
+            needle::paper::quadrotor_controller(order, needle::paper::quadrotor_cost(&model, None))
+                .unwrap();
+        let mut x = SVector::<f64, 12>::zeros();
+        x[0] = 1.0;
+        x[1] = 1.0;
+        x[2] = -0.5;
+        x[5] = 0.5;
+        let mut accepted = 0;
+        let mut before = 0;
+        for i in 0..210 {
+            if i == 10 {
+                before = ALLOCATIONS.load(Ordering::Relaxed);
+                COUNTED.set(true);
+            }
+            let report = controller.step(i as f64 * 0.01, &x).unwrap();
+            accepted += usize::from(report.accepted && i >= 10);
+            let u = controller.controls()[0];
+            x = needle::core::derivatives::rk4_step(&model, &x, &u, 0.01);
+            controller.advance();
+        }
+        COUNTED.set(false);
+        let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
+        assert_eq!(
+            allocations, 0,
+            "{order:?}: {allocations} allocations in 200 steps"
+        );
+        assert!(
+            accepted > 20,
+            "{order:?}: the steps did real work ({accepted} accepted)"
+        );
+    }
+}

@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 pub mod double_pendulum;
+pub mod quadrotor_by_hand;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use plotters::prelude::*;
