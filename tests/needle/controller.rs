@@ -596,3 +596,44 @@ fn a_nan_measurement_falls_back_to_the_default_control_and_is_reported() {
     );
     assert!(matches!(stopped, Err(Error::NonFinite { what: "state" })));
 }
+
+/// A step budget stops the line search after the first candidate once it is used up;
+/// without one, or with a generous one, the same steps simulate more candidates. A
+/// budget too large to add to the clock is no budget, not a panic.
+#[test]
+fn a_step_budget_stops_the_line_search_and_keeps_the_best_candidate() {
+    use std::time::Duration;
+    let x0 = needle::nalgebra::Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let run = |budget: Option<Duration>| {
+        let mut builder = needle::paper::cart_pendulum_builder(Order::Second, 1.2, 0.3, 1e-3);
+        if let Some(b) = budget {
+            builder = builder.step_budget(b);
+        }
+        builder.build().unwrap().run(x0, 1.0).unwrap()
+    };
+    let trials = |r: &ClosedLoop<4, 1>| r.reports.iter().map(|s| s.line_search_trials).sum::<u32>();
+    let free = run(None);
+    let zero = run(Some(Duration::ZERO));
+    let huge = run(Some(Duration::MAX));
+    assert!(free.reports.iter().all(|r| !r.budget_exhausted));
+    assert!(zero.reports.iter().all(|r| r.line_search_trials <= 1));
+    assert!(zero.reports.iter().any(|r| r.budget_exhausted));
+    assert!(
+        trials(&free) > trials(&zero),
+        "{} vs {}",
+        trials(&free),
+        trials(&zero)
+    );
+    // Budgeted steps still act where their one candidate (the model-guided search's
+    // first) lowers the cost.
+    let accepted = |r: &ClosedLoop<4, 1>| r.reports.iter().filter(|s| s.accepted).count();
+    println!(
+        "1 s of swing-up: {} candidates, {} accepted without a budget; {} and {} with a zero budget",
+        trials(&free),
+        accepted(&free),
+        trials(&zero),
+        accepted(&zero)
+    );
+    assert!(accepted(&zero) > 20, "{}", accepted(&zero));
+    assert_eq!(format!("{:?}", huge.reports), format!("{:?}", free.reports));
+}

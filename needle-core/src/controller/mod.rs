@@ -156,6 +156,9 @@ pub struct StepReport<const NU: usize> {
     /// cost ruled them out); durations a [`LineSearch::ModelGuidedDuration`] skipped are
     /// not counted.
     pub line_search_trials: u32,
+    /// Whether the line search stopped early because the step used up its
+    /// [`step_budget`](NeedleControllerBuilder::step_budget).
+    pub budget_exhausted: bool,
 }
 
 /// One iteration of the fixed-horizon mode.
@@ -311,6 +314,7 @@ where
                 tolerance: 0.0,
                 failure: FailurePolicy::Error,
                 reuse_rollout: true,
+                step_budget: None,
             },
         }
     }

@@ -25,6 +25,7 @@ pub(super) struct Options<const NU: usize> {
     pub(super) tolerance: f64,
     pub(super) failure: FailurePolicy,
     pub(super) reuse_rollout: bool,
+    pub(super) step_budget: Option<std::time::Duration>,
 }
 
 /// The validated settings of a built controller: the builder's options plus the grid.
@@ -118,6 +119,16 @@ where
     /// The fixed-horizon mode stops once ‖∇ᵤJ̃‖ ≤ tolerance (default 0: never early).
     pub fn tolerance(mut self, tolerance: f64) -> Self {
         self.options.tolerance = tolerance;
+        self
+    }
+    /// A compute budget per step (default none): once a step has run this long, its
+    /// line search simulates no further candidate and keeps the best one so far (at
+    /// least one candidate is always simulated, so a step still acts). A robot's loop
+    /// sets it below its sample time; the step reports when it was hit
+    /// ([`StepReport::budget_exhausted`]). Timing changes the result: with a budget,
+    /// runs are no longer reproducible bit for bit.
+    pub fn step_budget(mut self, budget: std::time::Duration) -> Self {
+        self.options.step_budget = Some(budget);
         self
     }
     /// Whether a step may reuse the trajectory the previous step predicted instead of

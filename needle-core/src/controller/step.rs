@@ -209,6 +209,11 @@ where
     /// [`step`](Self::step) for the baseline instruction set of the target.
     #[inline(always)]
     fn step_portable(&mut self, t0: f64, x0: &SVector<f64, NX>) -> Result<StepReport<NU>, Error> {
+        let deadline = self
+            .settings
+            .options
+            .step_budget
+            .and_then(|budget| std::time::Instant::now().checked_add(budget));
         check_finite("state", x0)?;
         if !t0.is_finite() {
             return Err(Error::NonFinite { what: "time" });
@@ -223,7 +228,7 @@ where
             self.prediction = predicting.then_some(0);
             return Ok(report);
         }
-        let best = self.search_duration(t0, j0, k, &action.u, predicting, &mut report);
+        let best = self.search_duration(t0, j0, k, &action.u, predicting, deadline, &mut report);
         self.store(best, predicting, &mut report);
         self.prediction = predicting.then_some(0);
         Ok(report)
@@ -369,6 +374,7 @@ where
             cost_after: j0,
             accepted: false,
             line_search_trials: 0,
+            budget_exhausted: false,
         })
     }
 
@@ -383,6 +389,7 @@ where
         k: usize,
         u: &SVector<f64, NU>,
         predicting: bool,
+        deadline: Option<std::time::Instant>,
         report: &mut StepReport<NU>,
     ) -> BestCandidate {
         let horizon = self.settings.horizon;
@@ -424,6 +431,12 @@ where
         };
         let mut scale = 0.5f64.powi(skipped as i32);
         for _ in skipped..=halvings {
+            if report.line_search_trials > 0
+                && deadline.is_some_and(|d| std::time::Instant::now() >= d)
+            {
+                report.budget_exhausted = true;
+                break;
+            }
             report.line_search_trials += 1;
             let (d, gamma) = if gammas {
                 (durations, scale)
