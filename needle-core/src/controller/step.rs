@@ -228,7 +228,7 @@ where
             self.prediction = predicting.then_some(0);
             return Ok(report);
         }
-        let best = self.search_duration(t0, j0, k, &action.u, predicting, deadline, &mut report);
+        let best = self.search_duration(t0, k, &action.u, predicting, deadline, &mut report);
         self.store(best, predicting, &mut report);
         self.prediction = predicting.then_some(0);
         Ok(report)
@@ -385,7 +385,6 @@ where
     fn search_duration(
         &mut self,
         t0: f64,
-        j0: f64,
         k: usize,
         u: &SVector<f64, NU>,
         predicting: bool,
@@ -395,7 +394,7 @@ where
         let horizon = self.settings.horizon;
         let (dt, n) = (horizon.dt(), horizon.steps());
         let (tau, length) = (horizon.time(k), horizon.length());
-        let (mig, mih) = (report.mig, report.mih);
+        let (j0, mig, mih) = (report.cost_before, report.mig, report.mih);
         let window = |d: f64| match self.settings.options.window {
             Window::Centered => ((tau - d / 2.0).max(0.0), (tau + d / 2.0).min(length)),
             Window::Forward => (tau, (tau + d).min(length)),
