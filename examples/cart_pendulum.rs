@@ -213,7 +213,10 @@ fn inversion(out: &Output, lambda: f64, lambdas: &[f64]) -> Result<(), Box<dyn s
             paper::cart_pendulum_inversion(Order::Second, l).map(|run| (l, Order::Second, run))
         })
         .collect::<Result<_, _>>()?;
-    // The yardstick: offline iLQR, from zero and warm-started from the best closed loop.
+    // The yardstick: the optimum from zero controls (paper::cart_pendulum_swing_up_optimum),
+    // and, as checks, offline iLQR on the wrapped cost from zero and warm-started from
+    // the best closed loop: the lowest of the three.
+    let smooth = paper::cart_pendulum_swing_up_optimum()?;
     let cold = paper::cart_pendulum_ilqr_offline(None)?;
     let best = sweep
         .iter()
@@ -222,11 +225,30 @@ fn inversion(out: &Output, lambda: f64, lambdas: &[f64]) -> Result<(), Box<dyn s
         .min_by(|a, b| a.total_cost.total_cmp(&b.total_cost))
         .expect("runs");
     let warm = paper::cart_pendulum_ilqr_offline(Some(&best.controls))?;
-    let optimum = if warm.total_cost < cold.total_cost {
-        &warm
-    } else {
-        &cold
-    };
+    let candidates = [
+        (
+            &smooth.solution,
+            smooth.method,
+            smooth.iterations,
+            smooth.seconds,
+        ),
+        (
+            &warm,
+            "iLQR on the wrapped cost warm-started from the best closed loop",
+            warm.iterations.len(),
+            f64::NAN,
+        ),
+        (
+            &cold,
+            "iLQR on the wrapped cost from zero controls",
+            cold.iterations.len(),
+            f64::NAN,
+        ),
+    ];
+    let &(optimum, optimum_method, optimum_iterations, optimum_seconds) = candidates
+        .iter()
+        .min_by(|a, b| a.0.total_cost.total_cmp(&b.0.total_cost))
+        .expect("three candidates");
 
     for (label, run) in [("first_order", &first), ("second_order", &second)] {
         out.csv(
@@ -353,6 +375,8 @@ fn inversion(out: &Output, lambda: f64, lambdas: &[f64]) -> Result<(), Box<dyn s
             "inverted": time.is_some(),
             "time_to_invert_s": time,
             "total_cost": run.total_cost,
+            "cost_ratio_to_optimum": run.total_cost / optimum.total_cost,
+            // The name of the previous release, kept as an alias: the same ratio.
             "cost_ratio_to_ilqr": run.total_cost / optimum.total_cost,
         })
     };
@@ -372,10 +396,18 @@ fn inversion(out: &Output, lambda: f64, lambdas: &[f64]) -> Result<(), Box<dyn s
         "first_order": headline(&first),
         "second_order": headline(&second),
         "time_ratio_second_to_first": t1.zip(t2).map(|(a, b)| b / a),
+        "optimum": {
+            "total_cost": optimum.total_cost,
+            "method": optimum_method,
+            "iterations": optimum_iterations,
+            "seconds": if optimum_seconds.is_finite() { json!(optimum_seconds) } else { json!(null) },
+        },
         "ilqr_offline": {
             "total_cost": optimum.total_cost,
             "warm_started": std::ptr::eq(optimum, &warm),
             "cold_start_total_cost": cold.total_cost,
+            "warm_start_total_cost": warm.total_cost,
+            "from_zero_unwrapped_total_cost": smooth.solution.total_cost,
             "iterations": optimum.iterations.len(),
         },
         "lambda_sweep": lambda_sweep,
@@ -386,7 +418,7 @@ fn inversion(out: &Output, lambda: f64, lambdas: &[f64]) -> Result<(), Box<dyn s
     ));
     out.say(format!(
         "{:<22} {:>9} {:>17} {:>11} {:>13}",
-        "method", "inverted", "time to invert", "total cost", "ratio to iLQR"
+        "method", "inverted", "time to invert", "total cost", "× optimum"
     ));
     let row = |name: String, run: &ClosedLoop<4, 1>| {
         let t = paper::time_to_invert(run);
@@ -414,14 +446,12 @@ fn inversion(out: &Output, lambda: f64, lambdas: &[f64]) -> Result<(), Box<dyn s
         ));
     }
     out.say(format!(
-        "{:<22} {:>9} {:>17} {:>11.2} {:>13.3}   ({} iterations; from zero: {:.2})",
-        "iLQR offline",
-        "-",
-        "-",
-        optimum.total_cost,
-        1.0,
-        optimum.iterations.len(),
-        cold.total_cost
+        "{:<22} {:>9} {:>17} {:>11.2} {:>13.3}   ({optimum_method}; {optimum_iterations} iterations)",
+        "optimum", "-", "-", optimum.total_cost, 1.0,
+    ));
+    out.say(format!(
+        "checks: iLQR on the wrapped cost from zero controls {:.2}, warm-started from the best closed loop {:.2}",
+        cold.total_cost, warm.total_cost
     ));
     if let Some(r) = t1.zip(t2).map(|(a, b)| b / a) {
         out.say(format!(

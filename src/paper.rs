@@ -250,6 +250,57 @@ pub fn cart_pendulum_ilqr_offline(
     .solve(&Vector4::new(PI, 0.0, 0.0, 0.0), warm_start)
 }
 
+/// The offline optimum of the 10 s swing-up, found from zero controls: what the closed
+/// loops of Figs. 8 and 10 are measured against.
+#[derive(Clone, Debug)]
+pub struct SwingUpOptimum {
+    /// The solution under the swing-up functional (wrapped θ error, RK4 quadrature).
+    pub solution: IlqrSolution<4, 1>,
+    /// How it was found.
+    pub method: &'static str,
+    /// iLQR iterations over both stages.
+    pub iterations: usize,
+    /// Wall-clock time of the solve (s).
+    pub seconds: f64,
+}
+
+/// The swing-up optimum from zero controls, without a warm start from any closed loop:
+/// iLQR on the same cost with the θ error *not* wrapped (θ_d = 0 reached by the swing
+/// the solver picks), then iLQR on the wrapped functional warm-started from it.
+///
+/// Why: at the hanging start θ = π the wrapped error jumps from π to −π, so its
+/// gradient there is a one-sided choice and cold iLQR on the wrapped cost ends in a poor
+/// local minimum (J ≈ 301); warm-started from a needle closed loop it refines that
+/// swing-up to J ≈ 104.6. The unwrapped error is smooth at π and leads iLQR to a
+/// swing-up of J = 89.74, 14.3 % below 104.65; along it |θ| ≤ π, so the wrapped
+/// functional has the same value and the second stage confirms it (one iteration). A
+/// finer grid (dt = 0.005) gives 89.73.
+pub fn cart_pendulum_swing_up_optimum() -> Result<SwingUpOptimum, Error> {
+    let start = std::time::Instant::now();
+    let wrapped = cart_pendulum_swing_up_cost(0.3);
+    let unwrapped =
+        QuadraticCost::new(*wrapped.q(), *wrapped.r(), *wrapped.p1(), Vector4::zeros())?;
+    let settings = IlqrSettings {
+        max_iterations: 500,
+        ..IlqrSettings::default()
+    };
+    let bounds = Some((SVector::from([-20.0]), SVector::from([20.0])));
+    let horizon = Horizon::new(INVERSION_DURATION, DT)?;
+    let x0 = Vector4::new(PI, 0.0, 0.0, 0.0);
+    let smooth = Ilqr::new(CartPendulum::default(), unwrapped, horizon, bounds)?
+        .with_settings(settings)?
+        .solve(&x0, None)?;
+    let solution = Ilqr::new(CartPendulum::default(), wrapped, horizon, bounds)?
+        .with_settings(settings)?
+        .solve(&x0, Some(&smooth.controls))?;
+    Ok(SwingUpOptimum {
+        iterations: smooth.iterations.len() + solution.iterations.len(),
+        solution,
+        method: "iLQR from zero controls on the unwrapped θ error, then on the wrapped functional",
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
 /// Fig. 9: one initial angle (rad), T = 1.4 s, R = 0.1, λ₀ = 0.01 s, run for
 /// `duration`; returns the time from which every state (θ wrapped) stays within 0.01
 /// to the end, or `None`.

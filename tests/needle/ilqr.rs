@@ -151,3 +151,46 @@ fn mpc_with_two_iterations_per_step_holds_the_pendulum_up() {
     assert!(theta.abs() < 0.02 && end[2].abs() < 0.05, "{end}");
     assert!(run.total_cost.is_finite());
 }
+
+/// The swing-up yardstick found from zero controls is at least 14 % below the 104.65
+/// that iLQR on the wrapped cost reaches warm-started from a needle closed loop (and far
+/// below its 301 from zero), and a finer grid agrees with it.
+#[test]
+fn the_swing_up_optimum_from_zero_controls_is_fourteen_percent_below_the_warm_started_one() {
+    let optimum = needle::paper::cart_pendulum_swing_up_optimum().unwrap();
+    let j = optimum.solution.total_cost;
+    println!(
+        "optimum J = {j:.4} by {} in {} iterations, {:.2} s",
+        optimum.method, optimum.iterations, optimum.seconds
+    );
+    assert!(j <= 0.86 * 104.65, "{j}");
+    let cold = needle::paper::cart_pendulum_ilqr_offline(None).unwrap();
+    assert!(j < 0.5 * cold.total_cost, "{j} vs cold {}", cold.total_cost);
+    // The same solver on a grid twice as fine: the optimum is the grid's, not the
+    // discretization's (agreement to 0.1 %).
+    let wrapped = needle::paper::cart_pendulum_swing_up_cost(0.3);
+    let unwrapped =
+        QuadraticCost::new(*wrapped.q(), *wrapped.r(), *wrapped.p1(), Vector4::zeros()).unwrap();
+    let settings = IlqrSettings {
+        max_iterations: 800,
+        ..IlqrSettings::default()
+    };
+    let bounds = Some((SVector::from([-20.0]), SVector::from([20.0])));
+    let finer = Ilqr::new(
+        CartPendulum::default(),
+        unwrapped,
+        Horizon::new(10.0, 0.005).unwrap(),
+        bounds,
+    )
+    .unwrap()
+    .with_settings(settings)
+    .unwrap()
+    .solve(&Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0), None)
+    .unwrap();
+    println!("dt = 0.005: J = {:.4}", finer.total_cost);
+    assert!(
+        (finer.total_cost - j).abs() < 1e-3 * j,
+        "{} vs {j}",
+        finer.total_cost
+    );
+}
