@@ -14,6 +14,7 @@
 mod chains;
 #[path = "../examples/support/quadrotor_by_hand.rs"]
 mod quadrotor_by_hand;
+mod thrusters;
 
 use criterion::{BatchSize, BenchmarkId, Criterion, criterion_group, criterion_main};
 use needle::core::baselines::{Ilqr, IlqrSettings};
@@ -534,10 +535,51 @@ fn quadrotor(c: &mut Criterion) {
     group.finish();
 }
 
+/// One second-order step of [`thrusters`]' body with NU = 1, 2, 4, 8 inputs (T = 1 s,
+/// dt = 0.01, |u| ≤ 1, quadratic cost to the origin), warmed 0.5 s from (1, −0.5, 0.3):
+/// the growth of the step in the number of inputs.
+fn scaling_in_inputs(c: &mut Criterion) {
+    fn step<M: ControlAffine<6, NU> + Clone, const NU: usize>(
+        group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+        model: M,
+    ) {
+        let cost = QuadraticCost::new(
+            SMatrix::<f64, 6, 6>::identity(),
+            SMatrix::<f64, NU, NU>::identity() * 0.1,
+            SMatrix::<f64, 6, 6>::identity(),
+            SVector::zeros(),
+        )
+        .unwrap();
+        let controller = NeedleController::builder(model, cost)
+            .horizon(1.0)
+            .dt(0.01)
+            .bounds(SVector::repeat(-1.0), SVector::repeat(1.0))
+            .reuse_rollout(false)
+            .build()
+            .unwrap();
+        let x0 = SVector::from([1.0, -0.5, 0.3, 0.0, 0.0, 0.0]);
+        let (warm, x) = warmed(controller, x0, 0.5);
+        group.bench_with_input(BenchmarkId::from_parameter(NU), &NU, |b, _| {
+            b.iter_batched_ref(
+                || warm.clone(),
+                |c| c.step(0.5, black_box(&x)).unwrap(),
+                BatchSize::SmallInput,
+            )
+        });
+    }
+    let mut group = c.benchmark_group("scaling_inputs_thrusters_Second_T1");
+    step(&mut group, thrusters::Thrusters1 { c: 0.2 });
+    step(&mut group, thrusters::Thrusters2 { c: 0.2 });
+    step(&mut group, thrusters::Thrusters4 { c: 0.2 });
+    step(&mut group, thrusters::Thrusters8 { c: 0.2 });
+    group.finish();
+}
+
 criterion_group!(
     benches,
     bench,
     quadrotor,
+    scaling_in_inputs,
     line_search_choices,
     ad_overhead,
     generic_cost,
