@@ -9,6 +9,8 @@ use needle::models::{Acrobot, CartPendulum, DiffDrive, KinematicCar};
 use needle::nalgebra::{SMatrix, SVector};
 use needle::prelude::*;
 
+use crate::support::richardson;
+
 const DT: f64 = 1e-3;
 const T: f64 = 1.0;
 /// Pieces of the nominal control last 50 steps, so [τ, τ + 32 ms] stays in one piece.
@@ -210,30 +212,6 @@ where
         x += (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
     }
     j + cost.terminal_cost::<f64>(breaks[breaks.len() - 1], &x)
-}
-
-/// Richardson extrapolation of estimates at h, h/2, h/4, …: the diagonal entry of the
-/// tableau that changed least from its predecessor (see `mode_insertion.rs`).
-fn richardson(estimates: Vec<f64>) -> f64 {
-    let n = estimates.len();
-    let mut table = vec![estimates];
-    for level in 1..n {
-        let factor = f64::powi(2.0, level as i32);
-        let next: Vec<f64> = table[level - 1]
-            .windows(2)
-            .map(|w| (factor * w[1] - w[0]) / (factor - 1.0))
-            .collect();
-        table.push(next);
-    }
-    let diagonal: Vec<f64> = (0..n).map(|level| *table[level].last().unwrap()).collect();
-    let (mut best, mut best_change) = (diagonal[1], f64::INFINITY);
-    for w in diagonal.windows(2).skip(1) {
-        if (w[1] - w[0]).abs() < best_change {
-            best_change = (w[1] - w[0]).abs();
-            best = w[1];
-        }
-    }
-    best
 }
 
 /// The worst relative MIG and MIH errors of one model and cost over τ ∈ {0, 0.25,

@@ -6,6 +6,8 @@ use needle::models::{Acrobot, CartPendulum, DiffDrive, KinematicCar, Pendubot};
 use needle::nalgebra::{SMatrix, SVector};
 use needle::prelude::*;
 
+use crate::support::richardson;
+
 const DT: f64 = 1e-3;
 const SUB: usize = 1;
 const T: f64 = 1.0;
@@ -69,35 +71,6 @@ fn switched_cost<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
     }
     let e = x - reference(breaks[breaks.len() - 1]);
     j + 0.5 * e.dot(&(p1 * e))
-}
-
-/// Richardson extrapolation of estimates at h, h/2, h/4, … whose error is a power
-/// series in h. Builds the whole tableau and returns the diagonal entry that changed
-/// least from its predecessor: deeper levels cancel truncation error, but amplify
-/// round-off, and this picks the level where the two balance.
-fn richardson(estimates: Vec<f64>) -> f64 {
-    let n = estimates.len();
-    let mut table = vec![estimates];
-    for level in 1..n {
-        let factor = f64::powi(2.0, level as i32);
-        let prev = &table[level - 1];
-        let next: Vec<f64> = prev
-            .windows(2)
-            .map(|w| (factor * w[1] - w[0]) / (factor - 1.0))
-            .collect();
-        table.push(next);
-    }
-    let diagonal: Vec<f64> = (0..n).map(|level| *table[level].last().unwrap()).collect();
-    let mut best = diagonal[1];
-    let mut best_change = f64::INFINITY;
-    for w in diagonal.windows(2).skip(1) {
-        let change = (w[1] - w[0]).abs();
-        if change < best_change {
-            best_change = change;
-            best = w[1];
-        }
-    }
-    best
 }
 
 struct Row {

@@ -61,3 +61,32 @@ pub fn field_fn<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
 ) -> impl Fn(&SVector<f64, NX>) -> SVector<f64, NX> + '_ {
     move |x| model.fields(x).column(i).into_owned()
 }
+
+/// Richardson extrapolation of estimates at h, h/2, h/4, … whose error is a power
+/// series in h. Builds the whole tableau and returns the diagonal entry that changed
+/// least from its predecessor: deeper levels cancel truncation error, but amplify
+/// round-off, and this picks the level where the two balance.
+pub fn richardson(estimates: Vec<f64>) -> f64 {
+    let n = estimates.len();
+    let mut table = vec![estimates];
+    for level in 1..n {
+        let factor = f64::powi(2.0, level as i32);
+        let prev = &table[level - 1];
+        let next: Vec<f64> = prev
+            .windows(2)
+            .map(|w| (factor * w[1] - w[0]) / (factor - 1.0))
+            .collect();
+        table.push(next);
+    }
+    let diagonal: Vec<f64> = (0..n).map(|level| *table[level].last().unwrap()).collect();
+    let mut best = diagonal[1];
+    let mut best_change = f64::INFINITY;
+    for w in diagonal.windows(2).skip(1) {
+        let change = (w[1] - w[0]).abs();
+        if change < best_change {
+            best_change = change;
+            best = w[1];
+        }
+    }
+    best
+}
