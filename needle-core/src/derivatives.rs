@@ -294,23 +294,12 @@ where
     });
     let g = model.drift(&seeded);
     let h = model.fields(&seeded);
-    let unpack_row = |d: &DualSVec64<NX>| -> [f64; NX] {
-        let mut row = [0.0; NX];
-        if let Some(eps) = &d.eps.0 {
-            row.copy_from_slice(eps.as_slice());
-        }
-        row
-    };
-    let mut drift_jacobian = SMatrix::<f64, NX, NX>::zeros();
-    for (k, gk) in g.iter().enumerate() {
-        drift_jacobian.row_mut(k).copy_from_slice(&unpack_row(gk));
-    }
-    let mut field_jacobians = [SMatrix::<f64, NX, NX>::zeros(); NU];
-    for (i, jac) in field_jacobians.iter_mut().enumerate() {
-        for k in 0..NX {
-            jac.row_mut(k).copy_from_slice(&unpack_row(&h[(k, i)]));
-        }
-    }
+    // Each Jacobian entry written once, straight from the dual parts (an entry whose
+    // dual part is absent is zero): no zeroed matrices filled afterwards.
+    let entry = |d: &DualSVec64<NX>, c: usize| d.eps.0.as_ref().map_or(0.0, |eps| eps[c]);
+    let drift_jacobian = SMatrix::<f64, NX, NX>::from_fn(|k, c| entry(&g[k], c));
+    let field_jacobians: [SMatrix<f64, NX, NX>; NU] =
+        std::array::from_fn(|i| SMatrix::from_fn(|k, c| entry(&h[(k, i)], c)));
     PointDerivatives {
         drift: g.map(|d| d.re),
         fields: h.map(|d| d.re),
