@@ -130,6 +130,26 @@ impl ControlAffine<4, 1> for CartPendulumByHand {
     }
 }
 
+/// One control step of a clone of `controller` from `x` at time `t`, as benchmark `name`.
+fn bench_step<S, C, const NX: usize, const NU: usize>(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: impl Into<String>,
+    controller: &NeedleController<S, NX, NU, C>,
+    t: f64,
+    x: &SVector<f64, NX>,
+) where
+    S: ControlAffine<NX, NU> + Clone,
+    C: Cost<NX, NU> + Clone,
+{
+    group.bench_function(name.into(), |b| {
+        b.iter_batched_ref(
+            || controller.clone(),
+            |c| c.step(t, black_box(x)).unwrap(),
+            BatchSize::SmallInput,
+        )
+    });
+}
+
 fn warmed<S: ControlAffine<NX, NU> + Clone, const NX: usize, const NU: usize>(
     mut controller: NeedleController<S, NX, NU>,
     x0: SVector<f64, NX>,
@@ -158,20 +178,8 @@ fn ad_overhead(c: &mut Criterion) {
     );
     assert_eq!(x, x_hand, "the twin must follow the same trajectory");
     let mut group = c.benchmark_group("ad_overhead_cart_pendulum_step_Second");
-    group.bench_function("num_dual", |b| {
-        b.iter_batched_ref(
-            || ad.clone(),
-            |c| c.step(1.0, black_box(&x)).unwrap(),
-            BatchSize::SmallInput,
-        )
-    });
-    group.bench_function("hand_written_twin", |b| {
-        b.iter_batched_ref(
-            || by_hand.clone(),
-            |c| c.step(1.0, black_box(&x)).unwrap(),
-            BatchSize::SmallInput,
-        )
-    });
+    bench_step(&mut group, "num_dual", &ad, 1.0, &x);
+    bench_step(&mut group, "hand_written_twin", &by_hand, 1.0, &x);
     group.finish();
 }
 
@@ -236,34 +244,16 @@ fn generic_cost(c: &mut Criterion) {
         )
         .unwrap();
     let mut group = c.benchmark_group("cost_cart_pendulum_step_Second");
-    group.bench_function("quadratic_closed_form", |b| {
-        b.iter_batched_ref(
-            || closed.clone(),
-            |c| c.step(1.0, black_box(&x)).unwrap(),
-            BatchSize::SmallInput,
-        )
-    });
-    group.bench_function("quadratic_through_num_dual", |b| {
-        b.iter_batched_ref(
-            || through_ad.clone(),
-            |c| c.step(1.0, black_box(&x)).unwrap(),
-            BatchSize::SmallInput,
-        )
-    });
-    group.bench_function("quadratic_derived", |b| {
-        b.iter_batched_ref(
-            || derived.clone(),
-            |c| c.step(1.0, black_box(&x)).unwrap(),
-            BatchSize::SmallInput,
-        )
-    });
-    group.bench_function("energy_derived", |b| {
-        b.iter_batched_ref(
-            || energy.clone(),
-            |c| c.step(1.0, black_box(&x)).unwrap(),
-            BatchSize::SmallInput,
-        )
-    });
+    bench_step(&mut group, "quadratic_closed_form", &closed, 1.0, &x);
+    bench_step(
+        &mut group,
+        "quadratic_through_num_dual",
+        &through_ad,
+        1.0,
+        &x,
+    );
+    bench_step(&mut group, "quadratic_derived", &derived, 1.0, &x);
+    bench_step(&mut group, "energy_derived", &energy, 1.0, &x);
     group.finish();
 }
 
@@ -408,13 +398,7 @@ fn bench(c: &mut Criterion) {
     for (name, order, reuse) in steps {
         // Warm up 1 s of the swing-up so the default control is realistic.
         let (warm, x) = warmed(cart_controller(order, reuse), x0, 1.0);
-        group.bench_function(name, |b| {
-            b.iter_batched_ref(
-                || warm.clone(),
-                |controller| controller.step(1.0, black_box(&x)).unwrap(),
-                BatchSize::SmallInput,
-            )
-        });
+        bench_step(&mut group, name, &warm, 1.0, &x);
     }
     for (name, reuse) in [
         ("closed_loop_10s_Second", true),
@@ -450,13 +434,13 @@ fn bench(c: &mut Criterion) {
             .unwrap();
         let run = warmed.run(Vector3::zeros(), 1.0).unwrap();
         let x = *run.states.last().unwrap();
-        group.bench_function(format!("control_step_{order:?}"), |b| {
-            b.iter_batched_ref(
-                || warmed.clone(),
-                |controller| controller.step(1.0, black_box(&x)).unwrap(),
-                BatchSize::SmallInput,
-            )
-        });
+        bench_step(
+            &mut group,
+            format!("control_step_{order:?}"),
+            &warmed,
+            1.0,
+            &x,
+        );
     }
     group.finish();
 }
@@ -524,13 +508,13 @@ fn quadrotor(c: &mut Criterion) {
             needle::paper::quadrotor_controller(order, needle::paper::quadrotor_cost(&model, None))
                 .unwrap();
         let (warm, x) = warmed(controller, start, 1.0);
-        group.bench_function(format!("control_step_{order:?}"), |b| {
-            b.iter_batched_ref(
-                || warm.clone(),
-                |c| c.step(1.0, black_box(&x)).unwrap(),
-                BatchSize::SmallInput,
-            )
-        });
+        bench_step(
+            &mut group,
+            format!("control_step_{order:?}"),
+            &warm,
+            1.0,
+            &x,
+        );
     }
     group.finish();
 }

@@ -319,14 +319,6 @@ fn inversion(out: &Output, lambda: f64, lambdas: &[f64]) -> Result<(), Box<dyn s
         &series,
         true,
     )?;
-    let angle = |run: &ClosedLoop<4, 1>| {
-        broken_at_wraps(
-            run.times
-                .iter()
-                .zip(&run.states)
-                .map(|(t, x)| (*t, wrap_angle(x[0]))),
-        )
-    };
     let ilqr_angle = broken_at_wraps(
         optimum
             .states
@@ -340,8 +332,8 @@ fn inversion(out: &Output, lambda: f64, lambdas: &[f64]) -> Result<(), Box<dyn s
         "t (s)",
         "θ wrapped (rad)",
         &[
-            Series::new("first order", angle(&first)),
-            Series::new("second order", angle(&second)),
+            Series::new("first order", wrapped_angle(&first)),
+            Series::new("second order", wrapped_angle(&second)),
             Series::new("iLQR offline", ilqr_angle),
         ],
         false,
@@ -460,6 +452,16 @@ fn inversion(out: &Output, lambda: f64, lambdas: &[f64]) -> Result<(), Box<dyn s
     }
     out.say(format!("wrote {}", out.dir.display()));
     Ok(())
+}
+
+/// θ wrapped over time along a closed loop, broken where it jumps across ±π.
+fn wrapped_angle(run: &ClosedLoop<4, 1>) -> Vec<(f64, f64)> {
+    broken_at_wraps(
+        run.times
+            .iter()
+            .zip(&run.states)
+            .map(|(t, x)| (*t, wrap_angle(x[0]))),
+    )
 }
 
 /// Points of a wrapped angle, with a break (NaN) where it jumps across ±π.
@@ -738,22 +740,14 @@ fn energy(out: &Output, lambda: f64, theta0: f64) -> Result<(), Box<dyn std::err
             trajectory_rows(run),
         )?;
     }
-    let angle = |run: &ClosedLoop<4, 1>| {
-        broken_at_wraps(
-            run.times
-                .iter()
-                .zip(&run.states)
-                .map(|(t, x)| (*t, wrap_angle(x[0]))),
-        )
-    };
     line_plot(
         &out.svg("theta"),
         &format!("Energy-shaped swing-up from θ = {theta0:.3} (λ₀ = {lambda:e})"),
         "t (s)",
         "θ wrapped (rad)",
         &[
-            Series::new("first order", angle(&first)),
-            Series::new("second order", angle(&second)),
+            Series::new("first order", wrapped_angle(&first)),
+            Series::new("second order", wrapped_angle(&second)),
         ],
         false,
     )?;
