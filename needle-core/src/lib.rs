@@ -29,7 +29,7 @@ mod test_models;
 pub use controller::{
     ActionKind, ApplicationTime, ClosedLoop, CsvObserver, FailurePolicy, FixedHorizonRun,
     IterationRecord, LineSearch, NeedleController, NeedleControllerBuilder, NonConvexPolicy,
-    Observer, Order, StepReport, Window,
+    Observer, Order, RecedingHorizon, StepReport, Window, run_receding_horizon,
 };
 pub use cost::{Cost, QuadraticCost};
 pub use derivatives::{Derivatives, PointDerivatives};

@@ -18,7 +18,7 @@ use crate::cost::{Cost, QuadraticCost, check_cost_for_model};
 use crate::derivatives::Derivatives;
 use crate::error::Error;
 use crate::horizon::Horizon;
-use crate::integrate::{self, Record, Simulator};
+use crate::integrate::{Record, Simulator};
 use crate::mode_insertion::QuadraticModel;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
@@ -38,6 +38,9 @@ pub struct IlqrSettings {
     pub mu_max: f64,
     /// Line-search step sizes tried: 1, ½, ¼, … this many times.
     pub line_search_steps: u32,
+    /// Iterations per sample time when the solver runs as MPC through
+    /// [`Ilqr::receding`] (the cost of one sample grows linearly with it).
+    pub mpc_iterations: usize,
 }
 
 impl Default for IlqrSettings {
@@ -49,6 +52,7 @@ impl Default for IlqrSettings {
             mu_initial: 1e-6,
             mu_max: 1e10,
             line_search_steps: 12,
+            mpc_iterations: 2,
         }
     }
 }
@@ -659,7 +663,7 @@ where
         duration: f64,
         sample_time: f64,
         iterations: usize,
-        mut measure: impl FnMut(f64, &SVector<f64, NX>) -> SVector<f64, NX>,
+        measure: impl FnMut(f64, &SVector<f64, NX>) -> SVector<f64, NX>,
         delay: usize,
     ) -> Result<crate::controller::ClosedLoop<NX, NU>, Error>
     where
@@ -682,51 +686,117 @@ where
                 ),
             });
         }
-        let (cells, samples) = (cells.round() as usize, samples.round() as usize);
-        let mut run = crate::controller::ClosedLoop {
-            times: vec![0.0],
-            states: vec![x0],
-            controls: Vec::with_capacity(samples.min(1 << 16)),
-            horizon_costs: Vec::with_capacity(samples.min(1 << 16)),
-            total_cost: 0.0,
-            reports: Vec::new(),
-            fallbacks: Vec::new(),
-        };
-        let mut x = x0;
-        let mut running = 0.0;
-        let mut log = Vec::with_capacity(iterations);
-        let mut plant_states = vec![x0; cells + 1];
-        let mut pipeline = vec![SVector::<f64, NU>::zeros(); (delay + 1) * cells];
-        for i in 0..samples {
-            let t = i as f64 * sample_time;
-            let measured = measure(t, &x);
-            let horizon_cost = self.mpc_step(t, &measured, iterations, &mut log)?;
-            run.horizon_costs.push(horizon_cost);
-            pipeline.rotate_left(cells);
-            let end = pipeline.len();
-            pipeline[end - cells..].copy_from_slice(&self.controls[..cells]);
-            run.controls.push(pipeline[0]);
-            plant_states[0] = x;
-            running += integrate::advance_plant(
-                plant,
-                &self.cost,
-                t,
-                dt,
-                &pipeline[..cells],
-                &mut plant_states,
-            )?;
-            x = plant_states[cells];
-            self.shift(cells);
-            run.times.push((i + 1) as f64 * sample_time);
-            run.states.push(x);
+        let mut mpc = self.receding(sample_time)?.with_iterations(iterations);
+        crate::controller::run_receding_horizon(
+            &mut mpc,
+            plant,
+            x0,
+            duration,
+            measure,
+            delay,
+            |_, _| {},
+        )
+    }
+
+    /// The solver as a receding-horizon controller (iLQR-MPC) with one sample every
+    /// `sample_time` and [`IlqrSettings::mpc_iterations`] iterations per sample, for
+    /// [`run_receding_horizon`](crate::controller::run_receding_horizon) or a loop of
+    /// one's own.
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] for a sample time that is not a positive whole
+    /// multiple of dt within the horizon.
+    pub fn receding(&mut self, sample_time: f64) -> Result<IlqrMpc<'_, S, NX, NU, C>, Error> {
+        let dt = self.horizon.dt();
+        let cells = sample_time / dt;
+        if !(cells.is_finite()
+            && cells >= 1.0 - 1e-9
+            && (cells - cells.round()).abs() <= 1e-9 * cells)
+            || cells.round() as usize > self.horizon.steps()
+        {
+            return Err(Error::InvalidArgument {
+                what: "MPC sample time",
+                reason: format!(
+                    "{sample_time} must be a whole multiple of dt {dt} within the horizon"
+                ),
+            });
         }
-        run.total_cost = self.simulator().plus_terminal(
-            samples as f64 * sample_time,
-            running,
-            &x,
-            "closed-loop cost",
-        )?;
-        Ok(run)
+        let iterations = self.settings.mpc_iterations;
+        Ok(IlqrMpc {
+            cells: cells.round() as usize,
+            sample_time,
+            iterations,
+            log: Vec::with_capacity(iterations),
+            solver: self,
+        })
+    }
+}
+
+/// iLQR as MPC: each sample, a fixed number of iterations warm-started from the
+/// previous plan shifted by one sample ([`Ilqr::receding`]).
+#[derive(Debug)]
+pub struct IlqrMpc<'a, S, const NX: usize, const NU: usize, C = QuadraticCost<NX, NU>> {
+    solver: &'a mut Ilqr<S, NX, NU, C>,
+    cells: usize,
+    sample_time: f64,
+    iterations: usize,
+    log: Vec<IlqrIteration>,
+}
+
+impl<S, C, const NX: usize, const NU: usize> IlqrMpc<'_, S, NX, NU, C> {
+    /// Runs `iterations` iterations per sample instead of the settings' count.
+    pub fn with_iterations(mut self, iterations: usize) -> Self {
+        self.iterations = iterations;
+        self.log.reserve(iterations);
+        self
+    }
+
+    /// The iterations of the last sample.
+    pub fn last_iterations(&self) -> &[IlqrIteration] {
+        &self.log
+    }
+}
+
+impl<S, C, const NX: usize, const NU: usize> crate::controller::RecedingHorizon<NX, NU>
+    for IlqrMpc<'_, S, NX, NU, C>
+where
+    S: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
+{
+    /// The horizon cost before the sample's iterations.
+    type Report = f64;
+    type Cost = C;
+
+    fn cost(&self) -> &C {
+        &self.solver.cost
+    }
+
+    fn dt(&self) -> f64 {
+        self.solver.horizon.dt()
+    }
+
+    fn sample_cells(&self) -> usize {
+        self.cells
+    }
+
+    fn sample_time(&self) -> f64 {
+        self.sample_time
+    }
+
+    fn plan(&mut self, t: f64, x: &SVector<f64, NX>) -> Result<f64, Error> {
+        self.solver.mpc_step(t, x, self.iterations, &mut self.log)
+    }
+
+    fn horizon_cost(report: &f64) -> f64 {
+        *report
+    }
+
+    fn planned_controls(&self) -> &[SVector<f64, NU>] {
+        &self.solver.controls
+    }
+
+    fn recede(&mut self) {
+        self.solver.shift(self.cells);
     }
 }
 

@@ -2,14 +2,14 @@
 //! receding-horizon closed loops (`run`, `run_with_plant`, `run_observed`,
 //! `run_measured`), with the receding of the stored control (`advance`).
 
-use super::step::check_finite;
+use super::receding::{RecedingHorizon, run_receding_horizon};
 use super::{
-    ClosedLoop, FailurePolicy, FixedHorizonRun, IterationRecord, MAX_SAMPLES, NeedleController,
-    Observer,
+    ClosedLoop, FailurePolicy, FixedHorizonRun, IterationRecord, NeedleController, Observer,
+    StepReport,
 };
 use crate::cost::Cost;
 use crate::error::Error;
-use crate::integrate::{self, Record, Simulator};
+use crate::integrate::{Record, Simulator};
 use crate::system::ControlAffine;
 use nalgebra::SVector;
 
@@ -150,93 +150,25 @@ where
         plant: &P,
         x0: SVector<f64, NX>,
         duration: f64,
-        mut measure: impl FnMut(f64, &SVector<f64, NX>) -> SVector<f64, NX>,
+        measure: impl FnMut(f64, &SVector<f64, NX>) -> SVector<f64, NX>,
         delay: usize,
         observer: &mut impl Observer<NU>,
     ) -> Result<ClosedLoop<NX, NU>, Error>
     where
         P: ControlAffine<NX, NU>,
     {
-        check_finite("initial state", &x0)?;
-        let ts = self.settings.sample_time;
-        let samples = duration / ts;
-        if !duration.is_finite()
-            || duration <= 0.0
-            || (samples - samples.round()).abs() > 1e-9 * samples.max(1.0)
-            || samples.round() > MAX_SAMPLES as f64
-        {
-            return Err(Error::InvalidArgument {
-                what: "duration",
-                reason: format!(
-                    "{duration} must be a positive whole number of sample times {ts}, at most {MAX_SAMPLES} of them"
-                ),
-            });
-        }
-        let samples = samples.round() as usize;
-        let dt = self.settings.horizon.dt();
-        let cells = (ts / dt).round() as usize;
-        let capacity = samples.min(1 << 16);
-        let mut run = ClosedLoop {
-            times: Vec::with_capacity(capacity + 1),
-            states: Vec::with_capacity(capacity + 1),
-            controls: Vec::with_capacity(capacity),
-            horizon_costs: Vec::with_capacity(capacity),
-            total_cost: 0.0,
-            reports: Vec::with_capacity(capacity),
-            fallbacks: Vec::new(),
-        };
-        let mut plant_states = vec![x0; cells + 1];
-        // Controls on their way to the plant: `delay` samples of `cells` cells.
-        let mut pipeline = vec![SVector::<f64, NU>::zeros(); (delay + 1) * cells];
-        let mut x = x0;
-        let mut running = 0.0;
-        run.times.push(0.0);
-        run.states.push(x);
-        for i in 0..samples {
-            let t = i as f64 * ts;
-            let measured = measure(t, &x);
-            match self.step(t, &measured) {
-                Ok(report) => {
-                    observer.on_step(&report);
-                    run.horizon_costs.push(report.cost_before);
-                    run.reports.push(report);
+        let mut reports = Vec::new();
+        let mut run =
+            run_receding_horizon(self, plant, x0, duration, measure, delay, |t, outcome| {
+                match outcome {
+                    Ok(report) => {
+                        observer.on_step(&report);
+                        reports.push(report);
+                    }
+                    Err(error) => observer.on_fallback(t, error),
                 }
-                Err(error @ (Error::Diverged { .. } | Error::NonFinite { .. }))
-                    if self.settings.options.failure == FailurePolicy::KeepDefaultControl =>
-                {
-                    observer.on_fallback(t, &error);
-                    run.fallbacks.push((t, error));
-                }
-                Err(error) => return Err(error),
-            }
-            if self.controls[..cells]
-                .iter()
-                .any(|u| u.iter().any(|v| !v.is_finite()))
-            {
-                return Err(Error::Diverged {
-                    what: "control",
-                    time: t,
-                });
-            }
-            pipeline.rotate_left(cells);
-            let end = pipeline.len();
-            pipeline[end - cells..].copy_from_slice(&self.controls[..cells]);
-            let applied = &pipeline[..cells];
-            run.controls.push(applied[0]);
-            plant_states[0] = x;
-            running +=
-                integrate::advance_plant(plant, &self.cost, t, dt, applied, &mut plant_states)?;
-            x = plant_states[cells];
-            self.advance();
-            run.times.push((i + 1) as f64 * ts);
-            run.states.push(x);
-        }
-        run.total_cost = Simulator {
-            model: plant,
-            cost: &self.cost,
-            dt,
-        }
-        .plus_terminal(samples as f64 * ts, running, &x, "closed-loop cost")?;
+            })?;
+        run.reports = reports;
         Ok(run)
     }
 
@@ -257,5 +189,54 @@ where
     /// How many control cells (steps of dt) one sample time spans.
     pub fn sample_cells(&self) -> usize {
         ((self.settings.sample_time / self.settings.horizon.dt()).round() as usize).max(1)
+    }
+}
+
+impl<S, C, const NX: usize, const NU: usize> RecedingHorizon<NX, NU>
+    for NeedleController<S, NX, NU, C>
+where
+    S: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
+{
+    type Report = StepReport<NU>;
+    type Cost = C;
+
+    fn cost(&self) -> &C {
+        &self.cost
+    }
+
+    fn dt(&self) -> f64 {
+        self.settings.horizon.dt()
+    }
+
+    fn sample_cells(&self) -> usize {
+        NeedleController::sample_cells(self)
+    }
+
+    fn sample_time(&self) -> f64 {
+        self.settings.sample_time
+    }
+
+    fn plan(&mut self, t: f64, x: &SVector<f64, NX>) -> Result<StepReport<NU>, Error> {
+        self.step(t, x)
+    }
+
+    fn horizon_cost(report: &StepReport<NU>) -> f64 {
+        report.cost_before
+    }
+
+    /// Under [`FailurePolicy::KeepDefaultControl`], a step that failed on a non-finite
+    /// value (a NaN measurement, a diverging rollout).
+    fn falls_back_on(&self, error: &Error) -> bool {
+        self.settings.options.failure == FailurePolicy::KeepDefaultControl
+            && matches!(error, Error::Diverged { .. } | Error::NonFinite { .. })
+    }
+
+    fn planned_controls(&self) -> &[SVector<f64, NU>] {
+        &self.controls
+    }
+
+    fn recede(&mut self) {
+        self.advance();
     }
 }

@@ -10,10 +10,12 @@
 
 mod drivers;
 mod observer;
+mod receding;
 mod settings;
 mod step;
 
 pub use observer::{CsvObserver, Observer};
+pub use receding::{RecedingHorizon, run_receding_horizon};
 pub use settings::NeedleControllerBuilder;
 
 use crate::cost::{Cost, QuadraticCost};
