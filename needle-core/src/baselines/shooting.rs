@@ -1,0 +1,209 @@
+//! Single shooting: the discretized objective of the iLQR baseline as a function of
+//! the horizon's controls alone, with its exact gradient by the discrete adjoint.
+//! What a general NMPC solver (PANOC, L-BFGS-B, SQP) needs to control a needle model:
+//! the decision variables are the controls u₀ … u_{N−1} (flat, cell-major, NU per
+//! cell), the state is eliminated by the RK4 map x_{k+1} = F(x_k, u_k), and
+//!
+//! J(u) = Σₖ dt·l(t_k, x_k, u_k) + m(x_N),
+//!
+//! ∂J/∂u_k = dt·R(u_k − u_ref(t_k)) + (∂F/∂u)ᵀ λ_{k+1},  λ_N = ∇m(x_N),
+//! λ_k = dt·∇ℓ(t_k, x_k) + (∂F/∂x)ᵀ λ_{k+1},
+//!
+//! with ∂F/∂x, ∂F/∂u exact (num-dual). Buffers are allocated once; an evaluation does
+//! not allocate.
+
+use crate::cost::{Cost, QuadraticCost, check_cost_for_model};
+use crate::derivatives::{Derivatives, rk4_step};
+use crate::error::Error;
+use crate::horizon::Horizon;
+use crate::system::ControlAffine;
+use nalgebra::{SMatrix, SVector};
+
+/// The single-shooting objective J(u) of a model, cost and horizon, and its gradient.
+///
+/// # Example
+/// ```
+/// use needle_core::baselines::SingleShooting;
+/// use needle_core::{ControlAffine, Horizon, QuadraticCost, Scalar};
+/// use nalgebra::{SMatrix, SVector};
+///
+/// /// ẋ = u.
+/// #[derive(Clone)]
+/// struct Integrator;
+/// impl ControlAffine<1, 1> for Integrator {
+///     const STATE_NAMES: [&'static str; 1] = ["x"];
+///     const INPUT_NAMES: [&'static str; 1] = ["u"];
+///     fn drift<S: Scalar>(&self, _x: &SVector<S, 1>) -> SVector<S, 1> {
+///         SVector::from([S::from(0.0)])
+///     }
+///     fn fields<S: Scalar>(&self, _x: &SVector<S, 1>) -> SMatrix<S, 1, 1> {
+///         SMatrix::from_element(S::from(1.0))
+///     }
+/// }
+/// let cost = QuadraticCost::new(
+///     SMatrix::<f64, 1, 1>::new(1.0),
+///     SMatrix::<f64, 1, 1>::new(0.1),
+///     SMatrix::<f64, 1, 1>::new(1.0),
+///     SVector::zeros(),
+/// )?;
+/// let mut shooting = SingleShooting::new(Integrator, cost, Horizon::new(1.0, 0.1)?)?;
+/// let x0 = SVector::from([1.0]);
+/// let u = vec![-0.5; shooting.variables()];
+/// let mut gradient = vec![0.0; shooting.variables()];
+/// let j = shooting.objective_and_gradient(0.0, &x0, &u, &mut gradient)?;
+/// // The first control's partial derivative, by a central difference.
+/// let mut plus = u.clone();
+/// plus[0] += 1e-6;
+/// let mut minus = u.clone();
+/// minus[0] -= 1e-6;
+/// let fd = (shooting.objective(0.0, &x0, &plus)? - shooting.objective(0.0, &x0, &minus)?) / 2e-6;
+/// assert!((gradient[0] - fd).abs() < 1e-7);
+/// assert_eq!(j, shooting.objective(0.0, &x0, &u)?);
+/// # Ok::<(), needle_core::Error>(())
+/// ```
+#[derive(Clone, Debug)]
+pub struct SingleShooting<S, const NX: usize, const NU: usize, C = QuadraticCost<NX, NU>> {
+    model: S,
+    cost: C,
+    control_weight: SMatrix<f64, NU, NU>,
+    horizon: Horizon,
+    states: Vec<SVector<f64, NX>>,
+}
+
+impl<S, C, const NX: usize, const NU: usize> SingleShooting<S, NX, NU, C>
+where
+    S: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
+{
+    /// The objective of `model` and `cost` over `horizon`.
+    ///
+    /// # Errors
+    /// The cost's errors as [`Ilqr::new`](super::Ilqr::new).
+    pub fn new(model: S, cost: C, horizon: Horizon) -> Result<Self, Error> {
+        check_cost_for_model::<S, C, NX, NU>(&cost)?;
+        Ok(SingleShooting {
+            model,
+            control_weight: cost.control_weight(),
+            cost,
+            states: vec![SVector::zeros(); horizon.steps() + 1],
+            horizon,
+        })
+    }
+
+    /// The number of decision variables, N·NU.
+    pub fn variables(&self) -> usize {
+        self.horizon.steps() * NU
+    }
+
+    /// The horizon.
+    pub fn horizon(&self) -> &Horizon {
+        &self.horizon
+    }
+
+    /// The cost.
+    pub fn cost(&self) -> &C {
+        &self.cost
+    }
+
+    /// The states of the last evaluation, x₀ … x_N.
+    pub fn states(&self) -> &[SVector<f64, NX>] {
+        &self.states
+    }
+
+    fn check(&self, x0: &SVector<f64, NX>, controls: &[f64]) -> Result<(), Error> {
+        if controls.len() != self.variables() {
+            return Err(Error::InvalidArgument {
+                what: "single-shooting controls",
+                reason: format!(
+                    "{} values for {} variables",
+                    controls.len(),
+                    self.variables()
+                ),
+            });
+        }
+        if x0.iter().chain(controls).any(|v| !v.is_finite()) {
+            return Err(Error::NonFinite {
+                what: "single-shooting state or controls",
+            });
+        }
+        Ok(())
+    }
+
+    fn control(controls: &[f64], k: usize) -> SVector<f64, NU> {
+        SVector::from_column_slice(&controls[k * NU..(k + 1) * NU])
+    }
+
+    /// J(u) from `x0` on the horizon starting at absolute time `t0`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] for a wrong number of controls; [`Error::NonFinite`]
+    /// for a non-finite `x0` or control; [`Error::Diverged`] if the rollout does.
+    pub fn objective(
+        &mut self,
+        t0: f64,
+        x0: &SVector<f64, NX>,
+        controls: &[f64],
+    ) -> Result<f64, Error> {
+        self.check(x0, controls)?;
+        let dt = self.horizon.dt();
+        let n = self.horizon.steps();
+        self.states[0] = *x0;
+        let mut j = 0.0;
+        for k in 0..n {
+            let t = t0 + k as f64 * dt;
+            let u = Self::control(controls, k);
+            j += dt * self.cost.running_cost_at(t, &self.states[k], &u);
+            self.states[k + 1] = rk4_step(&self.model, &self.states[k], &u, dt);
+        }
+        j += self
+            .cost
+            .terminal_cost_at(t0 + n as f64 * dt, &self.states[n]);
+        if !j.is_finite() {
+            return Err(Error::Diverged {
+                what: "single-shooting rollout",
+                time: t0,
+            });
+        }
+        Ok(j)
+    }
+
+    /// J(u) and ∂J/∂u into `gradient` (same layout as `controls`).
+    ///
+    /// # Errors
+    /// As [`objective`](Self::objective); [`Error::InvalidArgument`] for a gradient of
+    /// the wrong length.
+    pub fn objective_and_gradient(
+        &mut self,
+        t0: f64,
+        x0: &SVector<f64, NX>,
+        controls: &[f64],
+        gradient: &mut [f64],
+    ) -> Result<f64, Error> {
+        if gradient.len() != self.variables() {
+            return Err(Error::InvalidArgument {
+                what: "single-shooting gradient",
+                reason: format!(
+                    "{} values for {} variables",
+                    gradient.len(),
+                    self.variables()
+                ),
+            });
+        }
+        let j = self.objective(t0, x0, controls)?;
+        let dt = self.horizon.dt();
+        let n = self.horizon.steps();
+        let mut lambda = self
+            .cost
+            .terminal_cost_gradient(t0 + n as f64 * dt, &self.states[n]);
+        for k in (0..n).rev() {
+            let t = t0 + k as f64 * dt;
+            let u = Self::control(controls, k);
+            let (_, a, b) = self.model.rk4_step_jacobians(&self.states[k], &u, dt);
+            let g =
+                self.control_weight * (u - self.cost.control_reference(t)) * dt + b.tr_mul(&lambda);
+            gradient[k * NU..(k + 1) * NU].copy_from_slice(g.as_slice());
+            lambda = self.cost.state_cost_gradient(t, &self.states[k]) * dt + a.tr_mul(&lambda);
+        }
+        Ok(j)
+    }
+}
