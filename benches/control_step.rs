@@ -12,11 +12,16 @@
 //! `cargo bench --bench control_step`
 
 mod chains;
+#[path = "../examples/support/forward_by_hand.rs"]
+mod forward_by_hand;
 #[path = "../examples/support/quadrotor_by_hand.rs"]
 mod quadrotor_by_hand;
 mod thrusters;
 
 use criterion::{BatchSize, BenchmarkId, Criterion, criterion_group, criterion_main};
+use forward_by_hand::cart_forward_by_hand;
+#[cfg(target_arch = "x86_64")]
+use forward_by_hand::cart_forward_by_hand_avx2;
 use needle::core::baselines::{Ilqr, IlqrSettings};
 use needle::core::{NeedleControllerBuilder, PointDerivatives};
 use needle::models::{CartPendulum, DiffDrive};
@@ -44,39 +49,6 @@ fn cart_controller(order: Order, reuse_rollout: bool) -> NeedleController<CartPe
         .reuse_rollout(reuse_rollout)
         .build()
         .unwrap()
-}
-
-/// [`cart_forward_by_hand`] compiled for AVX2, as the needle step and the iLQR
-/// iterations are on a processor that has it: the unit measured on the same
-/// instruction set as what it is the unit of.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn cart_forward_by_hand_avx2(x0: Vector4<f64>, u: &[f64], dt: f64) -> Vector4<f64> {
-    cart_forward_by_hand(x0, u, dt)
-}
-
-/// One forward RK4 simulation of the cart pendulum over `steps` steps, by hand.
-#[inline(always)]
-fn cart_forward_by_hand(x0: Vector4<f64>, u: &[f64], dt: f64) -> Vector4<f64> {
-    let (m, l, b, g) = (0.2, 1.0, 0.01, 9.81);
-    let f = |x: &Vector4<f64>, a: f64| {
-        let (s, c) = x[0].sin_cos();
-        Vector4::new(
-            x[1],
-            g * s / l - b * x[1] / (m * l * l) + c / l * a,
-            x[3],
-            a,
-        )
-    };
-    let mut x = x0;
-    for &a in u {
-        let k1 = f(&x, a);
-        let k2 = f(&(x + k1 * (dt / 2.0)), a);
-        let k3 = f(&(x + k2 * (dt / 2.0)), a);
-        let k4 = f(&(x + k3 * dt), a);
-        x += (k1 + (k2 + k3) * 2.0 + k4) * (dt / 6.0);
-    }
-    x
 }
 
 /// The cart pendulum with hand-written derivatives (benchmark only): the same dynamics

@@ -9,11 +9,15 @@ mod support;
 use clap::{Parser, Subcommand};
 use needle::core::ClosedLoop;
 use needle::core::cost::wrap_angle;
+use needle::models::CartPendulum;
+use needle::nalgebra::{SVector, Vector4};
 use needle::paper;
 use needle::prelude::*;
 use plotters::prelude::*;
 use rayon::prelude::*;
 use serde_json::json;
+use support::front::{FrontConfig, FrontOptimum, FrontSweep, FrontTask, time_us};
+use support::shard::{MergeArgs, ShardArgs, Sweep, TrialError, read_shards, run_sweep};
 use support::{Output, Series, heat_map, line_plot};
 
 #[derive(Parser)]
@@ -50,6 +54,8 @@ enum Scenario {
         /// A 3 × 3 grid of scales (0.7, 1.0, 1.3) instead of 7 × 7
         #[arg(long)]
         quick: bool,
+        #[command(flatten)]
+        shard: ShardArgs,
     },
     /// Not in the paper: the swing-up of Figs. 8 and 10 under the energy-shaped cost
     /// ℓ = w(1 − cos θ) + ½·c·x² (a general cost) instead of the wrapped quadratic error
@@ -61,6 +67,28 @@ enum Scenario {
         #[arg(long, default_value_t = paper::ENERGY_THETA0)]
         theta0: f64,
     },
+    /// Not in the paper: every receding-horizon controller a user would pick (needle,
+    /// iLQR-MPC, MPPI, PANOC) at several compute budgets on the Fig. 8 swing-up:
+    /// compute per sample against closed-loop cost, and the Pareto front
+    Front {
+        /// λ₀ values of the needle points
+        #[arg(long, value_delimiter = ',', default_value = "1e-3,1e-2")]
+        lambdas: Vec<f64>,
+        /// MPPI's exploration σ (m/s²)
+        #[arg(long, default_value_t = MPPI_EXPLORATION)]
+        mppi_sigma: f64,
+        /// MPPI's temperature λ
+        #[arg(long, default_value_t = MPPI_TEMPERATURE)]
+        mppi_temperature: f64,
+        /// Only these methods (needle_first, needle_second, ilqr_mpc, mppi, panoc)
+        #[arg(long, value_delimiter = ',')]
+        methods: Option<Vec<String>>,
+        #[command(flatten)]
+        shard: ShardArgs,
+    },
+    /// Assembles the JSON lines of `--shard K/N` runs of a sweep (sweep, robustness,
+    /// front) into what the unsharded run writes
+    Merge(MergeArgs),
     /// Fig. 9: second order from every initial angle, time until every state stays within 0.01
     Sweep {
         /// Angle step (degrees)
@@ -69,6 +97,8 @@ enum Scenario {
         /// Simulated time per angle (s)
         #[arg(long, default_value_t = 12.0)]
         duration: f64,
+        #[command(flatten)]
+        shard: ShardArgs,
     },
 }
 
@@ -84,22 +114,193 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             lambda,
             &lambdas,
         ),
-        Scenario::Robustness { quick } => robustness(
+        Scenario::Robustness { quick, shard } => run_sweep(
+            &RobustnessGrid::new(RobustnessConfig { quick }),
             &Output::new("cart_pendulum", "robustness", &cli.output)?,
-            quick,
+            shard.shard,
         ),
         Scenario::Energy { lambda, theta0 } => energy(
             &Output::new("cart_pendulum", "energy", &cli.output)?,
             lambda,
             theta0,
         ),
-        Scenario::Sweep { step_deg, duration } => sweep(
-            &Output::new("cart_pendulum", "sweep", &cli.output)?,
+        Scenario::Front {
+            lambdas,
+            mppi_sigma,
+            mppi_temperature,
+            methods,
+            shard,
+        } => run_sweep(
+            &cart_front(FrontConfig {
+                lambdas,
+                mppi_exploration: vec![mppi_sigma],
+                mppi_temperature,
+                methods,
+            })?,
+            &Output::new("cart_pendulum", "front", &cli.output)?,
+            shard.shard,
+        ),
+        Scenario::Sweep {
             step_deg,
             duration,
+            shard,
+        } => run_sweep(
+            &AngleSweep::new(SweepConfig { step_deg, duration })?,
+            &Output::new("cart_pendulum", "sweep", &cli.output)?,
+            shard.shard,
         ),
+        Scenario::Merge(merge) => {
+            let out = Output::new("cart_pendulum", &merge.sweep, &cli.output)?;
+            match merge.sweep.as_str() {
+                AngleSweep::NAME => {
+                    let (config, results) = read_shards(AngleSweep::NAME, &merge.files)?;
+                    AngleSweep::new(config)?.assemble(&out, &results)
+                }
+                RobustnessGrid::NAME => {
+                    let (config, results) = read_shards(RobustnessGrid::NAME, &merge.files)?;
+                    RobustnessGrid::new(config).assemble(&out, &results)
+                }
+                "front" => {
+                    let (config, results) = read_shards("front", &merge.files)?;
+                    cart_front(config)?.assemble(&out, &results)
+                }
+                other => Err(format!(
+                    "merge: no sweep {other:?} (sweeps: sweep, robustness, front)"
+                )
+                .into()),
+            }
+        }
     }
 }
+
+/// MPPI's exploration σ on the cart's acceleration (m/s²) in the front.
+const MPPI_EXPLORATION: f64 = 5.0;
+/// MPPI's temperature in the front.
+const MPPI_TEMPERATURE: f64 = 1.0;
+
+/// The front on the Fig. 8 swing-up.
+fn cart_front(
+    config: FrontConfig,
+) -> Result<FrontSweep<CartPendulum, 4, 1>, Box<dyn std::error::Error>> {
+    let [sigma] = config.mppi_exploration[..] else {
+        return Err("the cart pendulum has one input: one MPPI σ".into());
+    };
+    if config.lambdas.is_empty() {
+        return Err("--lambdas: at least one λ₀".into());
+    }
+    Ok(FrontSweep {
+        methods: FrontSweep::<CartPendulum, 4, 1>::methods_of(&config),
+        task: FrontTask {
+            model: CartPendulum::default(),
+            cost: paper::cart_pendulum_swing_up_cost(0.3),
+            bounds: (SVector::from([-20.0]), SVector::from([20.0])),
+            horizon: 1.2,
+            dt: paper::DT,
+            duration: paper::INVERSION_DURATION,
+            x0: Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0),
+            mppi_exploration: SVector::from([sigma]),
+            mppi_temperature: config.mppi_temperature,
+            noisy_state: 0,
+            mismatched: |model: &CartPendulum, mass, length| CartPendulum {
+                m: model.m * mass,
+                l: model.l * length,
+                ..model.clone()
+            },
+            reached_from: paper::time_to_invert,
+            succeeded: |run| paper::time_to_invert_within(run, paper::ROBUST_BAND).is_some(),
+        },
+        forward_us: cart_forward_us,
+        optimum: cart_swing_up_optimum,
+        title: "cart pendulum swing-up (T = 1.2 s, tₛ = dt = 0.01 s, |u| ≤ 20, 10 s): compute per sample against closed-loop cost",
+        extra: json!({
+            "task": "cart_pendulum swing-up from θ = π",
+            "mppi_exploration": sigma,
+            "mppi_temperature": config.mppi_temperature,
+        }),
+        config,
+    })
+}
+
+/// One hand-written forward RK4 simulation of the 1.2 s horizon (µs), on the
+/// instruction set the controllers run on.
+fn cart_forward_us() -> f64 {
+    use support::forward_by_hand::cart_forward_by_hand;
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let controls = vec![0.5; 120];
+    let run = || {
+        std::hint::black_box(cart_forward_by_hand(
+            std::hint::black_box(x0),
+            std::hint::black_box(&controls),
+            paper::DT,
+        ));
+    };
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        use support::forward_by_hand::cart_forward_by_hand_avx2;
+        return time_us(200, || {
+            // SAFETY: AVX2 was detected just above.
+            std::hint::black_box(unsafe {
+                cart_forward_by_hand_avx2(
+                    std::hint::black_box(x0),
+                    std::hint::black_box(&controls),
+                    paper::DT,
+                )
+            });
+        });
+    }
+    time_us(200, run)
+}
+
+/// The swing-up optimum, with PANOC offline as a check: from zero controls, and
+/// started at the optimum itself (does another solver find lower nearby?).
+fn cart_swing_up_optimum() -> Result<FrontOptimum, needle::Error> {
+    use support::front::panoc_offline;
+    let optimum = paper::cart_pendulum_swing_up_optimum()?;
+    let horizon = Horizon::new(paper::INVERSION_DURATION, paper::DT)?;
+    let bounds = (SVector::from([-20.0]), SVector::from([20.0]));
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let (model, cost) = (
+        CartPendulum::default(),
+        paper::cart_pendulum_swing_up_cost(0.3),
+    );
+    let (from_zero, zero_iterations) = panoc_offline(
+        &model,
+        &cost,
+        horizon,
+        bounds,
+        &x0,
+        None,
+        PANOC_OFFLINE_ITERATIONS,
+    )?;
+    let (from_optimum, optimum_iterations) = panoc_offline(
+        &model,
+        &cost,
+        horizon,
+        bounds,
+        &x0,
+        Some(&optimum.solution.controls),
+        PANOC_OFFLINE_ITERATIONS,
+    )?;
+    Ok(FrontOptimum {
+        total_cost: optimum.solution.total_cost,
+        method: optimum.method.to_owned(),
+        iterations: optimum.iterations,
+        seconds: optimum.seconds,
+        checks: vec![
+            (
+                format!("PANOC offline from zero controls, {zero_iterations} iterations"),
+                from_zero,
+            ),
+            (
+                format!("PANOC offline started at the optimum, {optimum_iterations} iterations"),
+                from_optimum,
+            ),
+        ],
+    })
+}
+
+/// Iterations of the offline PANOC check of the swing-up optimum.
+const PANOC_OFFLINE_ITERATIONS: usize = 3000;
 
 fn near_equilibrium(out: &Output, iterations: usize) -> Result<(), Box<dyn std::error::Error>> {
     let first = paper::cart_pendulum_near_equilibrium(Order::First, iterations)?;
@@ -518,205 +719,296 @@ fn snapshots(
     Ok(())
 }
 
-fn sweep(out: &Output, step_deg: f64, duration: f64) -> Result<(), Box<dyn std::error::Error>> {
-    if !(step_deg > 0.0 && step_deg <= 360.0) {
-        return Err(format!("--step-deg {step_deg} must be in (0, 360]").into());
+/// The flags that fix the trials of `sweep`.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct SweepConfig {
+    step_deg: f64,
+    duration: f64,
+}
+
+/// Fig. 9 as a sweep: one trial per initial angle.
+struct AngleSweep {
+    config: SweepConfig,
+    angles: Vec<f64>,
+}
+
+impl AngleSweep {
+    fn new(config: SweepConfig) -> Result<Self, Box<dyn std::error::Error>> {
+        let step_deg = config.step_deg;
+        if !(step_deg > 0.0 && step_deg <= 360.0) {
+            return Err(format!("--step-deg {step_deg} must be in (0, 360]").into());
+        }
+        let n = (360.0 / step_deg).floor() as usize + 1;
+        let angles = (0..n).map(|k| k as f64 * step_deg).collect();
+        Ok(AngleSweep { config, angles })
     }
-    let n = (360.0 / step_deg).floor() as usize + 1;
-    let angles: Vec<f64> = (0..n).map(|k| k as f64 * step_deg).collect();
-    let bar = out.progress(n as u64, "angles");
-    let times: Vec<Option<f64>> = angles
-        .par_iter()
-        .map(|deg| {
-            let t = paper::cart_pendulum_sweep_trial(deg.to_radians(), duration);
-            bar.inc(1);
-            t
-        })
-        .collect::<Result<_, _>>()?;
-    bar.finish_and_clear();
-    out.csv(
-        "times",
-        &["angle_deg", "time_s"],
-        angles
-            .iter()
-            .zip(&times)
-            .map(|(a, t)| vec![*a, t.unwrap_or(f64::NAN)]),
-    )?;
-    line_plot(
-        &out.svg("times"),
-        "Fig. 9: time to converge (all states within 0.01), second order",
-        "initial angle (deg)",
-        "time (s)",
-        &[Series::new(
-            "second order",
+}
+
+impl Sweep for AngleSweep {
+    type Config = SweepConfig;
+    const NAME: &'static str = "sweep";
+
+    fn config(&self) -> &SweepConfig {
+        &self.config
+    }
+
+    fn trials(&self) -> usize {
+        self.angles.len()
+    }
+
+    fn run_trial(&self, i: usize) -> Result<serde_json::Value, TrialError> {
+        let t =
+            paper::cart_pendulum_sweep_trial(self.angles[i].to_radians(), self.config.duration)?;
+        Ok(json!(t))
+    }
+
+    fn assemble(
+        &self,
+        out: &Output,
+        results: &[serde_json::Value],
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let (angles, duration, n) = (&self.angles, self.config.duration, self.angles.len());
+        let times: Vec<Option<f64>> = results.iter().map(serde_json::Value::as_f64).collect();
+        out.csv(
+            "times",
+            &["angle_deg", "time_s"],
             angles
                 .iter()
                 .zip(&times)
-                .filter_map(|(a, t)| t.map(|t| (*a, t)))
-                .collect(),
-        )],
-        false,
-    )?;
-    let succeeded = times.iter().filter(|t| t.is_some()).count();
-    let max_time = times.iter().flatten().cloned().fold(f64::NAN, f64::max);
-    out.json(&json!({
-        "angles": n,
-        "succeeded": succeeded,
-        "max_time_s": max_time,
-        "duration_s": duration,
-        "times_s": times,
-    }));
-    out.say(format!(
-        "Fig. 9: {succeeded} of {n} initial angles converged within {duration} s; slowest {max_time:.2} s"
-    ));
-    out.say(format!("wrote {}", out.dir.display()));
-    Ok(())
+                .map(|(a, t)| vec![*a, t.unwrap_or(f64::NAN)]),
+        )?;
+        line_plot(
+            &out.svg("times"),
+            "Fig. 9: time to converge (all states within 0.01), second order",
+            "initial angle (deg)",
+            "time (s)",
+            &[Series::new(
+                "second order",
+                angles
+                    .iter()
+                    .zip(&times)
+                    .filter_map(|(a, t)| t.map(|t| (*a, t)))
+                    .collect(),
+            )],
+            false,
+        )?;
+        let succeeded = times.iter().filter(|t| t.is_some()).count();
+        let max_time = times.iter().flatten().cloned().fold(f64::NAN, f64::max);
+        out.json(&json!({
+            "angles": n,
+            "succeeded": succeeded,
+            "max_time_s": max_time,
+            "duration_s": duration,
+            "times_s": times,
+        }));
+        out.say(format!(
+            "Fig. 9: {succeeded} of {n} initial angles converged within {duration} s; slowest {max_time:.2} s"
+        ));
+        out.say(format!("wrote {}", out.dir.display()));
+        Ok(())
+    }
 }
 
-fn robustness(out: &Output, quick: bool) -> Result<(), Box<dyn std::error::Error>> {
-    use paper::{Method, RobustnessCase};
-    let scales: Vec<f64> = if quick {
-        vec![0.7, 1.0, 1.3]
-    } else {
-        (7..=13).map(|k| f64::from(k) / 10.0).collect()
-    };
-    let noises = [0.0, 0.01, 0.05];
-    let delays = [0usize, 1];
-    let methods = [
-        (Method::First, "first_order"),
-        (Method::Second, "second_order"),
-        (Method::IlqrMpc, "ilqr_mpc"),
-    ];
-    let mut trials = Vec::new();
-    for (m, _) in methods.iter().enumerate() {
-        for (mi, &mass_scale) in scales.iter().enumerate() {
-            for (li, &length_scale) in scales.iter().enumerate() {
-                for (ni, &noise) in noises.iter().enumerate() {
-                    for (di, &delay) in delays.iter().enumerate() {
-                        // One noise stream per grid cell, the same for every method.
-                        let seed = (((mi * 16 + li) * 4 + ni) * 2 + di) as u64;
-                        trials.push((
-                            m,
-                            mi,
-                            li,
-                            ni,
-                            di,
-                            RobustnessCase {
-                                mass_scale,
-                                length_scale,
-                                noise,
-                                delay,
-                            },
-                            seed,
-                        ));
+/// The flags that fix the trials of `robustness`.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct RobustnessConfig {
+    quick: bool,
+}
+
+/// One robustness trial: method index, mass, length, noise and delay indices, the
+/// case, and the seed of its noise stream.
+type RobustnessTrial = (
+    usize,
+    usize,
+    usize,
+    usize,
+    usize,
+    paper::RobustnessCase,
+    u64,
+);
+
+/// The robustness grid as a sweep: one trial per method and cell.
+struct RobustnessGrid {
+    config: RobustnessConfig,
+    scales: Vec<f64>,
+    trials: Vec<RobustnessTrial>,
+}
+
+const ROBUSTNESS_NOISES: [f64; 3] = [0.0, 0.01, 0.05];
+const ROBUSTNESS_DELAYS: [usize; 2] = [0, 1];
+const ROBUSTNESS_METHODS: [(paper::Method, &str); 3] = [
+    (paper::Method::First, "first_order"),
+    (paper::Method::Second, "second_order"),
+    (paper::Method::IlqrMpc, "ilqr_mpc"),
+];
+
+impl RobustnessGrid {
+    fn new(config: RobustnessConfig) -> Self {
+        use paper::RobustnessCase;
+        let quick = config.quick;
+        let noises = ROBUSTNESS_NOISES;
+        let delays = ROBUSTNESS_DELAYS;
+        let methods = ROBUSTNESS_METHODS;
+        let scales: Vec<f64> = if quick {
+            vec![0.7, 1.0, 1.3]
+        } else {
+            (7..=13).map(|k| f64::from(k) / 10.0).collect()
+        };
+        let mut trials = Vec::new();
+        for (m, _) in methods.iter().enumerate() {
+            for (mi, &mass_scale) in scales.iter().enumerate() {
+                for (li, &length_scale) in scales.iter().enumerate() {
+                    for (ni, &noise) in noises.iter().enumerate() {
+                        for (di, &delay) in delays.iter().enumerate() {
+                            // One noise stream per grid cell, the same for every method.
+                            let seed = support::front::robustness_seed(mi, li, ni, di);
+                            trials.push((
+                                m,
+                                mi,
+                                li,
+                                ni,
+                                di,
+                                RobustnessCase {
+                                    mass_scale,
+                                    length_scale,
+                                    noise,
+                                    delay,
+                                },
+                                seed,
+                            ));
+                        }
                     }
                 }
             }
         }
-    }
-    let bar = out.progress(trials.len() as u64, "trials");
-    let results: Vec<Option<f64>> = trials
-        .par_iter()
-        .map(|&(m, _, _, _, _, case, seed)| {
-            let r = paper::cart_pendulum_robustness_trial(methods[m].0, case, seed);
-            bar.inc(1);
-            r
-        })
-        .collect::<Result<_, _>>()?;
-    bar.finish_and_clear();
-    out.csv(
-        "trials",
-        &[
-            "method",
-            "mass_scale",
-            "length_scale",
-            "noise_rad",
-            "delay_samples",
-            "time_to_invert_s",
-        ],
-        trials
-            .iter()
-            .zip(&results)
-            .map(|((m, _, _, _, _, c, _), t)| {
-                vec![
-                    *m as f64 + 1.0,
-                    c.mass_scale,
-                    c.length_scale,
-                    c.noise,
-                    c.delay as f64,
-                    t.unwrap_or(f64::NAN),
-                ]
-            }),
-    )?;
-    let rate = |pick: &dyn Fn(usize, usize, usize, usize, usize) -> bool| {
-        let chosen: Vec<&Option<f64>> = trials
-            .iter()
-            .zip(&results)
-            .filter(|((m, mi, li, ni, di, _, _), _)| pick(*m, *mi, *li, *ni, *di))
-            .map(|(_, r)| r)
-            .collect();
-        let ok: Vec<f64> = chosen.iter().filter_map(|r| **r).collect();
-        let mean_time = if ok.is_empty() {
-            None
-        } else {
-            Some(ok.iter().sum::<f64>() / ok.len() as f64)
-        };
-        (ok.len() as f64 / chosen.len().max(1) as f64, mean_time)
-    };
-    let mut report = serde_json::Map::new();
-    out.say(format!(
-        "cart pendulum swing-up robustness: plant mass, length × {:?}; noise on θ σ ∈ {noises:?} rad; delay ∈ {delays:?} samples; success = |θ| ≤ {} rad to the end of 10 s",
-        scales, paper::ROBUST_BAND
-    ));
-    out.say(format!(
-        "{:<14} {:>8} {:>7} {:>10} {:>16}",
-        "method", "σ (rad)", "delay", "success", "mean time (s)"
-    ));
-    for (m, (_, name)) in methods.iter().enumerate() {
-        let (overall, _) = rate(&|mm, _, _, _, _| mm == m);
-        let mut by_condition = Vec::new();
-        for (ni, noise) in noises.iter().enumerate() {
-            for (di, delay) in delays.iter().enumerate() {
-                let (r, t) = rate(&|mm, _, _, nn, dd| mm == m && nn == ni && dd == di);
-                out.say(format!(
-                    "{name:<14} {noise:>8} {delay:>7} {:>9.1}% {:>16}",
-                    100.0 * r,
-                    t.map_or("-".to_owned(), |t| format!("{t:.2}"))
-                ));
-                by_condition.push(json!({"noise_rad": noise, "delay_samples": delay, "success_rate": r, "mean_time_to_invert_s": t}));
-            }
+        RobustnessGrid {
+            config,
+            scales,
+            trials,
         }
-        let map: Vec<Vec<f64>> = (0..scales.len())
-            .map(|li| {
-                (0..scales.len())
-                    .map(|mi| rate(&|mm, a, b, _, _| mm == m && a == mi && b == li).0)
-                    .collect()
-            })
-            .collect();
-        heat_map(
-            &out.svg(&format!("success_{name}")),
-            &format!(
-                "{}: swing-up success (%) over noise and delay",
-                name.replace('_', " ")
-            ),
-            "pendulum mass × model",
-            "pendulum length × model",
-            &scales,
-            &scales,
-            &map,
-        )?;
-        report.insert(
-            (*name).to_owned(),
-            json!({"success_rate": overall, "by_condition": by_condition}),
-        );
     }
-    report.insert(
-        "trials_per_method".to_owned(),
-        json!(trials.len() / methods.len()),
-    );
-    out.json(&serde_json::Value::Object(report));
-    out.say(format!("wrote {}", out.dir.display()));
-    Ok(())
+}
+
+impl Sweep for RobustnessGrid {
+    type Config = RobustnessConfig;
+    const NAME: &'static str = "robustness";
+
+    fn config(&self) -> &RobustnessConfig {
+        &self.config
+    }
+
+    fn trials(&self) -> usize {
+        self.trials.len()
+    }
+
+    fn run_trial(&self, i: usize) -> Result<serde_json::Value, TrialError> {
+        let (m, _, _, _, _, case, seed) = self.trials[i];
+        let t = paper::cart_pendulum_robustness_trial(ROBUSTNESS_METHODS[m].0, case, seed)?;
+        Ok(json!(t))
+    }
+
+    fn assemble(
+        &self,
+        out: &Output,
+        results: &[serde_json::Value],
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let (scales, trials) = (&self.scales, &self.trials);
+        let (noises, delays, methods) = (ROBUSTNESS_NOISES, ROBUSTNESS_DELAYS, ROBUSTNESS_METHODS);
+        let results: Vec<Option<f64>> = results.iter().map(serde_json::Value::as_f64).collect();
+        out.csv(
+            "trials",
+            &[
+                "method",
+                "mass_scale",
+                "length_scale",
+                "noise_rad",
+                "delay_samples",
+                "time_to_invert_s",
+            ],
+            trials
+                .iter()
+                .zip(&results)
+                .map(|((m, _, _, _, _, c, _), t)| {
+                    vec![
+                        *m as f64 + 1.0,
+                        c.mass_scale,
+                        c.length_scale,
+                        c.noise,
+                        c.delay as f64,
+                        t.unwrap_or(f64::NAN),
+                    ]
+                }),
+        )?;
+        let rate = |pick: &dyn Fn(usize, usize, usize, usize, usize) -> bool| {
+            let chosen: Vec<&Option<f64>> = trials
+                .iter()
+                .zip(&results)
+                .filter(|((m, mi, li, ni, di, _, _), _)| pick(*m, *mi, *li, *ni, *di))
+                .map(|(_, r)| r)
+                .collect();
+            let ok: Vec<f64> = chosen.iter().filter_map(|r| **r).collect();
+            let mean_time = if ok.is_empty() {
+                None
+            } else {
+                Some(ok.iter().sum::<f64>() / ok.len() as f64)
+            };
+            (ok.len() as f64 / chosen.len().max(1) as f64, mean_time)
+        };
+        let mut report = serde_json::Map::new();
+        out.say(format!(
+            "cart pendulum swing-up robustness: plant mass, length × {:?}; noise on θ σ ∈ {noises:?} rad; delay ∈ {delays:?} samples; success = |θ| ≤ {} rad to the end of 10 s",
+            scales, paper::ROBUST_BAND
+        ));
+        out.say(format!(
+            "{:<14} {:>8} {:>7} {:>10} {:>16}",
+            "method", "σ (rad)", "delay", "success", "mean time (s)"
+        ));
+        for (m, (_, name)) in methods.iter().enumerate() {
+            let (overall, _) = rate(&|mm, _, _, _, _| mm == m);
+            let mut by_condition = Vec::new();
+            for (ni, noise) in noises.iter().enumerate() {
+                for (di, delay) in delays.iter().enumerate() {
+                    let (r, t) = rate(&|mm, _, _, nn, dd| mm == m && nn == ni && dd == di);
+                    out.say(format!(
+                        "{name:<14} {noise:>8} {delay:>7} {:>9.1}% {:>16}",
+                        100.0 * r,
+                        t.map_or("-".to_owned(), |t| format!("{t:.2}"))
+                    ));
+                    by_condition.push(json!({"noise_rad": noise, "delay_samples": delay, "success_rate": r, "mean_time_to_invert_s": t}));
+                }
+            }
+            let map: Vec<Vec<f64>> = (0..scales.len())
+                .map(|li| {
+                    (0..scales.len())
+                        .map(|mi| rate(&|mm, a, b, _, _| mm == m && a == mi && b == li).0)
+                        .collect()
+                })
+                .collect();
+            heat_map(
+                &out.svg(&format!("success_{name}")),
+                &format!(
+                    "{}: swing-up success (%) over noise and delay",
+                    name.replace('_', " ")
+                ),
+                "pendulum mass × model",
+                "pendulum length × model",
+                scales,
+                scales,
+                &map,
+            )?;
+            report.insert(
+                (*name).to_owned(),
+                json!({"success_rate": overall, "by_condition": by_condition}),
+            );
+        }
+        report.insert(
+            "trials_per_method".to_owned(),
+            json!(trials.len() / methods.len()),
+        );
+        out.json(&serde_json::Value::Object(report));
+        out.say(format!("wrote {}", out.dir.display()));
+        Ok(())
+    }
 }
 
 fn energy(out: &Output, lambda: f64, theta0: f64) -> Result<(), Box<dyn std::error::Error>> {

@@ -11,11 +11,14 @@ use clap::{Parser, Subcommand};
 use needle::core::ClosedLoop;
 use needle::core::baselines::IlqrSolution;
 use needle::core::cost::wrap_angle;
-use needle::nalgebra::SVector;
+use needle::models::DiffDrive;
+use needle::nalgebra::{SVector, Vector3};
 use needle::paper;
 use needle::prelude::*;
 use rayon::prelude::*;
 use serde_json::json;
+use support::front::{FrontConfig, FrontOptimum, FrontSweep, FrontTask, time_us};
+use support::shard::{MergeArgs, ShardArgs, Sweep, TrialError, read_shards, run_sweep};
 use support::{Output, Series, line_plot, path_plot};
 
 #[derive(Parser)]
@@ -46,7 +49,31 @@ enum Scenario {
         /// Iterations at most per trial and method
         #[arg(long, default_value_t = 40)]
         iterations: usize,
+        #[command(flatten)]
+        shard: ShardArgs,
     },
+    /// Not in the paper: every receding-horizon controller a user would pick (needle,
+    /// iLQR-MPC, MPPI, PANOC) at several compute budgets on the to-target task with
+    /// |u| ≤ 20 rad/s: compute per sample against closed-loop cost, and the Pareto front
+    Front {
+        /// λ₀ values of the needle points (the paper's to-target λ₀ is 0.1)
+        #[arg(long, value_delimiter = ',', default_value = "1e-3,1e-2,1e-1")]
+        lambdas: Vec<f64>,
+        /// MPPI's exploration σ per wheel (rad/s)
+        #[arg(long, default_value_t = MPPI_EXPLORATION)]
+        mppi_sigma: f64,
+        /// MPPI's temperature λ
+        #[arg(long, default_value_t = MPPI_TEMPERATURE)]
+        mppi_temperature: f64,
+        /// Only these methods (needle_first, needle_second, ilqr_mpc, mppi, panoc)
+        #[arg(long, value_delimiter = ',')]
+        methods: Option<Vec<String>>,
+        #[command(flatten)]
+        shard: ShardArgs,
+    },
+    /// Assembles the JSON lines of `--shard K/N` runs of a sweep (monte-carlo, front)
+    /// into what the unsharded run writes
+    Merge(MergeArgs),
     /// Figs. 11-12: receding horizon to (800 mm, 1100 mm, 0), with no wheel-speed limit (the paper) and with one
     ToTarget {
         /// The wheel-speed limit of the second variant (rad/s)
@@ -69,12 +96,48 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             trials,
             seed,
             iterations,
-        } => monte_carlo(
+            shard,
+        } => run_sweep(
+            &MonteCarlo::new(MonteCarloConfig {
+                trials,
+                seed,
+                iterations,
+            }),
             &Output::new("diff_drive", "monte-carlo", &cli.output)?,
-            trials,
-            seed,
-            iterations,
+            shard.shard,
         ),
+        Scenario::Front {
+            lambdas,
+            mppi_sigma,
+            mppi_temperature,
+            methods,
+            shard,
+        } => run_sweep(
+            &drive_front(FrontConfig {
+                lambdas,
+                mppi_exploration: vec![mppi_sigma, mppi_sigma],
+                mppi_temperature,
+                methods,
+            })?,
+            &Output::new("diff_drive", "front", &cli.output)?,
+            shard.shard,
+        ),
+        Scenario::Merge(merge) => {
+            let out = Output::new("diff_drive", &merge.sweep, &cli.output)?;
+            match merge.sweep.as_str() {
+                MonteCarlo::NAME => {
+                    let (config, results) = read_shards(MonteCarlo::NAME, &merge.files)?;
+                    MonteCarlo::new(config).assemble(&out, &results)
+                }
+                "front" => {
+                    let (config, results) = read_shards("front", &merge.files)?;
+                    drive_front(config)?.assemble(&out, &results)
+                }
+                other => {
+                    Err(format!("merge: no sweep {other:?} (sweeps: monte-carlo, front)").into())
+                }
+            }
+        }
         Scenario::ToTarget { wheel_limit } => to_target(
             &Output::new("diff_drive", "to-target", &cli.output)?,
             wheel_limit,
@@ -84,6 +147,151 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 }
 
 /// ‖uᵏ⁺¹ − u*‖ / ‖uᵏ − u*‖ at τ = 0, u* the last action, above the round-off floor.
+/// MPPI's exploration σ per wheel (rad/s) in the front.
+const MPPI_EXPLORATION: f64 = 5.0;
+/// MPPI's temperature in the front (the horizon costs of this task are ~10⁵–10⁶).
+const MPPI_TEMPERATURE: f64 = 1000.0;
+/// The band around the target (mm) the robot must reach and stay in: the front's
+/// `time_to_invert_s` is when it enters it for good, and a noisy trial succeeds if it
+/// ends in it.
+const REACHED_MM: f64 = 50.0;
+/// The wheel-speed limit of the front (rad/s).
+const FRONT_WHEEL_LIMIT: f64 = 20.0;
+/// Iterations of the offline PANOC checks of the to-target optimum.
+const PANOC_OFFLINE_ITERATIONS: usize = 3000;
+
+/// The front on the to-target task with |u| ≤ 20 rad/s.
+fn drive_front(
+    config: FrontConfig,
+) -> Result<FrontSweep<DiffDrive, 3, 2>, Box<dyn std::error::Error>> {
+    let [sigma_r, sigma_l] = config.mppi_exploration[..] else {
+        return Err("the differential drive has two inputs: two MPPI σ".into());
+    };
+    if config.lambdas.is_empty() {
+        return Err("--lambdas: at least one λ₀".into());
+    }
+    let w = FRONT_WHEEL_LIMIT;
+    Ok(FrontSweep {
+        methods: FrontSweep::<DiffDrive, 3, 2>::methods_of(&config),
+        task: FrontTask {
+            model: DiffDrive::paper_millimetres(),
+            cost: paper::diff_drive_to_target_cost(),
+            bounds: (SVector::from([-w, -w]), SVector::from([w, w])),
+            horizon: 0.5,
+            dt: paper::DT,
+            duration: paper::TO_TARGET_DURATION,
+            x0: Vector3::zeros(),
+            mppi_exploration: SVector::from([sigma_r, sigma_l]),
+            mppi_temperature: config.mppi_temperature,
+            noisy_state: 2,
+            mismatched: |model: &DiffDrive, radius, width| DiffDrive {
+                r: model.r * radius,
+                w: model.w * width,
+            },
+            reached_from: |run| {
+                paper::settled_from(run, |x| paper::position_error_mm(x) <= REACHED_MM)
+            },
+            succeeded: |run| {
+                run.states
+                    .last()
+                    .is_some_and(|x| paper::position_error_mm(x) <= REACHED_MM)
+            },
+        },
+        forward_us: drive_forward_us,
+        optimum: to_target_optimum,
+        title: "differential drive to (800, 1100) mm (T = 0.5 s, tₛ = dt = 0.01 s, |u| ≤ 20 rad/s, 12.5 s): compute per sample against closed-loop cost",
+        extra: json!({
+            "task": "diff_drive to-target, |u| ≤ 20 rad/s",
+            "reached_band_mm": REACHED_MM,
+            "noise_on": "heading θ",
+            "plant_scales": "wheel radius and axle width × 0.7, 1, 1.3",
+            "mppi_exploration": sigma_r,
+            "mppi_temperature": config.mppi_temperature,
+        }),
+        config,
+    })
+}
+
+/// One hand-written forward RK4 simulation of the 0.5 s horizon (µs), on the
+/// instruction set the controllers run on.
+fn drive_forward_us() -> f64 {
+    use support::forward_by_hand::diff_drive_forward_by_hand;
+    let controls = vec![[5.0, 4.0]; 50];
+    let x0 = Vector3::new(10.0, 20.0, 0.3);
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        use support::forward_by_hand::diff_drive_forward_by_hand_avx2;
+        return time_us(500, || {
+            // SAFETY: AVX2 was detected just above.
+            std::hint::black_box(unsafe {
+                diff_drive_forward_by_hand_avx2(
+                    std::hint::black_box(x0),
+                    std::hint::black_box(&controls),
+                    paper::DT,
+                )
+            });
+        });
+    }
+    time_us(500, || {
+        std::hint::black_box(diff_drive_forward_by_hand(
+            std::hint::black_box(x0),
+            std::hint::black_box(&controls),
+            paper::DT,
+        ));
+    })
+}
+
+/// The to-target optimum: iLQR offline over the 12.5 s from zero controls, checked by
+/// PANOC offline from zero and started at the optimum.
+fn to_target_optimum() -> Result<FrontOptimum, needle::Error> {
+    use support::front::panoc_offline;
+    let start = std::time::Instant::now();
+    let w = FRONT_WHEEL_LIMIT;
+    let optimum = paper::diff_drive_to_target_ilqr(Some(w))?;
+    let seconds = start.elapsed().as_secs_f64();
+    let horizon = Horizon::new(paper::TO_TARGET_DURATION, paper::DT)?;
+    let bounds = (SVector::from([-w, -w]), SVector::from([w, w]));
+    let (model, cost) = (
+        DiffDrive::paper_millimetres(),
+        paper::diff_drive_to_target_cost(),
+    );
+    let x0 = Vector3::zeros();
+    let (from_zero, zero_iterations) = panoc_offline(
+        &model,
+        &cost,
+        horizon,
+        bounds,
+        &x0,
+        None,
+        PANOC_OFFLINE_ITERATIONS,
+    )?;
+    let (from_optimum, optimum_iterations) = panoc_offline(
+        &model,
+        &cost,
+        horizon,
+        bounds,
+        &x0,
+        Some(&optimum.controls),
+        PANOC_OFFLINE_ITERATIONS,
+    )?;
+    Ok(FrontOptimum {
+        total_cost: optimum.total_cost,
+        method: "iLQR offline over the whole 12.5 s from zero controls".to_owned(),
+        iterations: optimum.iterations.len(),
+        seconds,
+        checks: vec![
+            (
+                format!("PANOC offline from zero controls, {zero_iterations} iterations"),
+                from_zero,
+            ),
+            (
+                format!("PANOC offline started at the optimum, {optimum_iterations} iterations"),
+                from_optimum,
+            ),
+        ],
+    })
+}
+
 fn rates(actions: &[SVector<f64, 2>]) -> Vec<f64> {
     let Some(u_star) = actions.last() else {
         return Vec::new();
@@ -254,122 +462,158 @@ fn near_equilibrium(out: &Output, iterations: usize) -> Result<(), Box<dyn std::
     Ok(())
 }
 
-fn monte_carlo(
-    out: &Output,
+/// The flags that fix the trials of `monte-carlo`.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct MonteCarloConfig {
     trials: usize,
     seed: u64,
     iterations: usize,
-) -> Result<(), Box<dyn std::error::Error>> {
-    let starts = paper::monte_carlo_initial_positions(trials, seed);
-    let bar = out.progress(trials as u64, "trials");
-    let results: Vec<[Vec<f64>; 3]> = starts
-        .par_iter()
-        .map(|&x0| {
-            let norms = |run: needle::core::FixedHorizonRun<2>| {
-                run.iterations.iter().map(|r| r.gradient_norm).collect()
-            };
-            let second = norms(paper::diff_drive_monte_carlo_trial(
-                Order::Second,
-                x0,
-                iterations,
-            )?);
-            let first = norms(paper::diff_drive_monte_carlo_trial(
-                Order::First,
-                x0,
-                iterations,
-            )?);
-            let ilqr = paper::diff_drive_monte_carlo_ilqr(x0, iterations)?
-                .iterations
-                .iter()
-                .map(|r| r.gradient_norm)
-                .collect();
-            bar.inc(1);
-            Ok::<_, needle::Error>([first, second, ilqr])
-        })
-        .collect::<Result<_, _>>()?;
-    bar.finish_and_clear();
-    let names = ["first_order", "second_order", "ilqr"];
-    let iterations_to: Vec<Vec<Option<usize>>> = (0..3)
-        .map(|m| {
-            results
-                .iter()
-                .map(|r| paper::iterations_to_tolerance(r[m].iter().copied()))
-                .collect()
-        })
-        .collect();
-    out.csv(
-        "trials",
-        &[
-            "x0_mm",
-            "iterations_first_order",
-            "iterations_second_order",
-            "iterations_ilqr",
-        ],
-        starts.iter().enumerate().map(|(i, x)| {
-            let mut row = vec![*x];
-            row.extend((0..3).map(|m| iterations_to[m][i].map_or(f64::NAN, |n| n as f64)));
-            row
-        }),
-    )?;
-    // Fig. 6: the mean gradient norm per iteration over the trials not yet converged.
-    let mean_series: Vec<Series> = (0..3)
-        .map(|m| {
-            let longest = results.iter().map(|r| r[m].len()).max().unwrap_or(0);
-            let points = (0..longest)
-                .filter_map(|k| {
-                    let active: Vec<f64> = results
-                        .iter()
-                        .filter_map(|r| r[m].get(k).copied())
-                        .filter(|g| *g > paper::GRADIENT_TOLERANCE || k == 0)
-                        .collect();
-                    (!active.is_empty())
-                        .then(|| (k as f64, active.iter().sum::<f64>() / active.len() as f64))
-                })
-                .collect();
-            Series::new(names[m].replace('_', " "), points)
-        })
-        .collect();
-    line_plot(
-        &out.svg("mean_gradient"),
-        "Fig. 6: mean ‖∇‖ over trials not yet converged",
-        "iteration",
-        "mean ‖∇‖",
-        &mean_series,
-        true,
-    )?;
-    let stats = |m: usize| {
-        let its = &iterations_to[m];
-        let converged: Vec<usize> = its.iter().flatten().copied().collect();
-        json!({
-            "converged": converged.len(),
-            "max_iterations": converged.iter().max(),
-            "mean_iterations": if converged.is_empty() { None } else { Some(converged.iter().sum::<usize>() as f64 / converged.len() as f64) },
-        })
-    };
-    let second = stats(1);
-    out.json(&json!({
-        "trials": trials,
-        "seed": seed,
-        "tolerance": paper::GRADIENT_TOLERANCE,
-        "max_iterations_second_order": second["max_iterations"],
-        "converged_second_order": second["converged"],
-        "first_order": stats(0),
-        "second_order": second,
-        "ilqr": stats(2),
-    }));
-    out.say(format!(
-        "Fig. 6: {trials} trials (seed {seed}), iterations to ‖∇‖ ≤ {:e}",
-        paper::GRADIENT_TOLERANCE
-    ));
-    for (m, name) in names.iter().enumerate() {
-        let s = stats(m);
-        out.say(format!(
-            "{name:<13} converged {}/{trials}, max {}, mean {}",
-            s["converged"], s["max_iterations"], s["mean_iterations"]
-        ));
+}
+
+/// Fig. 6 as a sweep: one trial per seeded initial position, all three methods.
+struct MonteCarlo {
+    config: MonteCarloConfig,
+    starts: Vec<f64>,
+}
+
+impl MonteCarlo {
+    fn new(config: MonteCarloConfig) -> Self {
+        MonteCarlo {
+            starts: paper::monte_carlo_initial_positions(config.trials, config.seed),
+            config,
+        }
     }
-    out.say(format!("wrote {}", out.dir.display()));
-    Ok(())
+}
+
+impl Sweep for MonteCarlo {
+    type Config = MonteCarloConfig;
+    const NAME: &'static str = "monte-carlo";
+
+    fn config(&self) -> &MonteCarloConfig {
+        &self.config
+    }
+
+    fn trials(&self) -> usize {
+        self.starts.len()
+    }
+
+    /// The gradient norms per iteration of first order, second order and iLQR.
+    fn run_trial(&self, i: usize) -> Result<serde_json::Value, TrialError> {
+        let (x0, iterations) = (self.starts[i], self.config.iterations);
+        let norms = |run: needle::core::FixedHorizonRun<2>| -> Vec<f64> {
+            run.iterations.iter().map(|r| r.gradient_norm).collect()
+        };
+        let second = norms(paper::diff_drive_monte_carlo_trial(
+            Order::Second,
+            x0,
+            iterations,
+        )?);
+        let first = norms(paper::diff_drive_monte_carlo_trial(
+            Order::First,
+            x0,
+            iterations,
+        )?);
+        let ilqr: Vec<f64> = paper::diff_drive_monte_carlo_ilqr(x0, iterations)?
+            .iterations
+            .iter()
+            .map(|r| r.gradient_norm)
+            .collect();
+        Ok(json!([first, second, ilqr]))
+    }
+
+    fn assemble(
+        &self,
+        out: &Output,
+        results: &[serde_json::Value],
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let (starts, trials, seed) = (&self.starts, self.config.trials, self.config.seed);
+        let results: Vec<[Vec<f64>; 3]> = results
+            .iter()
+            .map(|r| serde_json::from_value(r.clone()))
+            .collect::<Result<_, _>>()?;
+        let names = ["first_order", "second_order", "ilqr"];
+        let iterations_to: Vec<Vec<Option<usize>>> = (0..3)
+            .map(|m| {
+                results
+                    .iter()
+                    .map(|r| paper::iterations_to_tolerance(r[m].iter().copied()))
+                    .collect()
+            })
+            .collect();
+        out.csv(
+            "trials",
+            &[
+                "x0_mm",
+                "iterations_first_order",
+                "iterations_second_order",
+                "iterations_ilqr",
+            ],
+            starts.iter().enumerate().map(|(i, x)| {
+                let mut row = vec![*x];
+                row.extend((0..3).map(|m| iterations_to[m][i].map_or(f64::NAN, |n| n as f64)));
+                row
+            }),
+        )?;
+        // Fig. 6: the mean gradient norm per iteration over the trials not yet converged.
+        let mean_series: Vec<Series> = (0..3)
+            .map(|m| {
+                let longest = results.iter().map(|r| r[m].len()).max().unwrap_or(0);
+                let points = (0..longest)
+                    .filter_map(|k| {
+                        let active: Vec<f64> = results
+                            .iter()
+                            .filter_map(|r| r[m].get(k).copied())
+                            .filter(|g| *g > paper::GRADIENT_TOLERANCE || k == 0)
+                            .collect();
+                        (!active.is_empty())
+                            .then(|| (k as f64, active.iter().sum::<f64>() / active.len() as f64))
+                    })
+                    .collect();
+                Series::new(names[m].replace('_', " "), points)
+            })
+            .collect();
+        line_plot(
+            &out.svg("mean_gradient"),
+            "Fig. 6: mean ‖∇‖ over trials not yet converged",
+            "iteration",
+            "mean ‖∇‖",
+            &mean_series,
+            true,
+        )?;
+        let stats = |m: usize| {
+            let its = &iterations_to[m];
+            let converged: Vec<usize> = its.iter().flatten().copied().collect();
+            json!({
+                "converged": converged.len(),
+                "max_iterations": converged.iter().max(),
+                "mean_iterations": if converged.is_empty() { None } else { Some(converged.iter().sum::<usize>() as f64 / converged.len() as f64) },
+            })
+        };
+        let second = stats(1);
+        out.json(&json!({
+            "trials": trials,
+            "seed": seed,
+            "tolerance": paper::GRADIENT_TOLERANCE,
+            "max_iterations_second_order": second["max_iterations"],
+            "converged_second_order": second["converged"],
+            "first_order": stats(0),
+            "second_order": second,
+            "ilqr": stats(2),
+        }));
+        out.say(format!(
+            "Fig. 6: {trials} trials (seed {seed}), iterations to ‖∇‖ ≤ {:e}",
+            paper::GRADIENT_TOLERANCE
+        ));
+        for (m, name) in names.iter().enumerate() {
+            let s = stats(m);
+            out.say(format!(
+                "{name:<13} converged {}/{trials}, max {}, mean {}",
+                s["converged"], s["max_iterations"], s["mean_iterations"]
+            ));
+        }
+        out.say(format!("wrote {}", out.dir.display()));
+        Ok(())
+    }
 }
 
 /// One method's trajectory of the to-target scenario.

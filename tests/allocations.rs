@@ -144,3 +144,51 @@ fn a_quadrotor_step_does_not_allocate() {
         );
     }
 }
+
+/// MPPI's planning step and the single-shooting objective and gradient allocate
+/// nothing after construction (the cart pendulum swing-up, K = 64).
+#[test]
+fn an_mppi_plan_and_a_single_shooting_gradient_do_not_allocate() {
+    use needle::core::RecedingHorizon;
+    use needle::core::baselines::{Mppi, MppiSettings, SingleShooting};
+    let cost = needle::paper::cart_pendulum_swing_up_cost(0.3);
+    let horizon = needle::core::Horizon::new(1.2, 0.01).unwrap();
+    let bounds = Some((SVector::from([-20.0]), SVector::from([20.0])));
+    let settings = MppiSettings {
+        samples: 64,
+        exploration: SVector::from([5.0]),
+        ..MppiSettings::default()
+    };
+    let mut mppi = Mppi::new(
+        CartPendulum::default(),
+        cost.clone(),
+        horizon,
+        bounds,
+        settings,
+    )
+    .unwrap();
+    let mut shooting = SingleShooting::new(CartPendulum::default(), cost, horizon).unwrap();
+    let controls = vec![0.5; shooting.variables()];
+    let mut gradient = vec![0.0; shooting.variables()];
+    let mut x = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    mppi.plan(0.0, &x).unwrap();
+    mppi.recede();
+    COUNTED.set(true);
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    for i in 1..51 {
+        mppi.plan(i as f64 * 0.01, &x).unwrap();
+        let u = mppi.planned_controls()[0];
+        x = needle::core::derivatives::rk4_step(&CartPendulum::default(), &x, &u, 0.01);
+        mppi.recede();
+        shooting
+            .objective_and_gradient(0.0, &x, &controls, &mut gradient)
+            .unwrap();
+    }
+    let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
+    COUNTED.set(false);
+    assert_eq!(
+        allocations, 0,
+        "{allocations} allocations in 50 plans and gradients"
+    );
+    assert!(gradient.iter().any(|g| *g != 0.0));
+}

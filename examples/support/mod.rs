@@ -3,7 +3,11 @@
 #![allow(dead_code)]
 
 pub mod double_pendulum;
+pub mod forward_by_hand;
+pub mod front;
+pub mod panoc;
 pub mod quadrotor_by_hand;
+pub mod shard;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use plotters::prelude::*;
@@ -51,10 +55,24 @@ impl Output {
         header: &[&str],
         rows: impl IntoIterator<Item = Vec<f64>>,
     ) -> io::Result<()> {
+        self.csv_text(
+            name,
+            header,
+            rows.into_iter()
+                .map(|row| row.iter().map(|v| v.to_string()).collect()),
+        )
+    }
+
+    /// Writes rows of text cells (no commas inside) under `header` to `<dir>/<name>.csv`.
+    pub fn csv_text(
+        &self,
+        name: &str,
+        header: &[&str],
+        rows: impl IntoIterator<Item = Vec<String>>,
+    ) -> io::Result<()> {
         let mut file = io::BufWriter::new(fs::File::create(self.dir.join(format!("{name}.csv")))?);
         writeln!(file, "{}", header.join(","))?;
-        for row in rows {
-            let cells: Vec<String> = row.iter().map(|v| v.to_string()).collect();
+        for cells in rows {
             writeln!(file, "{}", cells.join(","))?;
         }
         file.flush()

@@ -1,0 +1,120 @@
+//! `--shard K/N` and `merge`: three shards of the Fig. 9 sweep merge into exactly what
+//! the unsharded run prints and writes, and a missing, duplicated or foreign trial is an
+//! error naming it. Runs the `cart_pendulum` example binary that `cargo test` builds.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// target/<profile>/examples/cart_pendulum, next to this test binary's deps folder.
+fn example(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test binary path");
+    let profile = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps");
+    profile
+        .join("examples")
+        .join(format!("{name}{}", std::env::consts::EXE_SUFFIX))
+}
+
+fn run(args: &[&str]) -> (bool, String, String) {
+    let output = Command::new(example("cart_pendulum"))
+        .args(args)
+        .output()
+        .expect("the cart_pendulum example runs (cargo test builds it)");
+    (
+        output.status.success(),
+        String::from_utf8(output.stdout).expect("UTF-8"),
+        String::from_utf8(output.stderr).expect("UTF-8"),
+    )
+}
+
+fn files_of(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .expect("output folder")
+        .map(|e| {
+            let e = e.expect("entry");
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                std::fs::read(e.path()).expect("file"),
+            )
+        })
+        .collect();
+    files.sort();
+    files
+}
+
+#[test]
+fn three_shards_of_the_sweep_merge_into_the_unsharded_run_bit_for_bit() {
+    let scratch = std::env::temp_dir().join(format!("needle-shards-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&scratch);
+    std::fs::create_dir_all(&scratch).unwrap();
+    let flags = ["--step-deg", "40", "--duration", "6"];
+    let whole_dir = scratch.join("whole");
+    let (ok, whole, err) = run(&[
+        &["sweep"][..],
+        &flags,
+        &["--json", "--out", whole_dir.to_str().unwrap()],
+    ]
+    .concat());
+    assert!(ok, "{err}");
+    let mut parts = Vec::new();
+    for k in 1..=3 {
+        let shard = format!("{k}/3");
+        let (ok, lines, err) = run(&[&["sweep"][..], &flags, &["--shard", &shard]].concat());
+        assert!(ok, "{err}");
+        // Trials i with i mod 3 = k − 1, one JSON line each (10 angles: 0, 40, …, 360).
+        let trials: Vec<u64> = lines
+            .lines()
+            .map(|l| {
+                serde_json::from_str::<serde_json::Value>(l).unwrap()["trial"]
+                    .as_u64()
+                    .unwrap()
+            })
+            .collect();
+        assert!(
+            !trials.is_empty() && trials.iter().all(|i| i % 3 == k - 1),
+            "{trials:?}"
+        );
+        let path = scratch.join(format!("part{k}.jsonl"));
+        std::fs::write(&path, lines).unwrap();
+        parts.push(path.to_str().unwrap().to_owned());
+    }
+    let merged_dir = scratch.join("merged");
+    let merge = |files: &[&str]| {
+        run(&[
+            &["merge", "sweep"][..],
+            files,
+            &["--json", "--out", merged_dir.to_str().unwrap()],
+        ]
+        .concat())
+    };
+    let (ok, merged, err) = merge(&[&parts[2], &parts[0], &parts[1]]);
+    assert!(ok, "{err}");
+    assert_eq!(merged, whole);
+    assert_eq!(files_of(&merged_dir), files_of(&whole_dir));
+    assert!(files_of(&whole_dir).len() >= 2, "a CSV and an SVG");
+
+    // A missing shard, a shard twice, a shard of another configuration.
+    let (ok, _, err) = merge(&[&parts[0], &parts[1]]);
+    assert!(!ok && err.contains("trial 2 is missing"), "{err}");
+    let (ok, _, err) = merge(&[&parts[0], &parts[1], &parts[2], &parts[1]]);
+    assert!(!ok && err.contains("is duplicated"), "{err}");
+    let (ok, foreign, err) = run(&[
+        "sweep",
+        "--step-deg",
+        "40",
+        "--duration",
+        "5",
+        "--shard",
+        "3/3",
+    ]);
+    assert!(ok, "{err}");
+    let foreign_path = scratch.join("foreign.jsonl");
+    std::fs::write(&foreign_path, foreign).unwrap();
+    let (ok, _, err) = merge(&[&parts[0], &parts[1], foreign_path.to_str().unwrap()]);
+    assert!(!ok && err.contains("trial 2 is foreign"), "{err}");
+    let (ok, _, err) = run(&[&["merge", "robustness"][..], &[parts[0].as_str()]].concat());
+    assert!(!ok && err.contains("trial 0 is foreign"), "{err}");
+    let _ = std::fs::remove_dir_all(&scratch);
+}
