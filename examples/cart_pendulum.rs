@@ -54,6 +54,12 @@ enum Scenario {
         /// A 3 × 3 grid of scales (0.7, 1.0, 1.3) instead of 7 × 7
         #[arg(long)]
         quick: bool,
+        /// λ₀ of the needle controllers (the paper's 1e-3)
+        #[arg(long, default_value_t = 1e-3)]
+        lambda: f64,
+        /// Actions per sample of the needle controllers (1: Algorithm 1)
+        #[arg(long, default_value_t = 1)]
+        actions: usize,
         #[command(flatten)]
         shard: ShardArgs,
     },
@@ -74,6 +80,9 @@ enum Scenario {
         /// λ₀ values of the needle points
         #[arg(long, value_delimiter = ',', default_value = "1e-3,1e-2")]
         lambdas: Vec<f64>,
+        /// Actions per sample of the needle points (1: Algorithm 1)
+        #[arg(long, value_delimiter = ',', default_value = "1")]
+        actions: Vec<usize>,
         /// MPPI's exploration σ (m/s²)
         #[arg(long, default_value_t = MPPI_EXPLORATION)]
         mppi_sigma: f64,
@@ -114,8 +123,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             lambda,
             &lambdas,
         ),
-        Scenario::Robustness { quick, shard } => run_sweep(
-            &RobustnessGrid::new(RobustnessConfig { quick }),
+        Scenario::Robustness {
+            quick,
+            lambda,
+            actions,
+            shard,
+        } => run_sweep(
+            &RobustnessGrid::new(RobustnessConfig {
+                quick,
+                lambda,
+                actions,
+            }),
             &Output::new("cart_pendulum", "robustness", &cli.output)?,
             shard.shard,
         ),
@@ -126,6 +144,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ),
         Scenario::Front {
             lambdas,
+            actions,
             mppi_sigma,
             mppi_temperature,
             methods,
@@ -133,6 +152,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         } => run_sweep(
             &cart_front(FrontConfig {
                 lambdas,
+                actions,
                 mppi_exploration: vec![mppi_sigma],
                 mppi_temperature,
                 methods,
@@ -185,8 +205,8 @@ fn cart_front(
     let [sigma] = config.mppi_exploration[..] else {
         return Err("the cart pendulum has one input: one MPPI σ".into());
     };
-    if config.lambdas.is_empty() {
-        return Err("--lambdas: at least one λ₀".into());
+    if config.lambdas.is_empty() || config.actions.is_empty() {
+        return Err("--lambdas, --actions: at least one value each".into());
     }
     Ok(FrontSweep {
         methods: FrontSweep::<CartPendulum, 4, 1>::methods_of(&config),
@@ -813,6 +833,8 @@ impl Sweep for AngleSweep {
 #[derive(serde::Serialize, serde::Deserialize)]
 struct RobustnessConfig {
     quick: bool,
+    lambda: f64,
+    actions: usize,
 }
 
 /// One robustness trial: method index, mass, length, noise and delay indices, the
@@ -903,7 +925,16 @@ impl Sweep for RobustnessGrid {
 
     fn run_trial(&self, i: usize) -> Result<serde_json::Value, TrialError> {
         let (m, _, _, _, _, case, seed) = self.trials[i];
-        let t = paper::cart_pendulum_robustness_trial(ROBUSTNESS_METHODS[m].0, case, seed)?;
+        let tuning = paper::NeedleTuning {
+            lambda: self.config.lambda,
+            actions_per_sample: self.config.actions,
+        };
+        let t = paper::cart_pendulum_robustness_trial_tuned(
+            ROBUSTNESS_METHODS[m].0,
+            case,
+            seed,
+            tuning,
+        )?;
         Ok(json!(t))
     }
 

@@ -59,6 +59,9 @@ enum Scenario {
         /// λ₀ values of the needle points (the paper's to-target λ₀ is 0.1)
         #[arg(long, value_delimiter = ',', default_value = "1e-3,1e-2,1e-1")]
         lambdas: Vec<f64>,
+        /// Actions per sample of the needle points (1: Algorithm 1)
+        #[arg(long, value_delimiter = ',', default_value = "1")]
+        actions: Vec<usize>,
         /// MPPI's exploration σ per wheel (rad/s)
         #[arg(long, default_value_t = MPPI_EXPLORATION)]
         mppi_sigma: f64,
@@ -108,6 +111,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ),
         Scenario::Front {
             lambdas,
+            actions,
             mppi_sigma,
             mppi_temperature,
             methods,
@@ -115,6 +119,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         } => run_sweep(
             &drive_front(FrontConfig {
                 lambdas,
+                actions,
                 mppi_exploration: vec![mppi_sigma, mppi_sigma],
                 mppi_temperature,
                 methods,
@@ -167,8 +172,8 @@ fn drive_front(
     let [sigma_r, sigma_l] = config.mppi_exploration[..] else {
         return Err("the differential drive has two inputs: two MPPI σ".into());
     };
-    if config.lambdas.is_empty() {
-        return Err("--lambdas: at least one λ₀".into());
+    if config.lambdas.is_empty() || config.actions.is_empty() {
+        return Err("--lambdas, --actions: at least one value each".into());
     }
     let w = FRONT_WHEEL_LIMIT;
     Ok(FrontSweep {

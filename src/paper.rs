@@ -532,6 +532,37 @@ pub fn cart_pendulum_robustness_trial(
     case: RobustnessCase,
     seed: u64,
 ) -> Result<Option<f64>, Error> {
+    cart_pendulum_robustness_trial_tuned(method, case, seed, NeedleTuning::default())
+}
+
+/// The settings of the needle controllers that the robustness study and the front vary
+/// (issue 12 §4): the default is the paper's configuration, one action per sample at
+/// λ₀ = 1e-3.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NeedleTuning {
+    /// λ₀ (s).
+    pub lambda: f64,
+    /// Actions per sample ([`NeedleControllerBuilder::actions_per_sample`]).
+    pub actions_per_sample: usize,
+}
+
+impl Default for NeedleTuning {
+    fn default() -> Self {
+        NeedleTuning {
+            lambda: 1e-3,
+            actions_per_sample: 1,
+        }
+    }
+}
+
+/// [`cart_pendulum_robustness_trial`] with the needle controllers tuned by `tuning`
+/// (iLQR-MPC ignores it).
+pub fn cart_pendulum_robustness_trial_tuned(
+    method: Method,
+    case: RobustnessCase,
+    seed: u64,
+    tuning: NeedleTuning,
+) -> Result<Option<f64>, Error> {
     use rand::SeedableRng;
     let nominal = CartPendulum::default();
     let plant = CartPendulum {
@@ -564,7 +595,8 @@ pub fn cart_pendulum_robustness_trial(
                     .horizon(1.2)
                     .dt(DT)
                     .sample_time(DT)
-                    .lambda(1e-3)
+                    .lambda(tuning.lambda)
+                    .actions_per_sample(tuning.actions_per_sample)
                     .bounds(SVector::from([-20.0]), SVector::from([20.0]))
                     .on_failure(crate::core::FailurePolicy::KeepDefaultControl)
                     .build()?;

@@ -28,6 +28,8 @@ pub enum FrontMethod {
         order: Order,
         /// λ₀ (s).
         lambda: f64,
+        /// Actions per sample.
+        actions: usize,
     },
     /// iLQR-MPC, this many iterations per sample.
     IlqrMpc {
@@ -66,9 +68,20 @@ impl FrontMethod {
         match self {
             FrontMethod::Needle {
                 order: Order::First,
+                actions: 1,
                 ..
             } => "needle 1st".to_owned(),
-            FrontMethod::Needle { lambda, .. } => format!("needle 2nd λ₀={lambda:e}"),
+            FrontMethod::Needle {
+                order: Order::First,
+                actions,
+                ..
+            } => format!("needle 1st ×{actions}"),
+            FrontMethod::Needle {
+                lambda, actions: 1, ..
+            } => format!("needle 2nd λ₀={lambda:e}"),
+            FrontMethod::Needle {
+                lambda, actions, ..
+            } => format!("needle 2nd λ₀={lambda:e} ×{actions}"),
             FrontMethod::IlqrMpc { iterations } => format!("iLQR-MPC {iterations} it"),
             FrontMethod::Mppi { samples } => format!("MPPI K={samples}"),
             FrontMethod::Panoc { iterations } => format!("PANOC {iterations} it"),
@@ -76,19 +89,25 @@ impl FrontMethod {
     }
 }
 
-/// The methods and budgets of the front: needle first order (once: eq. 10 has no λ₀,
-/// so every λ₀ gives the same closed loop) and second order at each λ₀ of `lambdas`;
-/// iLQR-MPC 1, 2, 4; MPPI K = 64, 256, 1024; PANOC 5, 10, 20, 50.
-pub fn front_methods(lambdas: &[f64]) -> Vec<FrontMethod> {
-    let mut methods = vec![FrontMethod::Needle {
-        order: Order::First,
-        lambda: lambdas[0],
-    }];
-    for &lambda in lambdas {
+/// The methods and budgets of the front: for each count of `actions` per sample,
+/// needle first order (once: eq. 10 has no λ₀, so every λ₀ gives the same closed
+/// loop) and second order at each λ₀ of `lambdas`; iLQR-MPC 1, 2, 4; MPPI K = 64,
+/// 256, 1024; PANOC 5, 10, 20, 50.
+pub fn front_methods(lambdas: &[f64], actions: &[usize]) -> Vec<FrontMethod> {
+    let mut methods = Vec::new();
+    for &actions in actions {
         methods.push(FrontMethod::Needle {
-            order: Order::Second,
-            lambda,
+            order: Order::First,
+            lambda: lambdas[0],
+            actions,
         });
+        for &lambda in lambdas {
+            methods.push(FrontMethod::Needle {
+                order: Order::Second,
+                lambda,
+                actions,
+            });
+        }
     }
     methods.extend([1, 2, 4].map(|iterations| FrontMethod::IlqrMpc { iterations }));
     methods.extend([64, 256, 1024].map(|samples| FrontMethod::Mppi { samples }));
@@ -231,7 +250,11 @@ where
     let horizon = Horizon::new(task.horizon, task.dt)?;
     let bounds = task.bounds;
     match method {
-        FrontMethod::Needle { order, lambda } => {
+        FrontMethod::Needle {
+            order,
+            lambda,
+            actions,
+        } => {
             let mut controller = NeedleController::builder(task.model.clone(), task.cost.clone())
                 .order(order)
                 .horizon(task.horizon)
@@ -240,6 +263,7 @@ where
                 .lambda(lambda)
                 .bounds(bounds.0, bounds.1)
                 .on_failure(FailurePolicy::KeepDefaultControl)
+                .actions_per_sample(actions)
                 .build()?;
             drive(&mut controller, plant, task, measure, delay, step_us)
         }
@@ -354,6 +378,8 @@ pub fn time_us(per_batch: usize, mut f: impl FnMut()) -> f64 {
 pub struct FrontConfig {
     /// λ₀ of the needle points.
     pub lambdas: Vec<f64>,
+    /// Actions per sample of the needle points.
+    pub actions: Vec<usize>,
     /// MPPI's exploration σ, per input.
     pub mppi_exploration: Vec<f64>,
     /// MPPI's temperature.
@@ -399,7 +425,7 @@ pub struct FrontSweep<M, const NX: usize, const NU: usize> {
 impl<M, const NX: usize, const NU: usize> FrontSweep<M, NX, NU> {
     /// The points of `config`.
     pub fn methods_of(config: &FrontConfig) -> Vec<FrontMethod> {
-        front_methods(&config.lambdas)
+        front_methods(&config.lambdas, &config.actions)
             .into_iter()
             .filter(|m| {
                 config

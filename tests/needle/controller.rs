@@ -637,3 +637,42 @@ fn a_step_budget_stops_the_line_search_and_keeps_the_best_candidate() {
     assert!(accepted(&zero) > 20, "{}", accepted(&zero));
     assert_eq!(format!("{:?}", huge.reports), format!("{:?}", free.reports));
 }
+
+/// `actions_per_sample(n)`: a receding-horizon plan is n steps from the same measured
+/// state (the same controls bit for bit as stepping by hand), reporting the horizon
+/// cost before the first; zero actions is a typed error.
+#[test]
+fn several_actions_per_sample_are_that_many_steps_from_the_measured_state() {
+    use needle::core::RecedingHorizon;
+    let builder = || {
+        needle::paper::cart_pendulum_builder(Order::Second, 1.2, 0.3, 1e-2)
+            .on_failure(FailurePolicy::KeepDefaultControl)
+    };
+    let mut planned = builder().actions_per_sample(3).build().unwrap();
+    let mut by_hand = builder().build().unwrap();
+    let x = Vector4::new(2.9, 0.1, 0.0, 0.0);
+    let report = planned.plan(0.0, &x).unwrap();
+    let first = by_hand.step(0.0, &x).unwrap();
+    let mut last = first;
+    for _ in 1..3 {
+        if last.accepted {
+            last = by_hand.step(0.0, &x).unwrap();
+        }
+    }
+    assert_eq!(planned.controls(), by_hand.controls());
+    assert_eq!(report.cost_before, first.cost_before);
+    assert_eq!(report.cost_after, last.cost_after);
+    assert!(
+        last.cost_after < first.cost_after,
+        "the further actions improved on the first"
+    );
+    assert!(matches!(
+        NeedleController::builder(
+            CartPendulum::default(),
+            needle::paper::cart_pendulum_swing_up_cost(0.3)
+        )
+        .actions_per_sample(0)
+        .build(),
+        Err(Error::InvalidArgument { .. })
+    ));
+}

@@ -217,8 +217,20 @@ where
         self.settings.sample_time
     }
 
+    /// [`actions_per_sample`](crate::NeedleControllerBuilder::actions_per_sample)
+    /// steps from `x` (fewer if one is not accepted); the report is the last step's,
+    /// with the horizon cost before the first.
     fn plan(&mut self, t: f64, x: &SVector<f64, NX>) -> Result<StepReport<NU>, Error> {
-        self.step(t, x)
+        let mut report = self.step(t, x)?;
+        let cost_before = report.cost_before;
+        for _ in 1..self.settings.options.actions_per_sample {
+            if !report.accepted {
+                break;
+            }
+            report = self.step(t, x)?;
+        }
+        report.cost_before = cost_before;
+        Ok(report)
     }
 
     fn horizon_cost(report: &StepReport<NU>) -> f64 {

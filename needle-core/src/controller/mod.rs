@@ -317,6 +317,7 @@ where
                 failure: FailurePolicy::Error,
                 reuse_rollout: true,
                 step_budget: None,
+                actions_per_sample: 1,
             },
         }
     }

@@ -26,6 +26,7 @@ pub(super) struct Options<const NU: usize> {
     pub(super) failure: FailurePolicy,
     pub(super) reuse_rollout: bool,
     pub(super) step_budget: Option<std::time::Duration>,
+    pub(super) actions_per_sample: usize,
 }
 
 /// The validated settings of a built controller: the builder's options plus the grid.
@@ -131,6 +132,16 @@ where
         self.options.step_budget = Some(budget);
         self
     }
+    /// How many actions a receding-horizon loop ([`run`](NeedleController::run) and
+    /// the other drivers, [`RecedingHorizon::plan`](crate::RecedingHorizon::plan))
+    /// computes and stores per sample (default 1: Algorithm 1). Each further action is
+    /// one more [`step`](NeedleController::step) from the same measured state,
+    /// improving on the control the previous one stored; they stop early once a step
+    /// is not accepted. The compute per sample grows about linearly with it.
+    pub fn actions_per_sample(mut self, actions: usize) -> Self {
+        self.options.actions_per_sample = actions;
+        self
+    }
     /// Whether a step may reuse the trajectory the previous step predicted instead of
     /// simulating the default control again (default true).
     ///
@@ -179,6 +190,12 @@ where
             return Err(invalid(
                 "sample time",
                 format!("{ts} is not a whole multiple of dt = {}", self.dt),
+            ));
+        }
+        if self.options.actions_per_sample == 0 {
+            return Err(invalid(
+                "actions per sample",
+                "at least one action per sample".to_owned(),
             ));
         }
         if !self.options.lambda.is_finite() || self.options.lambda <= 0.0 {
