@@ -14,6 +14,10 @@
 mod chains;
 #[path = "../examples/support/forward_by_hand.rs"]
 mod forward_by_hand;
+#[path = "../examples/support/panoc.rs"]
+#[allow(dead_code)]
+mod panoc;
+mod front;
 #[path = "../examples/support/quadrotor_by_hand.rs"]
 mod quadrotor_by_hand;
 mod thrusters;
@@ -534,6 +538,7 @@ fn scaling_in_inputs(c: &mut Criterion) {
 criterion_group!(
     benches,
     bench,
+    front::peers,
     quadrotor,
     scaling_in_inputs,
     line_search_choices,

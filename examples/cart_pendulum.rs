@@ -16,7 +16,7 @@ use needle::prelude::*;
 use plotters::prelude::*;
 use rayon::prelude::*;
 use serde_json::json;
-use support::front::{FrontConfig, FrontOptimum, FrontSweep, FrontTask, time_us};
+use support::front::{FrontConfig, FrontMethod, FrontOptimum, FrontSweep, FrontTask, time_us};
 use support::shard::{MergeArgs, ShardArgs, Sweep, TrialError, read_shards, run_sweep};
 use support::{Output, Series, heat_map, line_plot};
 
@@ -210,25 +210,7 @@ fn cart_front(
     }
     Ok(FrontSweep {
         methods: FrontSweep::<CartPendulum, 4, 1>::methods_of(&config),
-        task: FrontTask {
-            model: CartPendulum::default(),
-            cost: paper::cart_pendulum_swing_up_cost(0.3),
-            bounds: (SVector::from([-20.0]), SVector::from([20.0])),
-            horizon: 1.2,
-            dt: paper::DT,
-            duration: paper::INVERSION_DURATION,
-            x0: Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0),
-            mppi_exploration: SVector::from([sigma]),
-            mppi_temperature: config.mppi_temperature,
-            noisy_state: 0,
-            mismatched: |model: &CartPendulum, mass, length| CartPendulum {
-                m: model.m * mass,
-                l: model.l * length,
-                ..model.clone()
-            },
-            reached_from: paper::time_to_invert,
-            succeeded: |run| paper::time_to_invert_within(run, paper::ROBUST_BAND).is_some(),
-        },
+        task: cart_task(&config),
         forward_us: cart_forward_us,
         optimum: cart_swing_up_optimum,
         title: "cart pendulum swing-up (T = 1.2 s, tₛ = dt = 0.01 s, |u| ≤ 20, 10 s): compute per sample against closed-loop cost",
@@ -239,6 +221,29 @@ fn cart_front(
         }),
         config,
     })
+}
+
+/// The Fig. 8 swing-up as a task of the front (MPPI as `config` sets it).
+fn cart_task(config: &FrontConfig) -> FrontTask<CartPendulum, 4, 1> {
+    FrontTask {
+        model: CartPendulum::default(),
+        cost: paper::cart_pendulum_swing_up_cost(0.3),
+        bounds: (SVector::from([-20.0]), SVector::from([20.0])),
+        horizon: 1.2,
+        dt: paper::DT,
+        duration: paper::INVERSION_DURATION,
+        x0: Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0),
+        mppi_exploration: SVector::from([config.mppi_exploration[0]]),
+        mppi_temperature: config.mppi_temperature,
+        noisy_state: 0,
+        mismatched: |model: &CartPendulum, mass, length| CartPendulum {
+            m: model.m * mass,
+            l: model.l * length,
+            ..model.clone()
+        },
+        reached_from: paper::time_to_invert,
+        succeeded: |run| paper::time_to_invert_within(run, paper::ROBUST_BAND).is_some(),
+    }
 }
 
 /// One hand-written forward RK4 simulation of the 1.2 s horizon (µs), on the
@@ -271,36 +276,43 @@ fn cart_forward_us() -> f64 {
     time_us(200, run)
 }
 
-/// The swing-up optimum, with PANOC offline as a check: from zero controls, and
-/// started at the optimum itself (does another solver find lower nearby?).
+/// The swing-up optimum with two checks: the same two-stage iLQR on a grid twice as
+/// fine, and iLQR on the wrapped functional warm-started from a closed loop no needle
+/// run produced (PANOC-MPC, 10 iterations per sample). (PANOC itself is no offline
+/// check here: single shooting over 10 s of an unstable pendulum is too ill-conditioned
+/// for its Lipschitz estimate, and it ends near J ≈ 265 even started at the optimum.)
 fn cart_swing_up_optimum() -> Result<FrontOptimum, needle::Error> {
-    use support::front::panoc_offline;
     let optimum = paper::cart_pendulum_swing_up_optimum()?;
-    let horizon = Horizon::new(paper::INVERSION_DURATION, paper::DT)?;
-    let bounds = (SVector::from([-20.0]), SVector::from([20.0]));
     let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
-    let (model, cost) = (
-        CartPendulum::default(),
-        paper::cart_pendulum_swing_up_cost(0.3),
-    );
-    let (from_zero, zero_iterations) = panoc_offline(
-        &model,
-        &cost,
-        horizon,
-        bounds,
-        &x0,
-        None,
-        PANOC_OFFLINE_ITERATIONS,
-    )?;
-    let (from_optimum, optimum_iterations) = panoc_offline(
-        &model,
-        &cost,
-        horizon,
-        bounds,
-        &x0,
-        Some(&optimum.solution.controls),
-        PANOC_OFFLINE_ITERATIONS,
-    )?;
+    let bounds = Some((SVector::from([-20.0]), SVector::from([20.0])));
+    let wrapped = paper::cart_pendulum_swing_up_cost(0.3);
+    let unwrapped =
+        QuadraticCost::new(*wrapped.q(), *wrapped.r(), *wrapped.p1(), Vector4::zeros())?;
+    let settings = needle::core::baselines::IlqrSettings {
+        max_iterations: 800,
+        ..Default::default()
+    };
+    let ilqr = |cost: &QuadraticCost<4, 1>, dt: f64, start: Option<&[SVector<f64, 1>]>| {
+        needle::core::baselines::Ilqr::new(
+            CartPendulum::default(),
+            cost.clone(),
+            Horizon::new(paper::INVERSION_DURATION, dt)?,
+            bounds,
+        )?
+        .with_settings(settings)?
+        .solve(&x0, start)
+    };
+    let finer = ilqr(&unwrapped, paper::DT / 2.0, None)?;
+    let finer = ilqr(&wrapped, paper::DT / 2.0, Some(&finer.controls))?;
+    let task = cart_task(&FrontConfig {
+        lambdas: vec![1e-3],
+        actions: vec![1],
+        mppi_exploration: vec![MPPI_EXPLORATION],
+        mppi_temperature: MPPI_TEMPERATURE,
+        methods: None,
+    });
+    let panoc = support::front::closed_loop_of(&task, FrontMethod::Panoc { iterations: 10 })?;
+    let from_panoc = ilqr(&wrapped, paper::DT, Some(&panoc.controls))?;
     Ok(FrontOptimum {
         total_cost: optimum.solution.total_cost,
         method: optimum.method.to_owned(),
@@ -308,19 +320,23 @@ fn cart_swing_up_optimum() -> Result<FrontOptimum, needle::Error> {
         seconds: optimum.seconds,
         checks: vec![
             (
-                format!("PANOC offline from zero controls, {zero_iterations} iterations"),
-                from_zero,
+                format!(
+                    "the same on dt = 0.005 ({} iterations in the second stage)",
+                    finer.iterations.len()
+                ),
+                finer.total_cost,
             ),
             (
-                format!("PANOC offline started at the optimum, {optimum_iterations} iterations"),
-                from_optimum,
+                format!(
+                    "iLQR on the wrapped functional from the PANOC-MPC closed loop (J = {:.3}), {} iterations",
+                    panoc.total_cost,
+                    from_panoc.iterations.len()
+                ),
+                from_panoc.total_cost,
             ),
         ],
     })
 }
-
-/// Iterations of the offline PANOC check of the swing-up optimum.
-const PANOC_OFFLINE_ITERATIONS: usize = 3000;
 
 fn near_equilibrium(out: &Output, iterations: usize) -> Result<(), Box<dyn std::error::Error>> {
     let first = paper::cart_pendulum_near_equilibrium(Order::First, iterations)?;

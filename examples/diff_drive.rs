@@ -264,6 +264,7 @@ fn to_target_optimum() -> Result<FrontOptimum, needle::Error> {
     let (from_zero, zero_iterations) = panoc_offline(
         &model,
         &cost,
+        &cost,
         horizon,
         bounds,
         &x0,
@@ -272,6 +273,7 @@ fn to_target_optimum() -> Result<FrontOptimum, needle::Error> {
     )?;
     let (from_optimum, optimum_iterations) = panoc_offline(
         &model,
+        &cost,
         &cost,
         horizon,
         bounds,

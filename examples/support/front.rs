@@ -308,6 +308,17 @@ where
     }
 }
 
+/// The closed loop of `method` on `task` against the model itself (no noise, no delay).
+pub fn closed_loop_of<M, const NX: usize, const NU: usize>(
+    task: &FrontTask<M, NX, NU>,
+    method: FrontMethod,
+) -> Result<ClosedLoop<NX, NU>, Error>
+where
+    M: ControlAffine<NX, NU> + Clone,
+{
+    closed_loop(task, method, &task.model, &mut |_, x| *x, 0, None)
+}
+
 /// The offline optimum a front is measured against.
 pub struct FrontOptimum {
     /// Its closed-form-free value: ∫ l dt + m by RK4 quadrature.
@@ -812,12 +823,15 @@ fn scatter(
     Ok(())
 }
 
-/// PANOC offline over the whole of `horizon` from `start` (or zero controls), `iterations` at most:
-/// an independent check of an offline optimum. Returns ∫ l dt + m (RK4 quadrature)
-/// of its controls and the iterations used.
+/// PANOC offline over the whole of `horizon` on `cost` from `start` (or zero
+/// controls), `iterations` at most: an independent check of an offline optimum.
+/// Returns ∫ l dt + m (RK4 quadrature) of its controls under `judge` and the
+/// iterations used.
+#[allow(clippy::too_many_arguments)]
 pub fn panoc_offline<M, const NX: usize, const NU: usize>(
     model: &M,
     cost: &QuadraticCost<NX, NU>,
+    judge: &QuadraticCost<NX, NU>,
     horizon: Horizon,
     bounds: (SVector<f64, NU>, SVector<f64, NU>),
     x0: &SVector<f64, NX>,
@@ -833,6 +847,6 @@ where
     }
     let report = panoc.solve(0.0, x0, iterations)?;
     let nominal = Nominal::from_samples(&horizon, panoc.controls().to_vec())?;
-    let rollout = Rollout::new(model, cost, &horizon, *x0, &nominal)?;
+    let rollout = Rollout::new(model, judge, &horizon, *x0, &nominal)?;
     Ok((rollout.cost(), report.iterations))
 }
