@@ -14,10 +14,10 @@
 mod chains;
 #[path = "../examples/support/forward_by_hand.rs"]
 mod forward_by_hand;
+mod front;
 #[path = "../examples/support/panoc.rs"]
 #[allow(dead_code)]
 mod panoc;
-mod front;
 #[path = "../examples/support/quadrotor_by_hand.rs"]
 mod quadrotor_by_hand;
 mod thrusters;

@@ -345,6 +345,10 @@ pub struct FrontPoint {
     pub step_us_median: f64,
     /// Worst compute per sample (µs).
     pub step_us_max: f64,
+    /// Mean compute per sample (µs).
+    pub step_us_mean: f64,
+    /// The 90th percentile of the compute per sample (µs).
+    pub step_us_p90: f64,
     /// The closed loop's cost (RK4 quadrature, on the nominal plant), `None` if it
     /// diverged.
     pub total_cost: Option<f64>,
@@ -487,9 +491,16 @@ where
                 Err(e) => return Err(e.clone().into()),
             };
             let step_us_max = step_us.iter().copied().fold(f64::NAN, f64::max);
+            let step_us_mean = step_us.iter().sum::<f64>() / step_us.len().max(1) as f64;
+            let step_us_median = median(&mut step_us);
+            let step_us_p90 = step_us
+                .get((step_us.len() * 9 / 10).min(step_us.len().saturating_sub(1)))
+                .copied();
             return Ok(json!({
                 "forward_us": forward_us,
-                "step_us_median": median(&mut step_us),
+                "step_us_median": step_us_median,
+                "step_us_mean": step_us_mean,
+                "step_us_p90": step_us_p90,
                 "step_us_max": step_us_max,
                 "total_cost": total_cost,
                 "time_to_invert_s": time_to_invert_s,
@@ -537,6 +548,8 @@ where
                 forward_us: r["forward_us"].as_f64().unwrap_or(f64::NAN),
                 step_us_median: r["step_us_median"].as_f64().unwrap_or(f64::NAN),
                 step_us_max: r["step_us_max"].as_f64().unwrap_or(f64::NAN),
+                step_us_mean: r["step_us_mean"].as_f64().unwrap_or(f64::NAN),
+                step_us_p90: r["step_us_p90"].as_f64().unwrap_or(f64::NAN),
                 total_cost: r["total_cost"].as_f64(),
                 time_to_invert_s: r["time_to_invert_s"].as_f64(),
                 noise_successes: 0,
@@ -562,26 +575,27 @@ where
     }
 }
 
-/// The labels of the points no other point beats in both compute per sample and
-/// closed-loop cost (diverged points are never on it).
+/// The points no other point beats in both compute per sample (median) and
+/// closed-loop cost (diverged points are never on it), cheapest first.
 pub fn pareto(points: &[FrontPoint]) -> Vec<usize> {
+    pareto_by(points, |p| p.step_us_median)
+}
+
+/// [`pareto`] with the compute per sample measured by `compute`.
+pub fn pareto_by(points: &[FrontPoint], compute: impl Fn(&FrontPoint) -> f64) -> Vec<usize> {
     let cost = |p: &FrontPoint| p.total_cost.unwrap_or(f64::INFINITY);
     let mut front: Vec<usize> = (0..points.len())
         .filter(|&i| {
             let p = &points[i];
             p.total_cost.is_some()
                 && !points.iter().any(|q| {
-                    q.step_us_median <= p.step_us_median
+                    compute(q) <= compute(p)
                         && cost(q) <= cost(p)
-                        && (q.step_us_median < p.step_us_median || cost(q) < cost(p))
+                        && (compute(q) < compute(p) || cost(q) < cost(p))
                 })
         })
         .collect();
-    front.sort_by(|&a, &b| {
-        points[a]
-            .step_us_median
-            .total_cmp(&points[b].step_us_median)
-    });
+    front.sort_by(|&a, &b| compute(&points[a]).total_cmp(&compute(&points[b])));
     front
 }
 
@@ -595,6 +609,7 @@ pub fn report_front(
     extra: serde_json::Value,
 ) -> std::io::Result<()> {
     let front = pareto(points);
+    let by_mean = pareto_by(points, |p| p.step_us_mean);
     let ratio = |p: &FrontPoint| p.total_cost.map(|c| c / optimum.total_cost);
     out.say(format!(
         "{title}\noptimum J = {:.3} ({}; {} iterations, {:.2} s); one hand-written forward RK4 simulation of the horizon = {forward_us:.2} µs (median of the points' units; each point's × fwd is to its own)",
@@ -604,8 +619,18 @@ pub fn report_front(
         out.say(format!("  check: {method}: J = {value:.3}"));
     }
     out.say(format!(
-        "{:<22} {:>11} {:>11} {:>9} {:>11} {:>8} {:>10} {:>8} {:>7}",
-        "point", "median µs", "max µs", "× fwd", "cost", "× opt", "reach (s)", "noise", "pareto"
+        "{:<22} {:>10} {:>9} {:>9} {:>10} {:>8} {:>12} {:>7} {:>10} {:>6} {:>6}",
+        "point",
+        "median µs",
+        "mean µs",
+        "p90 µs",
+        "max µs",
+        "× fwd",
+        "cost",
+        "× opt",
+        "reach (s)",
+        "noise",
+        "front"
     ));
     let mut json_points = Vec::new();
     let mut rows = Vec::new();
@@ -613,9 +638,11 @@ pub fn report_front(
         let rate = p.noise_successes as f64 / p.noise_trials.max(1) as f64;
         let on_front = front.contains(&i);
         out.say(format!(
-            "{:<22} {:>11.1} {:>11.1} {:>9.1} {:>11} {:>8} {:>10} {:>7.0}% {:>7}",
+            "{:<22} {:>10.1} {:>9.1} {:>9.1} {:>10.1} {:>8.1} {:>12} {:>7} {:>10} {:>5.0}% {:>6}",
             p.method.label(),
             p.step_us_median,
+            p.step_us_mean,
+            p.step_us_p90,
             p.step_us_max,
             p.step_us_median / p.forward_us,
             p.total_cost
@@ -631,6 +658,8 @@ pub fn report_front(
             "label": p.method.label(),
             "step_us_median": p.step_us_median,
             "step_us_max": p.step_us_max,
+            "step_us_mean": p.step_us_mean,
+            "step_us_p90": p.step_us_p90,
             "step_over_forward": p.step_us_median / p.forward_us,
             "forward_simulation_us": p.forward_us,
             "total_cost": p.total_cost,
@@ -644,6 +673,8 @@ pub fn report_front(
             p.method.method().to_owned(),
             p.method.label(),
             p.step_us_median.to_string(),
+            p.step_us_mean.to_string(),
+            p.step_us_p90.to_string(),
             p.step_us_max.to_string(),
             (p.step_us_median / p.forward_us).to_string(),
             p.total_cost.map_or("NaN".into(), |c| c.to_string()),
@@ -659,6 +690,8 @@ pub fn report_front(
             "method",
             "label",
             "step_us_median",
+            "step_us_mean",
+            "step_us_p90",
             "step_us_max",
             "step_over_forward",
             "total_cost",
@@ -682,11 +715,25 @@ pub fn report_front(
         "noise_rad": FRONT_NOISE,
         "points": json_points,
         "pareto": front.iter().map(|&i| points[i].method.label()).collect::<Vec<_>>(),
+        "pareto_by_mean_step": by_mean.iter().map(|&i| points[i].method.label()).collect::<Vec<_>>(),
     });
     if let (Some(map), serde_json::Value::Object(extra)) = (value.as_object_mut(), extra) {
         map.extend(extra);
     }
     out.json(&value);
+    out.say(format!(
+        "Pareto front (median compute): {}; by the mean compute: {}",
+        front
+            .iter()
+            .map(|&i| points[i].method.label())
+            .collect::<Vec<_>>()
+            .join(", "),
+        by_mean
+            .iter()
+            .map(|&i| points[i].method.label())
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
     out.say(format!("wrote {}", out.dir.display()));
     Ok(())
 }
