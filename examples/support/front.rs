@@ -855,7 +855,8 @@ fn scatter(
             .plotting_area()
             .draw(
                 &(EmptyElement::at((x, y))
-                    + Text::new(label, (10, dy), ("sans-serif", 13).into_font())),
+                    + PathElement::new(vec![(4, 0), (10, dy + 7)], BLACK.mix(0.35))
+                    + Text::new(label, (12, dy), ("sans-serif", 13).into_font())),
             )
             .map_err(plot_error)?;
     }
