@@ -465,3 +465,55 @@ pub fn gradient_hessian_on_pairs<const NX: usize>(
     }
     (gradient, hessian)
 }
+
+/// g, h, Dₓg and every Dₓhᵢ of `model` at `x` by one forward-mode pass with `NC`
+/// dual directions instead of NX: the Jacobians compressed by a column colouring known
+/// at compile time (what `#[derive(ControlAffine)]` emits from the structure of its
+/// expressions). `colors[k]` is the direction state k is seeded on (`None`: no entry
+/// depends on it); `nonzeros` lists every entry that may be nonzero as (F, row,
+/// column, colour) for F₀ = g, F₁₊ᵢ = hᵢ. Two states of one colour never share an
+/// entry, so each listed entry is read straight from its colour's direction, with the
+/// same value as the dense pass ([`point_derivatives_by_ad`]); every other entry is
+/// zero.
+pub fn point_derivatives_by_colored_ad<M, const NX: usize, const NU: usize, const NC: usize>(
+    model: &M,
+    x: &SVector<f64, NX>,
+    colors: &[Option<usize>; NX],
+    nonzeros: &[(usize, usize, usize, usize)],
+) -> PointDerivatives<NX, NU>
+where
+    M: ControlAffine<NX, NU> + ?Sized,
+{
+    let seeded: SVector<DualSVec64<NC>, NX> = SVector::from_fn(|k, _| match colors[k] {
+        Some(c) => DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NC>, U1, c)),
+        None => DualSVec64::from(x[k]),
+    });
+    let g = model.drift(&seeded);
+    let h = model.fields(&seeded);
+    let part = |d: &DualSVec64<NC>, c: usize| d.eps.0.as_ref().map_or(0.0, |eps| eps[c]);
+    let mut drift_jacobian = SMatrix::<f64, NX, NX>::zeros();
+    let mut field_jacobians = [SMatrix::<f64, NX, NX>::zeros(); NU];
+    for &(f, row, column, color) in nonzeros {
+        if f == 0 {
+            drift_jacobian[(row, column)] = part(&g[row], color);
+        } else {
+            field_jacobians[f - 1][(row, column)] = part(&h[(row, f - 1)], color);
+        }
+    }
+    PointDerivatives {
+        drift: g.map(|d| d.re),
+        fields: h.map(|d| d.re),
+        drift_jacobian,
+        field_jacobians,
+    }
+}
+
+/// x as hyper-dual numbers seeded for ∂²/∂xᵢ∂xⱼ: what the second derivatives that
+/// `#[derive(ControlAffine)]` emits per pair are evaluated on.
+pub fn hyper_dual_seeded<const NX: usize>(
+    x: &SVector<f64, NX>,
+    i: usize,
+    j: usize,
+) -> SVector<HyperDual64, NX> {
+    seeded_pair(x, i, j)
+}

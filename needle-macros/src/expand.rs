@@ -374,6 +374,7 @@ fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream
     } else {
         &unused
     };
+    let structured = structured_derivatives(model, root, &state_arg);
     let state_names = model.states.iter().map(|s| s.to_string());
     let input_names = model.inputs.iter().map(|s| s.to_string());
     let name = &input.ident;
@@ -383,6 +384,8 @@ fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream
         impl #impl_generics #root::ControlAffine<#nx, #nu> for #name #ty_generics #where_clause {
             const STATE_NAMES: [&'static str; #nx] = [#(#state_names),*];
             const INPUT_NAMES: [&'static str; #nu] = [#(#input_names),*];
+
+            #structured
 
             #[inline]
             fn drift<#scalar: #root::Scalar>(
@@ -400,6 +403,153 @@ fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream
             ) -> #root::__private::SMatrix<#scalar, #nx, #nu> {
                 #field_lets
                 #root::__private::SMatrix::<#scalar, #nx, #nu>::from([#(#field_columns),*])
+            }
+        }
+    }
+}
+
+/// The most states for which the macro emits the structured derivatives (beyond, the
+/// generated code would grow with NX² entries and pairs; the dense defaults apply).
+const MAX_STRUCTURED_STATES: usize = 128;
+
+/// `derivatives_at` and `pair_second_derivatives_at`, from the structure of the
+/// expressions (issue 13 §3): the Jacobians in one forward pass with one dual direction
+/// per colour of a column colouring (states that never meet in one entry share a
+/// direction) and only the structurally nonzero entries read out, and each pair's
+/// second derivatives from only the entries whose expressions can have them. Empty for
+/// models with more than 128 states (the defaults, dense, then apply).
+fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) -> TokenStream {
+    use crate::structure::{Structure, define_structures, structure};
+    let nx = model.states.len();
+    let nu = model.inputs.len();
+    if nx > MAX_STRUCTURED_STATES {
+        return TokenStream::new();
+    }
+    let defines = define_structures(&model.defines);
+    let of = |slot: &Option<Node>| -> Structure {
+        slot.as_ref()
+            .map_or_else(Structure::default, |n| structure(n, &defines))
+    };
+    // Entry (f, c): F₀ = g, F₁₊ᵢ = hᵢ.
+    let mut entries: Vec<Vec<(Structure, Option<&Node>)>> = vec![
+        model
+            .drift
+            .iter()
+            .map(|slot| (of(slot), slot.as_ref()))
+            .collect(),
+    ];
+    for column in &model.fields {
+        entries.push(
+            column
+                .iter()
+                .map(|slot| (of(slot), slot.as_ref()))
+                .collect(),
+        );
+    }
+    // Greedy column colouring: a state gets the first colour none of the states it
+    // shares an entry with has.
+    let mut colors: Vec<Option<usize>> = vec![None; nx];
+    let mut color_count = 0;
+    for k in 0..nx {
+        let mut taken = std::collections::BTreeSet::new();
+        let mut used = false;
+        for (s, _) in entries.iter().flatten() {
+            if s.states.contains(&k) {
+                used = true;
+                for &other in &s.states {
+                    if let Some(c) = colors[other] {
+                        taken.insert(c);
+                    }
+                }
+            }
+        }
+        if used {
+            let c = (0..).find(|c| !taken.contains(c)).unwrap_or(0);
+            colors[k] = Some(c);
+            color_count = color_count.max(c + 1);
+        }
+    }
+    let color_tokens = colors.iter().map(|c| match c {
+        Some(c) => quote!(::core::option::Option::Some(#c)),
+        None => quote!(::core::option::Option::None),
+    });
+    let mut nonzeros = Vec::new();
+    for (f, column) in entries.iter().enumerate() {
+        for (row, (s, _)) in column.iter().enumerate() {
+            for &k in &s.states {
+                let color = colors[k].unwrap_or(0);
+                nonzeros.push(quote!((#f, #row, #k, #color)));
+            }
+        }
+    }
+    let nonzero_count = nonzeros.len();
+    let nc = color_count.max(1);
+    let families = 1 + nu;
+
+    // The pairs any entry can have, and per pair the entries that can.
+    /// Per pair (i ≤ j), the entries (F, row, expression) that can have ∂²/∂xᵢ∂xⱼ.
+    type EntriesByPair<'a> =
+        std::collections::BTreeMap<(usize, usize), Vec<(usize, usize, &'a Node)>>;
+    let mut pairs = EntriesByPair::new();
+    for (f, column) in entries.iter().enumerate() {
+        for (c, (s, node)) in column.iter().enumerate() {
+            if let Some(node) = node {
+                for &pair in &s.pairs {
+                    pairs.entry(pair).or_default().push((f, c, node));
+                }
+            }
+        }
+    }
+    let hyper = Ident::new("NeedleHyper", Span::mixed_site());
+    let emitter = Emitter::new(root, &hyper, &model.states, &model.defines);
+    let x = Ident::new("needle_x", Span::mixed_site());
+    let out = Ident::new("needle_out", Span::mixed_site());
+    let base = Ident::new("needle_base", Span::mixed_site());
+    let arms = pairs.iter().map(|(&(i, j), listed)| {
+        let roots: Vec<&Node> = listed.iter().map(|(_, _, n)| *n).collect();
+        let (lets, _) = emitter.bindings(state_arg, &model.defines, &roots);
+        let writes = listed.iter().map(|&(f, c, node)| {
+            let value = emitter.to_scalar(emitter.emit(node));
+            let offset = f * nx + c;
+            quote!(#out[#base + #offset] = (#value).eps1eps2;)
+        });
+        quote! {
+            (#i, #j) => {
+                let #state_arg = #root::__private::hyper_dual_seeded(#x, #i, #j);
+                #lets
+                #(#writes)*
+            }
+        }
+    });
+    quote! {
+        #[inline]
+        fn derivatives_at(
+            &self,
+            #x: &#root::__private::SVector<f64, #nx>,
+        ) -> #root::derivatives::PointDerivatives<#nx, #nu> {
+            const COLORS: [::core::option::Option<usize>; #nx] = [#(#color_tokens),*];
+            const NONZEROS: [(usize, usize, usize, usize); #nonzero_count] = [#(#nonzeros),*];
+            #root::__private::point_derivatives_by_colored_ad::<Self, #nx, #nu, #nc>(
+                self, #x, &COLORS, &NONZEROS,
+            )
+        }
+
+        fn pair_second_derivatives_at(
+            &self,
+            #x: &#root::__private::SVector<f64, #nx>,
+            pairs: &[(usize, usize)],
+            #out: &mut [f64],
+        ) {
+            #[allow(unused)]
+            type #hyper = #root::__private::HyperDual64;
+            for (p, &(i, j)) in pairs.iter().enumerate() {
+                let #base = p * #families * #nx;
+                #out[#base..#base + #families * #nx].fill(0.0);
+                #[allow(unused_variables)]
+                match (i, j) {
+                    #(#arms)*
+                    _ => {}
+                }
             }
         }
     }

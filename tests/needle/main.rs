@@ -15,4 +15,5 @@ mod physics;
 mod reproducibility;
 mod rollout_reuse;
 mod shards;
+mod structured_derivatives;
 mod support;
