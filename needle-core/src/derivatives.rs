@@ -37,8 +37,12 @@ impl<const NX: usize, const NU: usize> PointDerivatives<NX, NU> {
     /// Dₓf(x, v) = Dₓg + Σᵢ vᵢ·Dₓhᵢ.
     pub fn dynamics_jacobian(&self, v: &SVector<f64, NU>) -> SMatrix<f64, NX, NX> {
         let mut a = self.drift_jacobian;
+        // In place, entry by entry: the same a + (Dₓhᵢ)·vᵢ as the matrix expression,
+        // without its temporary matrix and copies.
         for (vi, dhi) in v.iter().zip(&self.field_jacobians) {
-            a += dhi * *vi;
+            for (entry, d) in a.as_mut_slice().iter_mut().zip(dhi.as_slice()) {
+                *entry += d * vi;
+            }
         }
         a
     }
