@@ -366,14 +366,20 @@ pub(crate) fn weighted_pair_value<const NX: usize, const NU: usize>(
     rho: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
 ) -> f64 {
-    let base = p * (1 + NU) * NX;
-    let mut s = 0.0;
-    for c in 0..NX {
-        let mut d = values[base + c];
-        for k in 0..NU {
-            d += u[k] * values[base + (1 + k) * NX + c];
+    let block = &values[p * (1 + NU) * NX..(p + 1) * (1 + NU) * NX];
+    let (drift, fields) = block.split_at(NX);
+    // d_c = g''_c + Σₖ uₖ·h''ₖ_c, each entry summed in k order as written, across c at
+    // once (vectorizable); then Σ_c ρ_c·d_c in c order.
+    let mut d = [0.0; NX];
+    d.copy_from_slice(drift);
+    for (k, field) in fields.chunks_exact(NX).enumerate() {
+        for (dc, hc) in d.iter_mut().zip(field) {
+            *dc += u[k] * hc;
         }
-        s += rho[c] * d;
+    }
+    let mut s = 0.0;
+    for (r, dc) in rho.iter().zip(&d) {
+        s += r * dc;
     }
     s
 }
