@@ -78,10 +78,10 @@ enum Scenario {
     /// compute per sample against closed-loop cost, and the Pareto front
     Front {
         /// λ₀ values of the needle points
-        #[arg(long, value_delimiter = ',', default_value = "1e-3,1e-2")]
+        #[arg(long, value_delimiter = ',', default_value = "1e-3,1e-2,2e-2")]
         lambdas: Vec<f64>,
         /// Actions per sample of the needle points (1: Algorithm 1)
-        #[arg(long, value_delimiter = ',', default_value = "1")]
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
         actions: Vec<usize>,
         /// MPPI's exploration σ (m/s²)
         #[arg(long, default_value_t = MPPI_EXPLORATION)]
