@@ -208,3 +208,87 @@ fn mppi_is_reproducible_for_a_seed_stays_in_the_box_and_rejects_bad_settings() {
         Err(Error::NonFinite { .. })
     ));
 }
+
+/// Bad input to the receding-horizon pieces is a typed error: an iLQR-MPC sample time
+/// that is not a whole multiple of dt within the horizon, MPPI bounds with min > max,
+/// a closed loop of a duration that is not a whole number of samples or from a
+/// non-finite state, a single-shooting gradient of the wrong length.
+#[test]
+fn bad_input_to_the_receding_horizon_pieces_is_a_typed_error() {
+    use needle::core::baselines::Ilqr;
+    use needle::core::run_receding_horizon;
+    let horizon = Horizon::new(1.0, 0.05).unwrap();
+    let mut ilqr = Ilqr::new(Integrator, integrator_cost(), horizon, None).unwrap();
+    for sample_time in [0.07, 0.0, -0.05, f64::NAN, 2.0] {
+        assert!(
+            matches!(
+                ilqr.receding(sample_time),
+                Err(Error::InvalidArgument { .. })
+            ),
+            "{sample_time}"
+        );
+    }
+    let bounds = Some((SVector::from([1.0]), SVector::from([-1.0])));
+    assert!(matches!(
+        Mppi::new(
+            Integrator,
+            integrator_cost(),
+            horizon,
+            bounds,
+            MppiSettings {
+                sample_time: 0.05,
+                ..MppiSettings::default()
+            }
+        ),
+        Err(Error::InvalidBounds { index: 0, .. })
+    ));
+    let mut mpc = ilqr.receding(0.05).unwrap();
+    for duration in [0.07, 0.0, -1.0, f64::INFINITY] {
+        let run = run_receding_horizon(
+            &mut mpc,
+            &Integrator,
+            SVector::from([1.0]),
+            duration,
+            |_, x| *x,
+            0,
+            |_, _| {},
+        );
+        assert!(
+            matches!(run, Err(Error::InvalidArgument { .. })),
+            "{duration}"
+        );
+    }
+    let run = run_receding_horizon(
+        &mut mpc,
+        &Integrator,
+        SVector::from([f64::NAN]),
+        1.0,
+        |_, x| *x,
+        0,
+        |_, _| {},
+    );
+    assert!(matches!(run, Err(Error::NonFinite { .. })));
+    // A measurement that turns non-finite is the controller's typed error, not a panic.
+    let run = run_receding_horizon(
+        &mut mpc,
+        &Integrator,
+        SVector::from([1.0]),
+        1.0,
+        |t, x| {
+            if t > 0.3 {
+                SVector::from([f64::NAN])
+            } else {
+                *x
+            }
+        },
+        0,
+        |_, _| {},
+    );
+    assert!(matches!(run, Err(Error::NonFinite { .. })), "{run:?}");
+    let mut shooting = SingleShooting::new(Integrator, integrator_cost(), horizon).unwrap();
+    let mut short = vec![0.0; 3];
+    assert!(matches!(
+        shooting.objective_and_gradient(0.0, &SVector::from([1.0]), &[0.0; 20], &mut short),
+        Err(Error::InvalidArgument { .. })
+    ));
+}
