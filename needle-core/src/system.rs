@@ -103,3 +103,26 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
         Self::INPUT_NAMES.iter().position(|n| *n == name)
     }
 }
+
+/// Checks input bounds u_min ≤ u_max, none NaN: the one check every solver that takes
+/// a box makes.
+///
+/// # Errors
+/// [`Error::InvalidBounds`](crate::Error::InvalidBounds) naming the first input with
+/// min > max or a NaN bound.
+pub(crate) fn validate_input_bounds<const NU: usize>(
+    bounds: Option<&(SVector<f64, NU>, SVector<f64, NU>)>,
+) -> Result<(), crate::Error> {
+    if let Some((lo, hi)) = bounds {
+        for i in 0..NU {
+            if lo[i].is_nan() || hi[i].is_nan() || lo[i] > hi[i] {
+                return Err(crate::Error::InvalidBounds {
+                    index: i,
+                    min: lo[i],
+                    max: hi[i],
+                });
+            }
+        }
+    }
+    Ok(())
+}

@@ -156,17 +156,7 @@ where
         horizon: Horizon,
         bounds: Option<(SVector<f64, NU>, SVector<f64, NU>)>,
     ) -> Result<Self, Error> {
-        if let Some((lo, hi)) = &bounds {
-            for i in 0..NU {
-                if lo[i].is_nan() || hi[i].is_nan() || lo[i] > hi[i] {
-                    return Err(Error::InvalidBounds {
-                        index: i,
-                        min: lo[i],
-                        max: hi[i],
-                    });
-                }
-            }
-        }
+        crate::system::validate_input_bounds(bounds.as_ref())?;
         check_cost_for_model::<S, C, NX, NU>(&cost)?;
         let n = horizon.steps();
         Ok(Ilqr {
@@ -242,22 +232,16 @@ where
         controls: &[SVector<f64, NU>],
         states: &mut [SVector<f64, NX>],
     ) -> Result<f64, Error> {
-        let dt = self.horizon.dt();
-        let mut j = 0.0;
-        for (k, u) in controls.iter().enumerate() {
-            let t = t0 + k as f64 * dt;
-            j += dt * self.cost.running_cost_at(t, &states[k], u);
-            let next = crate::derivatives::rk4_step(&self.model, &states[k], u, dt);
-            if next.iter().any(|v| !v.is_finite()) {
-                return Err(Error::Diverged {
-                    what: "iLQR state",
-                    time: t + dt,
-                });
-            }
-            states[k + 1] = next;
-        }
-        let n = controls.len();
-        Ok(j + self.cost.terminal_cost_at(t0 + n as f64 * dt, &states[n]))
+        super::shooting::rectangle_rule_objective(
+            &self.model,
+            &self.cost,
+            self.horizon.dt(),
+            t0,
+            controls.len(),
+            |k| controls[k],
+            states,
+            "iLQR state",
+        )
     }
 
     /// Solves from `x0` on the horizon starting at absolute time 0, warm-started from

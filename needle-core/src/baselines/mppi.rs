@@ -144,17 +144,7 @@ where
         bounds: Option<(SVector<f64, NU>, SVector<f64, NU>)>,
         settings: MppiSettings<NU>,
     ) -> Result<Self, Error> {
-        if let Some((lo, hi)) = &bounds {
-            for i in 0..NU {
-                if lo[i].is_nan() || hi[i].is_nan() || lo[i] > hi[i] {
-                    return Err(Error::InvalidBounds {
-                        index: i,
-                        min: lo[i],
-                        max: hi[i],
-                    });
-                }
-            }
-        }
+        crate::system::validate_input_bounds(bounds.as_ref())?;
         check_cost_for_model::<S, C, NX, NU>(&cost)?;
         let cells = settings.sample_time / horizon.dt();
         let whole = cells.is_finite()
@@ -215,18 +205,19 @@ where
     /// S of sample `k` (its perturbations already drawn), or +∞ if it diverges.
     fn sample_cost(&mut self, t0: f64, x: &SVector<f64, NX>, k: usize) -> f64 {
         let n = self.controls.len();
-        let dt = self.horizon.dt();
         self.states[0] = *x;
-        let mut s = 0.0;
-        for j in 0..n {
-            let v = self.controls[j] + self.perturbations[k * n + j];
-            let t = t0 + j as f64 * dt;
-            s += dt * self.cost.running_cost_at(t, &self.states[j], &v);
-            self.states[j + 1] = crate::derivatives::rk4_step(&self.model, &self.states[j], &v, dt);
-        }
-        s += self
-            .cost
-            .terminal_cost_at(t0 + n as f64 * dt, &self.states[n]);
+        let (controls, perturbations) = (&self.controls, &self.perturbations);
+        let s = super::shooting::rectangle_rule_objective(
+            &self.model,
+            &self.cost,
+            self.horizon.dt(),
+            t0,
+            n,
+            |j| controls[j] + perturbations[k * n + j],
+            &mut self.states,
+            "MPPI sample",
+        )
+        .unwrap_or(f64::INFINITY);
         if s.is_finite() { s } else { f64::INFINITY }
     }
 }

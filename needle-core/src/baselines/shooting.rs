@@ -19,6 +19,41 @@ use crate::horizon::Horizon;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
+/// Σₖ dt·l(t_k, x_k, u_k) + m(x_N) along the RK4 map from `states[0]` under the
+/// controls `control(k)`, k = 0 … n − 1, writing x₁ … x_N into `states`: the
+/// discretized objective that iLQR, single shooting and MPPI share.
+///
+/// # Errors
+/// [`Error::Diverged`] (`what`, at the time of the state) once a state is not finite.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn rectangle_rule_objective<S, C, const NX: usize, const NU: usize>(
+    model: &S,
+    cost: &C,
+    dt: f64,
+    t0: f64,
+    n: usize,
+    control: impl Fn(usize) -> SVector<f64, NU>,
+    states: &mut [SVector<f64, NX>],
+    what: &'static str,
+) -> Result<f64, Error>
+where
+    S: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
+{
+    let mut j = 0.0;
+    for k in 0..n {
+        let t = t0 + k as f64 * dt;
+        let u = control(k);
+        j += dt * cost.running_cost_at(t, &states[k], &u);
+        let next = rk4_step(model, &states[k], &u, dt);
+        if next.iter().any(|v| !v.is_finite()) {
+            return Err(Error::Diverged { what, time: t + dt });
+        }
+        states[k + 1] = next;
+    }
+    Ok(j + cost.terminal_cost_at(t0 + n as f64 * dt, &states[n]))
+}
+
 /// The single-shooting objective J(u) of a model, cost and horizon, and its gradient.
 ///
 /// # Example
@@ -145,19 +180,17 @@ where
         controls: &[f64],
     ) -> Result<f64, Error> {
         self.check(x0, controls)?;
-        let dt = self.horizon.dt();
-        let n = self.horizon.steps();
         self.states[0] = *x0;
-        let mut j = 0.0;
-        for k in 0..n {
-            let t = t0 + k as f64 * dt;
-            let u = Self::control(controls, k);
-            j += dt * self.cost.running_cost_at(t, &self.states[k], &u);
-            self.states[k + 1] = rk4_step(&self.model, &self.states[k], &u, dt);
-        }
-        j += self
-            .cost
-            .terminal_cost_at(t0 + n as f64 * dt, &self.states[n]);
+        let j = rectangle_rule_objective(
+            &self.model,
+            &self.cost,
+            self.horizon.dt(),
+            t0,
+            self.horizon.steps(),
+            |k| Self::control(controls, k),
+            &mut self.states,
+            "single-shooting state",
+        )?;
         if !j.is_finite() {
             return Err(Error::Diverged {
                 what: "single-shooting rollout",

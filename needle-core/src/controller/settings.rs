@@ -204,17 +204,7 @@ where
                 format!("{} must be finite and > 0", self.options.lambda),
             ));
         }
-        if let Some((lo, hi)) = &self.options.bounds {
-            for i in 0..NU {
-                if lo[i].is_nan() || hi[i].is_nan() || lo[i] > hi[i] {
-                    return Err(Error::InvalidBounds {
-                        index: i,
-                        min: lo[i],
-                        max: hi[i],
-                    });
-                }
-            }
-        }
+        crate::system::validate_input_bounds(self.options.bounds.as_ref())?;
         let (initial, trust, halvings, armijo) = match self.options.line_search {
             LineSearch::Duration {
                 initial,
