@@ -16,8 +16,9 @@ use needle::prelude::*;
 use plotters::prelude::*;
 use rayon::prelude::*;
 use serde_json::json;
-use support::front::{FrontConfig, FrontMethod, FrontOptimum, FrontSweep, FrontTask, time_us};
+use support::front::{FrontConfig, FrontMethod, FrontOptimum, FrontSweep, FrontTask};
 use support::shard::{MergeArgs, ShardArgs, Sweep, TrialError, read_shards, run_sweep};
+use support::time_us;
 use support::{Output, Series, heat_map, line_plot};
 
 #[derive(Parser)]
@@ -262,7 +263,7 @@ fn cart_forward_us() -> f64 {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         use support::forward_by_hand::cart_forward_by_hand_avx2;
-        return time_us(200, || {
+        return time_us(101, 200, || {
             // SAFETY: AVX2 was detected just above.
             std::hint::black_box(unsafe {
                 cart_forward_by_hand_avx2(
@@ -273,7 +274,7 @@ fn cart_forward_us() -> f64 {
             });
         });
     }
-    time_us(200, run)
+    time_us(101, 200, run)
 }
 
 /// The swing-up optimum with two checks: the same two-stage iLQR on a grid twice as

@@ -17,8 +17,9 @@ use needle::paper;
 use needle::prelude::*;
 use rayon::prelude::*;
 use serde_json::json;
-use support::front::{FrontConfig, FrontOptimum, FrontSweep, FrontTask, time_us};
+use support::front::{FrontConfig, FrontOptimum, FrontSweep, FrontTask};
 use support::shard::{MergeArgs, ShardArgs, Sweep, TrialError, read_shards, run_sweep};
+use support::time_us;
 use support::{Output, Series, line_plot, path_plot};
 
 #[derive(Parser)]
@@ -226,7 +227,7 @@ fn drive_forward_us() -> f64 {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         use support::forward_by_hand::diff_drive_forward_by_hand_avx2;
-        return time_us(500, || {
+        return time_us(101, 500, || {
             // SAFETY: AVX2 was detected just above.
             std::hint::black_box(unsafe {
                 diff_drive_forward_by_hand_avx2(
@@ -237,7 +238,7 @@ fn drive_forward_us() -> f64 {
             });
         });
     }
-    time_us(500, || {
+    time_us(101, 500, || {
         std::hint::black_box(diff_drive_forward_by_hand(
             std::hint::black_box(x0),
             std::hint::black_box(&controls),
@@ -261,41 +262,32 @@ fn to_target_optimum() -> Result<FrontOptimum, needle::Error> {
         paper::diff_drive_to_target_cost(),
     );
     let x0 = Vector3::zeros();
-    let (from_zero, zero_iterations) = panoc_offline(
-        &model,
-        &cost,
-        &cost,
-        horizon,
-        bounds,
-        &x0,
-        None,
-        PANOC_OFFLINE_ITERATIONS,
-    )?;
-    let (from_optimum, optimum_iterations) = panoc_offline(
-        &model,
-        &cost,
-        &cost,
-        horizon,
-        bounds,
-        &x0,
-        Some(&optimum.controls),
-        PANOC_OFFLINE_ITERATIONS,
-    )?;
+    let mut checks = Vec::new();
+    for (start, start_name) in [
+        (None, "from zero controls"),
+        (Some(&optimum.controls[..]), "started at the optimum"),
+    ] {
+        let (j, iterations) = panoc_offline(
+            &model,
+            &cost,
+            &cost,
+            horizon,
+            bounds,
+            &x0,
+            start,
+            PANOC_OFFLINE_ITERATIONS,
+        )?;
+        checks.push((
+            format!("PANOC offline {start_name}, {iterations} iterations"),
+            j,
+        ));
+    }
     Ok(FrontOptimum {
         total_cost: optimum.total_cost,
         method: "iLQR offline over the whole 12.5 s from zero controls".to_owned(),
         iterations: optimum.iterations.len(),
         seconds,
-        checks: vec![
-            (
-                format!("PANOC offline from zero controls, {zero_iterations} iterations"),
-                from_zero,
-            ),
-            (
-                format!("PANOC offline started at the optimum, {optimum_iterations} iterations"),
-                from_optimum,
-            ),
-        ],
+        checks,
     })
 }
 

@@ -18,7 +18,7 @@ use needle::paper;
 use needle::prelude::*;
 use serde_json::json;
 use std::time::Instant;
-use support::{Output, Series, line_plot, path_plot};
+use support::{Output, Series, line_plot, median, path_plot, time_us};
 
 #[derive(Parser)]
 #[command(about = "Quadrotor: hover and circle tracking with needle variations and iLQR-MPC")]
@@ -123,21 +123,9 @@ fn forward_simulation_us() -> f64 {
         0.1, -0.2, 0.3, 0.05, -0.04, 0.3, 0.1, 0.0, -0.1, 0.2, -0.1, 0.05,
     ];
     let u = [m.hover_thrust(), 0.001, -0.001, 0.0005];
-    let mut times: Vec<f64> = (0..301)
-        .map(|_| {
-            let start = Instant::now();
-            for _ in 0..20 {
-                std::hint::black_box(forward_by_hand(&m, std::hint::black_box(&x0), &u));
-            }
-            start.elapsed().as_secs_f64() * 1e6 / 20.0
-        })
-        .collect();
-    median(&mut times)
-}
-
-fn median(values: &mut [f64]) -> f64 {
-    values.sort_by(f64::total_cmp);
-    values[values.len() / 2]
+    time_us(301, 20, || {
+        std::hint::black_box(forward_by_hand(&m, std::hint::black_box(&x0), &u));
+    })
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

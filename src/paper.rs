@@ -563,24 +563,13 @@ pub fn cart_pendulum_robustness_trial_tuned(
     seed: u64,
     tuning: NeedleTuning,
 ) -> Result<Option<f64>, Error> {
-    use rand::SeedableRng;
     let nominal = CartPendulum::default();
     let plant = CartPendulum {
         m: nominal.m * case.mass_scale,
         l: nominal.l * case.length_scale,
         ..nominal.clone()
     };
-    let normal = rand_distr::Normal::new(0.0, case.noise).map_err(|e| Error::InvalidArgument {
-        what: "noise",
-        reason: e.to_string(),
-    })?;
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let measure = |_: f64, x: &Vector4<f64>| {
-        use rand_distr::Distribution;
-        let mut m = *x;
-        m[0] += normal.sample(&mut rng);
-        m
-    };
+    let measure = noisy_measurement(case.noise, 0, seed)?;
     let x0 = Vector4::new(PI, 0.0, 0.0, 0.0);
     let run = match method {
         Method::First | Method::Second => {
@@ -623,6 +612,31 @@ pub fn cart_pendulum_robustness_trial_tuned(
         Err(Error::Diverged { .. }) => Ok(None),
         Err(e) => Err(e),
     }
+}
+
+/// The measurement of the robustness study: the state with Gaussian noise of σ `noise`
+/// added to coordinate `index`, one draw per measurement from a ChaCha8 stream seeded
+/// by `seed`.
+///
+/// # Errors
+/// [`Error::InvalidArgument`] for a σ that is negative or not finite.
+pub fn noisy_measurement<const NX: usize>(
+    noise: f64,
+    index: usize,
+    seed: u64,
+) -> Result<impl FnMut(f64, &SVector<f64, NX>) -> SVector<f64, NX>, Error> {
+    use rand::SeedableRng;
+    use rand_distr::Distribution;
+    let normal = rand_distr::Normal::new(0.0, noise).map_err(|e| Error::InvalidArgument {
+        what: "noise",
+        reason: e.to_string(),
+    })?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    Ok(move |_: f64, x: &SVector<f64, NX>| {
+        let mut m = *x;
+        m[index] += normal.sample(&mut rng);
+        m
+    })
 }
 
 /// The energy-shaped swing-up cost (not in the paper): ℓ = w(1 − cos θ) + ½·c·x²

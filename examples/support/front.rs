@@ -10,7 +10,7 @@
 //! (plant scales 0.7, 1, 1.3 squared, actuator delay 0 and 1 sample: 18 trials).
 
 use super::panoc::PanocMpc;
-use super::{Output, colour, plot_error};
+use super::{Output, colour, median, plot_error};
 use nalgebra::SVector;
 use needle::core::baselines::{Ilqr, IlqrSettings, Mppi, MppiSettings};
 use needle::core::{ClosedLoop, FailurePolicy, RecedingHorizon, run_receding_horizon};
@@ -360,34 +360,6 @@ pub struct FrontPoint {
     pub noise_trials: usize,
 }
 
-/// The median of `values` (sorted in place).
-pub fn median(values: &mut [f64]) -> f64 {
-    values.sort_by(f64::total_cmp);
-    let n = values.len();
-    if n == 0 {
-        return f64::NAN;
-    }
-    if n % 2 == 1 {
-        values[n / 2]
-    } else {
-        0.5 * (values[n / 2 - 1] + values[n / 2])
-    }
-}
-
-/// µs of one call of `f`: the median over 101 batches of `per_batch` calls.
-pub fn time_us(per_batch: usize, mut f: impl FnMut()) -> f64 {
-    let mut batches: Vec<f64> = (0..101)
-        .map(|_| {
-            let start = Instant::now();
-            for _ in 0..per_batch {
-                f();
-            }
-            start.elapsed().as_secs_f64() * 1e6 / per_batch as f64
-        })
-        .collect();
-    median(&mut batches)
-}
-
 /// The flags that fix the trials of a front.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FrontConfig {
@@ -506,21 +478,13 @@ where
                 "time_to_invert_s": time_to_invert_s,
             }));
         }
-        use rand::SeedableRng;
-        use rand_distr::Distribution;
         let cells = noisy_cells();
         let (m, (a, b, delay, seed)) = (
             (i - points) / cells.len(),
             cells[(i - points) % cells.len()],
         );
         let plant = (task.mismatched)(&task.model, a, b);
-        let normal = rand_distr::Normal::new(0.0, FRONT_NOISE).expect("σ > 0");
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let mut measure = |_: f64, x: &SVector<f64, NX>| {
-            let mut measured = *x;
-            measured[task.noisy_state] += normal.sample(&mut rng);
-            measured
-        };
+        let mut measure = needle::paper::noisy_measurement(FRONT_NOISE, task.noisy_state, seed)?;
         let success = match closed_loop(task, self.methods[m], &plant, &mut measure, delay, None) {
             Ok(run) => (task.succeeded)(&run),
             Err(Error::Diverged { .. }) => false,

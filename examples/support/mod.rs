@@ -14,6 +14,7 @@ use plotters::prelude::*;
 use std::fs;
 use std::io::{self, IsTerminal, Write};
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// The flags every example takes, whatever the scenario (`#[command(flatten)]`).
 #[derive(clap::Args)]
@@ -109,6 +110,34 @@ impl Output {
         bar.set_message(what.to_owned());
         bar
     }
+}
+
+/// The median of `values` (sorted in place).
+pub fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    if n == 0 {
+        return f64::NAN;
+    }
+    if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        0.5 * (values[n / 2 - 1] + values[n / 2])
+    }
+}
+
+/// µs of one call of `f`: the median over `batches` batches of `per_batch` calls.
+pub fn time_us(batches: usize, per_batch: usize, mut f: impl FnMut()) -> f64 {
+    let mut batches: Vec<f64> = (0..batches)
+        .map(|_| {
+            let start = Instant::now();
+            for _ in 0..per_batch {
+                f();
+            }
+            start.elapsed().as_secs_f64() * 1e6 / per_batch as f64
+        })
+        .collect();
+    median(&mut batches)
 }
 
 /// One labelled series of (x, y) points.

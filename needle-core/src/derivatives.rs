@@ -384,8 +384,9 @@ pub(crate) fn weighted_pair_value<const NX: usize, const NU: usize>(
     s
 }
 
-/// x as hyper-dual numbers seeded for ∂²/∂xᵢ∂xⱼ (ε₁ on xᵢ, ε₂ on xⱼ).
-fn seeded_pair<const NX: usize>(
+/// x as hyper-dual numbers seeded for ∂²/∂xᵢ∂xⱼ (ε₁ on xᵢ, ε₂ on xⱼ): also what the
+/// second derivatives that `#[derive(ControlAffine)]` emits per pair are evaluated on.
+pub fn seeded_pair<const NX: usize>(
     x: &SVector<f64, NX>,
     i: usize,
     j: usize,
@@ -516,14 +517,4 @@ where
         drift_jacobian,
         field_jacobians,
     }
-}
-
-/// x as hyper-dual numbers seeded for ∂²/∂xᵢ∂xⱼ: what the second derivatives that
-/// `#[derive(ControlAffine)]` emits per pair are evaluated on.
-pub fn hyper_dual_seeded<const NX: usize>(
-    x: &SVector<f64, NX>,
-    i: usize,
-    j: usize,
-) -> SVector<HyperDual64, NX> {
-    seeded_pair(x, i, j)
 }

@@ -515,7 +515,7 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
         });
         quote! {
             (#i, #j) => {
-                let #state_arg = #root::__private::hyper_dual_seeded(#x, #i, #j);
+                let #state_arg = #root::__private::seeded_pair(#x, #i, #j);
                 #lets
                 #(#writes)*
             }

@@ -157,7 +157,14 @@ where
     where
         P: ControlAffine<NX, NU>,
     {
-        let mut reports = Vec::new();
+        // One report per sample, as the loop's own vectors are sized.
+        let samples = duration / self.settings.sample_time;
+        let capacity = if samples.is_finite() && samples > 0.0 {
+            (samples as usize).min(1 << 16)
+        } else {
+            0
+        };
+        let mut reports = Vec::with_capacity(capacity);
         let mut run =
             run_receding_horizon(self, plant, x0, duration, measure, delay, |t, outcome| {
                 match outcome {
