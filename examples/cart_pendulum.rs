@@ -16,7 +16,7 @@ use needle::prelude::*;
 use plotters::prelude::*;
 use rayon::prelude::*;
 use serde_json::json;
-use support::front::{FrontConfig, FrontMethod, FrontOptimum, FrontSweep, FrontTask};
+use support::front::{FrontArgs, FrontConfig, FrontMethod, FrontOptimum, FrontSweep, FrontTask};
 use support::shard::{MergeArgs, ShardArgs, Sweep, TrialError, read_shards, run_sweep};
 use support::time_us;
 use support::{Output, Series, heat_map, line_plot};
@@ -81,20 +81,14 @@ enum Scenario {
         /// λ₀ values of the needle points
         #[arg(long, value_delimiter = ',', default_value = "1e-3,1e-2,2e-2")]
         lambdas: Vec<f64>,
-        /// Actions per sample of the needle points (1: Algorithm 1)
-        #[arg(long, value_delimiter = ',', default_value = "1,2")]
-        actions: Vec<usize>,
         /// MPPI's exploration σ (m/s²)
         #[arg(long, default_value_t = MPPI_EXPLORATION)]
         mppi_sigma: f64,
         /// MPPI's temperature λ
         #[arg(long, default_value_t = MPPI_TEMPERATURE)]
         mppi_temperature: f64,
-        /// Only these methods (needle_first, needle_second, ilqr_mpc, mppi, panoc)
-        #[arg(long, value_delimiter = ',')]
-        methods: Option<Vec<String>>,
         #[command(flatten)]
-        shard: ShardArgs,
+        front: FrontArgs,
     },
     /// Assembles the JSON lines of `--shard K/N` runs of a sweep (sweep, robustness,
     /// front) into what the unsharded run writes
@@ -145,22 +139,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ),
         Scenario::Front {
             lambdas,
-            actions,
             mppi_sigma,
             mppi_temperature,
-            methods,
-            shard,
-        } => run_sweep(
-            &cart_front(FrontConfig {
-                lambdas,
-                actions,
-                mppi_exploration: vec![mppi_sigma],
-                mppi_temperature,
-                methods,
-            })?,
-            &Output::new("cart_pendulum", "front", &cli.output)?,
-            shard.shard,
-        ),
+            front,
+        } => {
+            let shard = front.shard.shard;
+            run_sweep(
+                &cart_front(front.config(lambdas, vec![mppi_sigma], mppi_temperature))?,
+                &Output::new("cart_pendulum", "front", &cli.output)?,
+                shard,
+            )
+        }
         Scenario::Sweep {
             step_deg,
             duration,

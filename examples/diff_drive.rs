@@ -17,7 +17,7 @@ use needle::paper;
 use needle::prelude::*;
 use rayon::prelude::*;
 use serde_json::json;
-use support::front::{FrontConfig, FrontOptimum, FrontSweep, FrontTask};
+use support::front::{FrontArgs, FrontConfig, FrontOptimum, FrontSweep, FrontTask};
 use support::shard::{MergeArgs, ShardArgs, Sweep, TrialError, read_shards, run_sweep};
 use support::time_us;
 use support::{Output, Series, line_plot, path_plot};
@@ -60,20 +60,14 @@ enum Scenario {
         /// λ₀ values of the needle points (the paper's to-target λ₀ is 0.1)
         #[arg(long, value_delimiter = ',', default_value = "1e-3,1e-2,2e-2,1e-1")]
         lambdas: Vec<f64>,
-        /// Actions per sample of the needle points (1: Algorithm 1)
-        #[arg(long, value_delimiter = ',', default_value = "1,2")]
-        actions: Vec<usize>,
         /// MPPI's exploration σ per wheel (rad/s)
         #[arg(long, default_value_t = MPPI_EXPLORATION)]
         mppi_sigma: f64,
         /// MPPI's temperature λ
         #[arg(long, default_value_t = MPPI_TEMPERATURE)]
         mppi_temperature: f64,
-        /// Only these methods (needle_first, needle_second, ilqr_mpc, mppi, panoc)
-        #[arg(long, value_delimiter = ',')]
-        methods: Option<Vec<String>>,
         #[command(flatten)]
-        shard: ShardArgs,
+        front: FrontArgs,
     },
     /// Assembles the JSON lines of `--shard K/N` runs of a sweep (monte-carlo, front)
     /// into what the unsharded run writes
@@ -112,22 +106,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ),
         Scenario::Front {
             lambdas,
-            actions,
             mppi_sigma,
             mppi_temperature,
-            methods,
-            shard,
-        } => run_sweep(
-            &drive_front(FrontConfig {
-                lambdas,
-                actions,
-                mppi_exploration: vec![mppi_sigma, mppi_sigma],
-                mppi_temperature,
-                methods,
-            })?,
-            &Output::new("diff_drive", "front", &cli.output)?,
-            shard.shard,
-        ),
+            front,
+        } => {
+            let shard = front.shard.shard;
+            run_sweep(
+                &drive_front(front.config(
+                    lambdas,
+                    vec![mppi_sigma, mppi_sigma],
+                    mppi_temperature,
+                ))?,
+                &Output::new("diff_drive", "front", &cli.output)?,
+                shard,
+            )
+        }
         Scenario::Merge(merge) => {
             let out = Output::new("diff_drive", &merge.sweep, &cli.output)?;
             match merge.sweep.as_str() {

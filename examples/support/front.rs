@@ -360,6 +360,38 @@ pub struct FrontPoint {
     pub noise_trials: usize,
 }
 
+/// The flags every front takes beside its task's own (λ₀ values and MPPI's tuning,
+/// whose defaults differ by task): `#[command(flatten)]`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct FrontArgs {
+    /// Actions per sample of the needle points (1: Algorithm 1)
+    #[arg(long, value_delimiter = ',', default_value = "1,2")]
+    pub actions: Vec<usize>,
+    /// Only these methods (needle_first, needle_second, ilqr_mpc, mppi, panoc)
+    #[arg(long, value_delimiter = ',')]
+    pub methods: Option<Vec<String>>,
+    #[command(flatten)]
+    pub shard: super::shard::ShardArgs,
+}
+
+impl FrontArgs {
+    /// The configuration with the task's λ₀ values and MPPI tuning.
+    pub fn config(
+        self,
+        lambdas: Vec<f64>,
+        mppi_exploration: Vec<f64>,
+        mppi_temperature: f64,
+    ) -> FrontConfig {
+        FrontConfig {
+            lambdas,
+            actions: self.actions,
+            mppi_exploration,
+            mppi_temperature,
+            methods: self.methods,
+        }
+    }
+}
+
 /// The flags that fix the trials of a front.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FrontConfig {
