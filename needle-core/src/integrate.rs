@@ -5,7 +5,7 @@
 //! the cost and the step dt.
 
 use crate::cost::Cost;
-use crate::derivatives::{Derivatives, PointDerivatives, weighted_pair_value};
+use crate::derivatives::{Derivatives, PointDerivatives};
 use crate::error::Error;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
@@ -238,68 +238,153 @@ where
     })
 }
 
-/// Buffers of the backward pass: the second derivatives on the Hessian pairs at the
-/// two ends and the midpoint of the current step, allocated once.
+/// How the backward pass visits a model's derivatives, fixed when a solver is built,
+/// and its buffers: the Hessian pairs, which rows of each pair's second derivatives can
+/// be nonzero, and which entries of Dₓf₁ = Dₓg + Σᵢ vᵢ·Dₓhᵢ can be — from the model's
+/// [`ControlAffine::DERIVATIVE_STRUCTURE`], or without one every entry, every row and
+/// the pairs found at probe states ([`Derivatives::hessian_pairs`](crate::Derivatives::hessian_pairs)).
+/// Allocated once.
 #[derive(Clone, Debug)]
 pub(crate) struct AdjointWorkspace {
+    /// The (i, j), i ≤ j, whose second derivatives can be nonzero.
+    pairs: Vec<(usize, usize)>,
+    /// The rows c of pair p that can be nonzero for g or some hₖ, ascending:
+    /// `pair_rows[pair_row_starts[p]..pair_row_starts[p + 1]]`.
+    pair_rows: Vec<usize>,
+    pair_row_starts: Vec<usize>,
+    /// The entries (row, column) of Dₓf₁ that can be nonzero, column by column.
+    jacobian_pattern: Vec<(usize, usize)>,
+    /// The second derivatives on the pairs at the two ends and the midpoint of the
+    /// current step.
     next: Vec<f64>,
     current: Vec<f64>,
     mid: Vec<f64>,
+    /// Dₓf₁ on `jacobian_pattern` at the two ends and the midpoint of the current step.
+    jacobian_next: Vec<f64>,
+    jacobian_here: Vec<f64>,
+    jacobian_mid: Vec<f64>,
 }
 
 impl AdjointWorkspace {
-    pub(crate) fn new(pairs: usize, nx: usize, nu: usize) -> Self {
-        let len = pairs * (1 + nu) * nx;
+    pub(crate) fn new<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+        model: &M,
+    ) -> Self {
+        let (pairs, rows_by_pair, jacobian_pattern) = match M::DERIVATIVE_STRUCTURE {
+            Some(structure) => {
+                let mut by_pair = std::collections::BTreeMap::<(usize, usize), Vec<usize>>::new();
+                for &(i, j, _, c) in structure.second_derivative_entries {
+                    by_pair.entry((i, j)).or_default().push(c);
+                }
+                let mut entries: Vec<(usize, usize)> = structure
+                    .jacobian_entries
+                    .iter()
+                    .map(|&(_, row, column)| (row, column))
+                    .collect();
+                // Column by column, then by row; one entry for all the functions.
+                entries.sort_by_key(|&(row, column)| (column, row));
+                entries.dedup();
+                let (pairs, mut rows): (Vec<_>, Vec<_>) = by_pair.into_iter().unzip();
+                for r in &mut rows {
+                    r.sort_unstable();
+                    r.dedup();
+                }
+                (pairs, rows, entries)
+            }
+            None => {
+                let pairs = model.hessian_pairs(&crate::derivatives::probe_states());
+                let rows = vec![(0..NX).collect(); pairs.len()];
+                let dense = (0..NX).flat_map(|i| (0..NX).map(move |k| (k, i))).collect();
+                (pairs, rows, dense)
+            }
+        };
+        let mut pair_row_starts = vec![0];
+        let mut pair_rows = Vec::new();
+        for rows in rows_by_pair {
+            pair_rows.extend(rows);
+            pair_row_starts.push(pair_rows.len());
+        }
+        let len = pairs.len() * (1 + NU) * NX;
+        let entries = jacobian_pattern.len();
         AdjointWorkspace {
+            pairs,
+            pair_rows,
+            pair_row_starts,
+            jacobian_pattern,
             next: vec![0.0; len],
             current: vec![0.0; len],
             mid: vec![0.0; len],
+            jacobian_next: vec![0.0; entries],
+            jacobian_here: vec![0.0; entries],
+            jacobian_mid: vec![0.0; entries],
         }
     }
 }
 
+/// The model's derivatives at one point as the adjoint rates use them: the sparse
+/// pattern and the pairs, shared by every point.
+struct Pattern<'a> {
+    jacobian: &'a [(usize, usize)],
+    pairs: &'a [(usize, usize)],
+    pair_rows: &'a [usize],
+    pair_row_starts: &'a [usize],
+}
+
+/// Dₓf₁ = Dₓg + Σᵢ vᵢ·Dₓhᵢ on `pattern` into `out`: each entry summed as
+/// [`PointDerivatives::dynamics_jacobian`] sums it.
+fn jacobian_on_pattern<const NX: usize, const NU: usize>(
+    derivatives: &PointDerivatives<NX, NU>,
+    v: &SVector<f64, NU>,
+    pattern: &[(usize, usize)],
+    out: &mut [f64],
+) {
+    for (value, &(row, column)) in out.iter_mut().zip(pattern) {
+        let mut a = derivatives.drift_jacobian[(row, column)];
+        for (vi, dhi) in v.iter().zip(&derivatives.field_jacobians) {
+            a += dhi[(row, column)] * vi;
+        }
+        *value = a;
+    }
+}
+
 /// What the adjoint rates need at one point of a step, computed once for all the RK4
-/// stages that use the point: Dₓf₁ (with the step's control), ∇ℓ and (for Ω) ∇²ℓ.
+/// stages that use the point: Dₓf₁ (with the step's control) on the pattern, ∇ℓ, (for
+/// Ω) ∇²ℓ, and the second derivatives on the pairs.
 struct StagePoint<'a, const NX: usize> {
-    a: SMatrix<f64, NX, NX>,
+    a: &'a [f64],
     running_gradient: SVector<f64, NX>,
     running_hessian: &'a SMatrix<f64, NX, NX>,
+    second: &'a [f64],
 }
 
 /// The right-hand side of the adjoint equations at one point:
 /// ρ̇ = −∇ℓ − Dₓf₁ᵀρ and Ω̇ = −Dₓf₁ᵀΩ − ΩDₓf₁ − ∇²ℓ − Σᵢ ρᵢ D²ₓf₁ⁱ, the last term
-/// contracted from the point's second derivatives on the Hessian pairs.
+/// contracted from the point's second derivatives on the pattern's pairs and rows.
 ///
-/// The products skip the entries of Dₓf₁ that are zero at this point (most of a
-/// mechanical model's Jacobian); ΩDₓf₁ is formed by contiguous columns and Dₓf₁ᵀΩ is its
-/// transpose, Ω being symmetric.
+/// The products visit only the pattern's entries of Dₓf₁ (and skip those that are zero
+/// at this point); ΩDₓf₁ is formed by contiguous columns and Dₓf₁ᵀΩ is its transpose,
+/// Ω being symmetric.
 #[inline(always)]
 fn adjoint_rates<const NX: usize, const NU: usize>(
     point: &StagePoint<'_, NX>,
-    second: &[f64],
-    pairs: &[(usize, usize)],
+    pattern: &Pattern<'_>,
     v: &SVector<f64, NU>,
     rho: &SVector<f64, NX>,
     omega: Option<&SMatrix<f64, NX, NX>>,
 ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>) {
-    let a = &point.a;
     let mut a_t_rho = SVector::<f64, NX>::zeros();
     // Ω·Dₓf₁ column by column, Σₖ Ω[:, k]·aₖᵢ over the nonzero aₖᵢ: it is (Dₓf₁ᵀΩ)ᵀ for
     // the symmetric Ω, with contiguous columns.
     let mut omega_a = SMatrix::<f64, NX, NX>::zeros();
-    for i in 0..NX {
-        for k in 0..NX {
-            let a_ki = a[(k, i)];
-            if a_ki == 0.0 {
-                continue;
-            }
-            a_t_rho[i] += a_ki * rho[k];
-            if let Some(omega) = omega {
-                let column = omega.column(k);
-                let mut target = omega_a.column_mut(i);
-                for j in 0..NX {
-                    target[j] += column[j] * a_ki;
-                }
+    for (&a_ki, &(k, i)) in point.a.iter().zip(pattern.jacobian) {
+        if a_ki == 0.0 {
+            continue;
+        }
+        a_t_rho[i] += a_ki * rho[k];
+        if let Some(omega) = omega {
+            let column = omega.column(k);
+            let mut target = omega_a.column_mut(i);
+            for j in 0..NX {
+                target[j] += column[j] * a_ki;
             }
         }
     }
@@ -307,8 +392,21 @@ fn adjoint_rates<const NX: usize, const NU: usize>(
     let omega_dot = match omega {
         Some(_) => {
             let mut rate = -(omega_a.transpose() + omega_a) - *point.running_hessian;
-            for (p, &(i, j)) in pairs.iter().enumerate() {
-                let s = weighted_pair_value(second, p, rho, v);
+            let block_len = (1 + NU) * NX;
+            for (p, &(i, j)) in pattern.pairs.iter().enumerate() {
+                // Σ_c ρ_c·(g''_c + Σₖ vₖ·h''ₖ_c) over the rows that can be nonzero, in c
+                // order ([`weighted_pair_value`] over every row gives the same sum).
+                let block = &point.second[p * block_len..(p + 1) * block_len];
+                let rows =
+                    &pattern.pair_rows[pattern.pair_row_starts[p]..pattern.pair_row_starts[p + 1]];
+                let mut s = 0.0;
+                for &c in rows {
+                    let mut d = block[c];
+                    for (k, vk) in v.iter().enumerate() {
+                        d += vk * block[(1 + k) * NX + c];
+                    }
+                    s += rho[c] * d;
+                }
                 rate[(i, j)] -= s;
                 if i != j {
                     rate[(j, i)] -= s;
@@ -358,9 +456,9 @@ impl<M, C> Simulator<'_, M, C> {
     /// `t0`), filling every node of `out`.
     ///
     /// The model's derivatives are evaluated once per node and once per step midpoint:
-    /// Jacobians, and for Ω the second derivatives on `hessian_pairs` (the model's
-    /// structural sparsity, [`Derivatives::hessian_pairs`]) into `workspace`,
-    /// contracted with each RK4 stage's ρ; so are ∇ℓ and (for Ω) ∇²ℓ.
+    /// Jacobians, and for Ω the second derivatives on the workspace's pairs (the
+    /// model's structure, [`AdjointWorkspace`]), contracted with each RK4 stage's ρ;
+    /// so are ∇ℓ and (for Ω) ∇²ℓ.
     #[inline(always)]
     pub(crate) fn adjoints<const NX: usize, const NU: usize>(
         &self,
@@ -368,7 +466,6 @@ impl<M, C> Simulator<'_, M, C> {
         controls: &[SVector<f64, NU>],
         states: &[SVector<f64, NX>],
         out: AdjointTrajectory<'_, NX, NU>,
-        hessian_pairs: &[(usize, usize)],
         workspace: &mut AdjointWorkspace,
     ) -> Result<(), Error>
     where
@@ -384,11 +481,29 @@ impl<M, C> Simulator<'_, M, C> {
         } = out;
         let n = controls.len();
         let with_omega = omega.is_some();
-        let pairs = if with_omega { hessian_pairs } else { &[] };
+        let AdjointWorkspace {
+            pairs: all_pairs,
+            pair_rows,
+            pair_row_starts,
+            jacobian_pattern,
+            next: second_next,
+            current: second_current,
+            mid: second_mid,
+            jacobian_next,
+            jacobian_here,
+            jacobian_mid,
+        } = workspace;
+        let pairs: &[(usize, usize)] = if with_omega { all_pairs } else { &[] };
+        let pattern = Pattern {
+            jacobian: jacobian_pattern,
+            pairs,
+            pair_rows,
+            pair_row_starts,
+        };
         let t_final = t0 + n as f64 * dt;
         let symmetric_hessians = cost.has_symmetric_hessians();
         node_derivatives[n] = model.point_derivatives(&states[n]);
-        model.pair_second_derivatives_at(&states[n], pairs, &mut workspace.next);
+        model.pair_second_derivatives_at(&states[n], pairs, second_next);
         let (gradient_n, mut next_hessian) =
             self.running_derivatives(t_final, &states[n], with_omega);
         node_gradients[n] = gradient_n;
@@ -405,27 +520,33 @@ impl<M, C> Simulator<'_, M, C> {
             let (t_k, t_mid) = (t0 + k as f64 * dt, t0 + (k as f64 + 0.5) * dt);
             let (x_k, x_next) = (&states[k], &states[k + 1]);
             node_derivatives[k] = model.point_derivatives(x_k);
-            model.pair_second_derivatives_at(x_k, pairs, &mut workspace.current);
+            model.pair_second_derivatives_at(x_k, pairs, second_current);
             let (pd_k, pd_next) = (&node_derivatives[k], &node_derivatives[k + 1]);
             let x_mid = hermite_midpoint(x_k, x_next, &pd_k.dynamics(v), &pd_next.dynamics(v), dt);
             let pd_mid = model.point_derivatives(&x_mid);
-            model.pair_second_derivatives_at(&x_mid, pairs, &mut workspace.mid);
+            model.pair_second_derivatives_at(&x_mid, pairs, second_mid);
             let (k_gradient, k_hessian) = self.running_derivatives(t_k, x_k, with_omega);
             let (mid_gradient, mid_hessian) = self.running_derivatives(t_mid, &x_mid, with_omega);
+            jacobian_on_pattern(pd_next, v, jacobian_pattern, jacobian_next);
+            jacobian_on_pattern(&pd_mid, v, jacobian_pattern, jacobian_mid);
+            jacobian_on_pattern(pd_k, v, jacobian_pattern, jacobian_here);
             let next = StagePoint {
-                a: pd_next.dynamics_jacobian(v),
+                a: jacobian_next,
                 running_gradient: node_gradients[k + 1],
                 running_hessian: &next_hessian,
+                second: second_next,
             };
             let mid = StagePoint {
-                a: pd_mid.dynamics_jacobian(v),
+                a: jacobian_mid,
                 running_gradient: mid_gradient,
                 running_hessian: &mid_hessian,
+                second: second_mid,
             };
             let here = StagePoint {
-                a: pd_k.dynamics_jacobian(v),
+                a: jacobian_here,
                 running_gradient: k_gradient,
                 running_hessian: &k_hessian,
+                second: second_current,
             };
             let rho1 = rho[k + 1];
             let omega1 = match omega.as_deref() {
@@ -433,31 +554,14 @@ impl<M, C> Simulator<'_, M, C> {
                 None => SMatrix::zeros(),
             };
             let om = |o: SMatrix<f64, NX, NX>| if with_omega { Some(o) } else { None };
-            let rates = |point: &StagePoint<'_, NX>,
-                         second: &[f64],
-                         r: &SVector<f64, NX>,
-                         o: SMatrix<f64, NX, NX>| {
-                adjoint_rates(point, second, pairs, v, r, om(o).as_ref())
-            };
-            let (r1, o1) = rates(&next, &workspace.next, &rho1, omega1);
-            let (r2, o2) = rates(
-                &mid,
-                &workspace.mid,
-                &(rho1 - r1 * (dt / 2.0)),
-                omega1 - o1 * (dt / 2.0),
-            );
-            let (r3, o3) = rates(
-                &mid,
-                &workspace.mid,
-                &(rho1 - r2 * (dt / 2.0)),
-                omega1 - o2 * (dt / 2.0),
-            );
-            let (r4, o4) = rates(
-                &here,
-                &workspace.current,
-                &(rho1 - r3 * dt),
-                omega1 - o3 * dt,
-            );
+            let rates =
+                |point: &StagePoint<'_, NX>, r: &SVector<f64, NX>, o: SMatrix<f64, NX, NX>| {
+                    adjoint_rates(point, &pattern, v, r, om(o).as_ref())
+                };
+            let (r1, o1) = rates(&next, &rho1, omega1);
+            let (r2, o2) = rates(&mid, &(rho1 - r1 * (dt / 2.0)), omega1 - o1 * (dt / 2.0));
+            let (r3, o3) = rates(&mid, &(rho1 - r2 * (dt / 2.0)), omega1 - o2 * (dt / 2.0));
+            let (r4, o4) = rates(&here, &(rho1 - r3 * dt), omega1 - o3 * dt);
             let rho_k = rho1 - (r1 + (r2 + r3) * 2.0 + r4) * (dt / 6.0);
             if !all_finite(&rho_k) {
                 return Err(Error::Diverged {
@@ -486,7 +590,7 @@ impl<M, C> Simulator<'_, M, C> {
             }
             node_gradients[k] = k_gradient;
             next_hessian = k_hessian;
-            std::mem::swap(&mut workspace.next, &mut workspace.current);
+            std::mem::swap(second_next, second_current);
         }
         Ok(())
     }

@@ -105,7 +105,6 @@ where
         let mut omega = vec![SMatrix::zeros(); n + 1];
         let mut node_derivatives = vec![model.point_derivatives(&x0); n + 1];
         let mut node_gradients = vec![SVector::zeros(); n + 1];
-        let pairs = model.hessian_pairs(&crate::derivatives::probe_states());
         simulator.adjoints(
             0.0,
             &controls,
@@ -116,8 +115,7 @@ where
                 rho: &mut rho,
                 omega: Some(&mut omega),
             },
-            &pairs,
-            &mut integrate::AdjointWorkspace::new(pairs.len(), NX, NU),
+            &mut integrate::AdjointWorkspace::new(model),
         )?;
         Ok(Rollout {
             model,

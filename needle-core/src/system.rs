@@ -50,6 +50,14 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
     /// Names of the inputs, in order.
     const INPUT_NAMES: [&'static str; NU];
 
+    /// Which derivatives of g and h can be nonzero anywhere, if known from the model's
+    /// expressions (`#[derive(ControlAffine)]` emits it); `None` (the default, for a
+    /// hand-written model) makes the solvers treat every Jacobian entry as possibly
+    /// nonzero and find the second derivatives' pairs at probe states
+    /// ([`hessian_pairs`](crate::Derivatives::hessian_pairs)). An entry left out must be
+    /// zero at every state: the solvers never read it.
+    const DERIVATIVE_STRUCTURE: Option<crate::derivatives::DerivativeStructure> = None;
+
     /// The drift g(x).
     fn drift<S: Scalar>(&self, x: &SVector<S, NX>) -> SVector<S, NX>;
 

@@ -474,11 +474,13 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
         None => quote!(::core::option::Option::None),
     });
     let mut nonzeros = Vec::new();
+    let mut jacobian_entries = Vec::new();
     for (f, column) in entries.iter().enumerate() {
         for (row, (s, _)) in column.iter().enumerate() {
             for &k in &s.states {
                 let color = colors[k].unwrap_or(0);
                 nonzeros.push(quote!((#f, #row, #k, #color)));
+                jacobian_entries.push(quote!((#f, #row, #k)));
             }
         }
     }
@@ -500,6 +502,11 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             }
         }
     }
+    let second_derivative_entries = pairs.iter().flat_map(|(&(i, j), listed)| {
+        listed
+            .iter()
+            .map(move |&(f, c, _)| quote!((#i, #j, #f, #c)))
+    });
     let hyper = Ident::new("NeedleHyper", Span::mixed_site());
     let emitter = Emitter::new(root, &hyper, &model.states, &model.defines);
     let x = Ident::new("needle_x", Span::mixed_site());
@@ -522,6 +529,12 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
         }
     });
     quote! {
+        const DERIVATIVE_STRUCTURE: ::core::option::Option<#root::derivatives::DerivativeStructure> =
+            ::core::option::Option::Some(#root::derivatives::DerivativeStructure {
+                jacobian_entries: &[#(#jacobian_entries),*],
+                second_derivative_entries: &[#(#second_derivative_entries),*],
+            });
+
         #[inline]
         fn derivatives_at(
             &self,

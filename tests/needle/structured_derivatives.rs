@@ -2,7 +2,8 @@
 //! expressions (a Jacobian pass compressed by a column colouring, second derivatives
 //! per pair from only the entries that can have them) are the dense num-dual ones, bit
 //! for bit, for every bundled model and for a model that uses every DSL construct —
-//! at generic states, on every pair (i ≤ j), including the pairs the structure rules out.
+//! at generic states, on every pair (i ≤ j), including the pairs the structure rules out;
+//! and the structure they emit lists every derivative the dense passes find nonzero.
 
 use needle::core::derivatives::{pair_second_derivatives_by_ad, point_derivatives_by_ad};
 use needle::models::{Acrobot, CartPendulum, DiffDrive, KinematicCar, Pendubot, Quadrotor};
@@ -50,7 +51,64 @@ fn check<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(model: &M, 
                 "{name}: second derivative {k} (pair {pair:?}) at {x:?}: emitted {e}, dense {d}"
             );
         }
+        covers_every_nonzero(model, name, &x, &all_pairs, &dense);
     }
+}
+
+/// The emitted `DERIVATIVE_STRUCTURE` lists every derivative the dense num-dual passes
+/// find nonzero at `x` (the solvers never read an entry it leaves out).
+fn covers_every_nonzero<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+    model: &M,
+    name: &str,
+    x: &SVector<f64, NX>,
+    all_pairs: &[(usize, usize)],
+    dense_second: &[f64],
+) {
+    let structure = M::DERIVATIVE_STRUCTURE.expect("the derive emits the structure");
+    let d = point_derivatives_by_ad(model, x);
+    let jacobians = std::iter::once(&d.drift_jacobian).chain(&d.field_jacobians);
+    for (f, jacobian) in jacobians.enumerate() {
+        for row in 0..NX {
+            for column in 0..NX {
+                if jacobian[(row, column)] != 0.0 {
+                    assert!(
+                        structure.jacobian_entries.contains(&(f, row, column)),
+                        "{name}: ∂F{f}[{row}]/∂x{column} = {} at {x:?} is not in the structure",
+                        jacobian[(row, column)]
+                    );
+                }
+            }
+        }
+    }
+    for (k, value) in dense_second.iter().enumerate() {
+        if *value != 0.0 {
+            let (i, j) = all_pairs[k / ((1 + NU) * NX)];
+            let (f, c) = (k / NX % (1 + NU), k % NX);
+            assert!(
+                structure.second_derivative_entries.contains(&(i, j, f, c)),
+                "{name}: ∂²F{f}[{c}]/∂x{i}∂x{j} = {value} at {x:?} is not in the structure"
+            );
+        }
+    }
+}
+
+/// The quadrotor's Jacobian structure, counted by hand from its equations: the drift
+/// has 21 entries (ṗ = v: 3; φ̇: p, q, r, φ, θ; θ̇: q, r, φ; ψ̇: q, r, φ, θ; the three
+/// gyroscopic rates: 2 each), the thrust field 8 (v̇_x, v̇_y: φ, θ, ψ; v̇_z: φ, θ), the
+/// torque fields none. ṙ's two are structural only (I_x = I_y makes them vanish).
+#[test]
+fn the_quadrotor_structure_has_the_entries_its_equations_have() {
+    let structure = Quadrotor::DERIVATIVE_STRUCTURE.unwrap();
+    let of = |f: usize| {
+        structure
+            .jacobian_entries
+            .iter()
+            .filter(|e| e.0 == f)
+            .count()
+    };
+    assert_eq!((of(0), of(1), of(2), of(3), of(4)), (21, 8, 0, 0, 0));
+    assert!(structure.jacobian_entries.contains(&(0, 11, 9)));
+    assert!(structure.jacobian_entries.contains(&(0, 11, 10)));
 }
 
 #[test]
@@ -62,4 +120,61 @@ fn the_structured_derivatives_are_the_dense_ones_bit_for_bit() {
     check(&Pendubot::default(), "Pendubot");
     check(&Quadrotor::default(), "Quadrotor");
     check(&Everything { a: 0.7, b: 1.3 }, "Everything");
+}
+
+/// The quadrotor written by hand (its g and h delegated, no structure): the solvers
+/// then take every Jacobian entry as possibly nonzero and probe the Hessian pairs.
+#[derive(Clone)]
+struct QuadrotorWithoutStructure(Quadrotor);
+
+impl ControlAffine<12, 4> for QuadrotorWithoutStructure {
+    const STATE_NAMES: [&'static str; 12] = Quadrotor::STATE_NAMES;
+    const INPUT_NAMES: [&'static str; 4] = Quadrotor::INPUT_NAMES;
+    fn drift<S: Scalar>(&self, x: &SVector<S, 12>) -> SVector<S, 12> {
+        self.0.drift(x)
+    }
+    fn fields<S: Scalar>(&self, x: &SVector<S, 12>) -> needle::nalgebra::SMatrix<S, 12, 4> {
+        self.0.fields(x)
+    }
+}
+
+/// A closed loop that follows the emitted structure (sparse Jacobian products, only
+/// the structural pairs and rows of the second derivatives) computes what the dense
+/// one computes, bit for bit: 60 second-order steps of the quadrotor's hover.
+#[test]
+fn the_structured_backward_pass_equals_the_dense_one_bit_for_bit() {
+    let model = Quadrotor::default();
+    let (lo, hi) = needle::paper::quadrotor_bounds(&model);
+    let cost = needle::paper::quadrotor_cost(&model, None);
+    let mut start = SVector::<f64, 12>::zeros();
+    start[0] = 1.0;
+    start[1] = -0.5;
+    start[5] = 0.5;
+    let structured = NeedleController::builder(model.clone(), cost.clone())
+        .horizon(1.0)
+        .bounds(lo, hi)
+        .build()
+        .unwrap();
+    let dense = NeedleController::builder(QuadrotorWithoutStructure(model), cost)
+        .horizon(1.0)
+        .bounds(lo, hi)
+        .build()
+        .unwrap();
+    let (a, b) = (trace(structured, start), trace(dense, start));
+    assert!(a.contains("accepted: true"));
+    assert_eq!(a, b);
+}
+
+/// Every number of a 0.6 s closed loop from `start`, as text that round-trips f64.
+fn trace<M: ControlAffine<12, 4> + Clone>(
+    mut controller: NeedleController<M, 12, 4, QuadraticCost<12, 4>>,
+    start: SVector<f64, 12>,
+) -> String {
+    let run = controller.run(start, 0.6).unwrap();
+    format!(
+        "{:?} {:?} {:?}",
+        run.states,
+        run.reports,
+        controller.controls()
+    )
 }

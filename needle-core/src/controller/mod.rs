@@ -280,8 +280,7 @@ pub struct NeedleController<S, const NX: usize, const NU: usize, C = QuadraticCo
     /// the default control as it was `shift` cells of [`advance`](Self::advance) ago:
     /// node `shift` of it is node 0 of the current horizon.
     prediction: Option<usize>,
-    /// The (i, j) whose second derivatives are not structurally zero.
-    hessian_pairs: Vec<(usize, usize)>,
+    /// The backward pass's view of the model's structure, and its buffers.
     adjoint_workspace: integrate::AdjointWorkspace,
 }
 

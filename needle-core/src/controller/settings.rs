@@ -254,9 +254,7 @@ where
         let n = horizon.steps();
         let x0 = SVector::<f64, NX>::zeros();
         let pd = self.model.point_derivatives(&x0);
-        let hessian_pairs = self
-            .model
-            .hessian_pairs(&crate::derivatives::probe_states());
+        let adjoint_workspace = integrate::AdjointWorkspace::new(&self.model);
         Ok(NeedleController {
             settings: Settings {
                 options: self.options,
@@ -281,8 +279,7 @@ where
             best_candidate_states: vec![x0; n + 1],
             best_candidate_increments: vec![0.0; n],
             prediction: None,
-            adjoint_workspace: integrate::AdjointWorkspace::new(hessian_pairs.len(), NX, NU),
-            hessian_pairs,
+            adjoint_workspace,
         })
     }
 }

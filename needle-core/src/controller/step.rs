@@ -288,7 +288,6 @@ where
                     None
                 },
             },
-            &self.hessian_pairs,
             &mut self.adjoint_workspace,
         )
     }
