@@ -432,7 +432,7 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
     }
 
     /// The quantities of this insertion, borrowed, as the formulas below take them.
-    fn terms(&self) -> InsertionTerms<'_, NX, NU> {
+    fn terms(&self) -> InsertionTerms<'_, PointDerivatives<NX, NU>, NX, NU> {
         InsertionTerms {
             rho: &self.rho,
             omega: &self.omega,
@@ -517,11 +517,55 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
     }
 }
 
+/// A model's g, h and first derivatives at one point, as the mode insertion formulas
+/// use them: through the products ρᵀDₓF only, so that a point that stores just the
+/// structurally nonzero Jacobian entries computes the same numbers as a dense one.
+pub(crate) trait PointJacobians<const NX: usize, const NU: usize> {
+    /// g(x).
+    fn drift(&self) -> &SVector<f64, NX>;
+    /// h(x).
+    fn fields(&self) -> &SMatrix<f64, NX, NU>;
+    /// ρᵀDₓF for F₀ = g, F₁₊ᵢ = hᵢ: for every column c, Σ_r ρ_r·∂F^r/∂x_c over the
+    /// nonzero entries, in row order.
+    fn rho_times(&self, f: usize, rho: &SVector<f64, NX>) -> SVector<f64, NX>;
+
+    /// f(x, v) = g + h·v.
+    fn dynamics(&self, v: &SVector<f64, NU>) -> SVector<f64, NX> {
+        self.drift() + self.fields() * v
+    }
+}
+
+impl<const NX: usize, const NU: usize> PointJacobians<NX, NU> for PointDerivatives<NX, NU> {
+    fn drift(&self) -> &SVector<f64, NX> {
+        &self.drift
+    }
+    fn fields(&self) -> &SMatrix<f64, NX, NU> {
+        &self.fields
+    }
+    fn rho_times(&self, f: usize, rho: &SVector<f64, NX>) -> SVector<f64, NX> {
+        let jacobian = if f == 0 {
+            &self.drift_jacobian
+        } else {
+            &self.field_jacobians[f - 1]
+        };
+        SVector::from_fn(|c, _| {
+            let mut sum = 0.0;
+            for r in 0..NX {
+                let entry = jacobian[(r, c)];
+                if entry != 0.0 {
+                    sum += entry * rho[r];
+                }
+            }
+            sum
+        })
+    }
+}
+
 /// The quantities a mode insertion is computed from, borrowed where they are stored:
 /// what [`ModeInsertion`]'s formulas take, so that the controller can evaluate them at
 /// every node of its own buffers without copying them into a [`ModeInsertion`] first.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct InsertionTerms<'a, const NX: usize, const NU: usize> {
+pub(crate) struct InsertionTerms<'a, D, const NX: usize, const NU: usize> {
     /// ρ(τ).
     pub(crate) rho: &'a SVector<f64, NX>,
     /// Ω(τ).
@@ -529,7 +573,7 @@ pub(crate) struct InsertionTerms<'a, const NX: usize, const NU: usize> {
     /// v(τ⁺).
     pub(crate) v: &'a SVector<f64, NU>,
     /// The model's derivatives at x(τ).
-    pub(crate) derivatives: &'a PointDerivatives<NX, NU>,
+    pub(crate) derivatives: &'a D,
     /// Dₓl(τ)ᵀ.
     pub(crate) running_gradient: &'a SVector<f64, NX>,
     /// R.
@@ -547,7 +591,51 @@ fn is_zero<const N: usize>(v: &SVector<f64, N>) -> bool {
     v.iter().all(|c| *c == 0.0)
 }
 
-impl<const NX: usize, const NU: usize> InsertionTerms<'_, NX, NU> {
+/// Σᵣ hᵣⱼ·wᵣ over the nonzero entries of column j of h, in row order.
+fn field_dot<const NX: usize, const NU: usize>(
+    h: &SMatrix<f64, NX, NU>,
+    j: usize,
+    w: &SVector<f64, NX>,
+) -> f64 {
+    let mut sum = 0.0;
+    for r in 0..NX {
+        let entry = h[(r, j)];
+        if entry != 0.0 {
+            sum += entry * w[r];
+        }
+    }
+    sum
+}
+
+/// a·b in index order.
+fn dot_in_order<const N: usize>(a: &SVector<f64, N>, b: &SVector<f64, N>) -> f64 {
+    let mut sum = 0.0;
+    for (x, y) in a.iter().zip(b.iter()) {
+        sum += x * y;
+    }
+    sum
+}
+
+/// ρᵀDₓg and ρᵀDₓhᵢ for every input: the products every second-order term is made of.
+struct RhoJacobians<const NX: usize, const NU: usize> {
+    drift: SVector<f64, NX>,
+    fields: [SVector<f64, NX>; NU],
+}
+
+impl<const NX: usize, const NU: usize> RhoJacobians<NX, NU> {
+    /// ρᵀDₓf(x, w) = ρᵀDₓg + Σᵢ wᵢ·ρᵀDₓhᵢ.
+    fn dynamics(&self, w: &SVector<f64, NU>) -> SVector<f64, NX> {
+        let mut a = self.drift;
+        for (wi, field) in w.iter().zip(&self.fields) {
+            for (ac, fc) in a.iter_mut().zip(field.iter()) {
+                *ac += fc * wi;
+            }
+        }
+        a
+    }
+}
+
+impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms<'_, D, NX, NU> {
     /// MIG, eq. (4): dJ/dλ⁺ = ρᵀ(f₂ − f₁) + ½‖u − u_ref‖²_R − ½‖v − u_ref‖²_R for the constant u
     /// inserted on [τ, τ + λ].
     pub(crate) fn mig(&self, u: &SVector<f64, NU>) -> f64 {
@@ -558,16 +646,26 @@ impl<const NX: usize, const NU: usize> InsertionTerms<'_, NX, NU> {
         self.rho.dot(&(f2 - f1)) + 0.5 * du.dot(&(self.r * du)) - 0.5 * dv.dot(&(self.r * dv))
     }
 
+    /// ρᵀDₓg and every ρᵀDₓhᵢ.
+    fn rho_jacobians(&self) -> RhoJacobians<NX, NU> {
+        let d = self.derivatives;
+        RhoJacobians {
+            drift: d.rho_times(0, self.rho),
+            fields: std::array::from_fn(|i| d.rho_times(1 + i, self.rho)),
+        }
+    }
+
     /// MIH, eq. (5): d²J/dλ⁺² = (f₂ − f₁)ᵀΩ(f₂ − f₁) + ρᵀ(Dₓf₂·f₂ + Dₓf₁·f₁ − 2Dₓf₁·f₂)
-    /// − Dₓl·(f₂ − f₁).
+    /// − Dₓl·(f₂ − f₁), the middle term as (ρᵀDₓf₂)·f₂ + (ρᵀDₓf₁)·(f₁ − 2f₂).
     pub(crate) fn mih(&self, u: &SVector<f64, NU>) -> f64 {
         let d = self.derivatives;
         let f1 = d.dynamics(self.v);
         let f2 = d.dynamics(u);
-        let a1 = d.dynamics_jacobian(self.v);
-        let a2 = d.dynamics_jacobian(u);
+        let products = self.rho_jacobians();
+        let (rho_a1, rho_a2) = (products.dynamics(self.v), products.dynamics(u));
         let df = f2 - f1;
-        let mih = df.dot(&(self.omega * df)) + self.rho.dot(&(a2 * f2 + a1 * f1 - a1 * f2 * 2.0))
+        let mih = df.dot(&(self.omega * df))
+            + (dot_in_order(&rho_a2, &f2) + dot_in_order(&rho_a1, &(f1 - f2 * 2.0)))
             - self.running_gradient.dot(&df);
         if is_zero(&self.control_reference_rate) {
             mih
@@ -578,26 +676,48 @@ impl<const NX: usize, const NU: usize> InsertionTerms<'_, NX, NU> {
 
     /// hᵀρ + R·(v − u_ref): ∇ᵤMIG at u = v.
     pub(crate) fn mig_gradient_at_default(&self) -> SVector<f64, NU> {
-        self.derivatives.fields.tr_mul(self.rho) + self.r * (self.v - self.control_reference)
+        self.derivatives.fields().tr_mul(self.rho) + self.r * (self.v - self.control_reference)
     }
 
     /// H₂ = hᵀ(Ω + Ωᵀ)h + S + Sᵀ with S_kj = ρᵀ(Dₓh_k)h_j, and
     /// b_j = ρᵀ[f₁, h_j] − (hᵀ∇ℓ)_j − (R·u̇_ref)_j: MIH(v + δ) = ½δᵀH₂δ + bᵀδ.
+    ///
+    /// The Lie brackets enter only through ρ: ρᵀ[f₁, h_j] = (ρᵀDₓh_j)·f₁ − (ρᵀDₓf₁)·h_j
+    /// with ρᵀDₓf₁ = ρᵀDₓg + Σᵢ vᵢ·ρᵀDₓhᵢ, so the NU + 1 products ρᵀDₓF that S needs
+    /// anyway give every bracket term ([g, h_j] + Σᵢ vᵢ[hᵢ, h_j], expanded); and
+    /// hᵀ(Ω + Ωᵀ)h is M + Mᵀ for M = hᵀ(Ωh). Every sum runs in index order over the
+    /// nonzero terms only.
     pub(crate) fn mih_terms(&self) -> (SMatrix<f64, NU, NU>, SVector<f64, NU>) {
         let d = self.derivatives;
-        let h = &d.fields;
-        let mut s = SMatrix::<f64, NU, NU>::zeros();
-        for k in 0..NU {
-            let rho_dhk = d.field_jacobians[k].tr_mul(self.rho);
-            for j in 0..NU {
-                s[(k, j)] = rho_dhk.dot(&h.column(j));
+        let h = d.fields();
+        let products = self.rho_jacobians();
+        let rho_a = products.dynamics(self.v);
+        let f1 = d.dynamics(self.v);
+        // Ω·h column by column, Σ_c Ω[:, c]·h_cj.
+        let mut omega_h = SMatrix::<f64, NX, NU>::zeros();
+        for j in 0..NU {
+            for c in 0..NX {
+                let entry = h[(c, j)];
+                if entry != 0.0 {
+                    for r in 0..NX {
+                        omega_h[(r, j)] += self.omega[(r, c)] * entry;
+                    }
+                }
             }
         }
-        let h2 = h.tr_mul(&((self.omega + self.omega.transpose()) * h)) + s + s.transpose();
-        let mut b = -h.tr_mul(self.running_gradient);
-        for j in 0..NU {
-            b[j] += self.rho.dot(&d.lie_bracket_dynamics(self.v, j));
+        let mut m = SMatrix::<f64, NU, NU>::zeros();
+        let mut s = SMatrix::<f64, NU, NU>::zeros();
+        let mut b = SVector::<f64, NU>::zeros();
+        for k in 0..NU {
+            for j in 0..NU {
+                m[(k, j)] = field_dot(h, k, &omega_h.column(j).into_owned());
+                s[(k, j)] = field_dot(h, j, &products.fields[k]);
+            }
+            b[k] = dot_in_order(&products.fields[k], &f1)
+                - field_dot(h, k, &rho_a)
+                - field_dot(h, k, self.running_gradient);
         }
+        let h2 = m + m.transpose() + s + s.transpose();
         if !is_zero(&self.control_reference_rate) {
             b -= self.r * self.control_reference_rate;
         }
@@ -626,7 +746,7 @@ impl<const NX: usize, const NU: usize> InsertionTerms<'_, NX, NU> {
 
     /// −R⁻¹hᵀρ, the first-order action for u_ref = 0.
     fn action_from_zero_reference(&self) -> SVector<f64, NU> {
-        let htrho = self.derivatives.fields.tr_mul(self.rho);
+        let htrho = self.derivatives.fields().tr_mul(self.rho);
         match self.r.cholesky() {
             Some(chol) => -chol.solve(&htrho),
             None => {

@@ -7,6 +7,7 @@ use super::{
     Window,
 };
 use crate::cost::Cost;
+use crate::derivatives::PointDerivatives;
 use crate::error::Error;
 use crate::integrate::{AdjointTrajectory, Record, Simulator};
 use crate::mode_insertion::InsertionTerms;
@@ -98,7 +99,7 @@ where
     #[inline(always)]
     fn action_at(
         &self,
-        insertion: &InsertionTerms<'_, NX, NU>,
+        insertion: &InsertionTerms<'_, PointDerivatives<NX, NU>, NX, NU>,
         tau: f64,
     ) -> Result<NodeAction<NU>, Error> {
         let lambda = self.settings.options.lambda;
@@ -548,7 +549,7 @@ where
         &self,
         k: usize,
         reference: ControlReference<NU>,
-    ) -> InsertionTerms<'_, NX, NU> {
+    ) -> InsertionTerms<'_, PointDerivatives<NX, NU>, NX, NU> {
         InsertionTerms {
             rho: &self.rho[k],
             omega: &self.omega[k],
