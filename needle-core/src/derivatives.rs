@@ -341,6 +341,81 @@ where
     }
 }
 
+/// g, h and the Jacobian entries of `model` at `x` that the solvers store (its
+/// [`ControlAffine::DERIVATIVE_STRUCTURE`]'s in order, or every entry of Dₓg, then of
+/// each Dₓhᵢ, row by row), read off [`ControlAffine::derivatives_at`]: the default of
+/// [`ControlAffine::structured_derivatives_at`].
+///
+/// # Panics
+/// If `jacobian` is shorter than the number of entries.
+pub fn structured_derivatives_by_ad<M, const NX: usize, const NU: usize>(
+    model: &M,
+    x: &SVector<f64, NX>,
+    jacobian: &mut [f64],
+) -> (SVector<f64, NX>, SMatrix<f64, NX, NU>)
+where
+    M: ControlAffine<NX, NU> + ?Sized,
+{
+    let d = model.derivatives_at(x);
+    let of = |f: usize| {
+        if f == 0 {
+            &d.drift_jacobian
+        } else {
+            &d.field_jacobians[f - 1]
+        }
+    };
+    match M::DERIVATIVE_STRUCTURE {
+        Some(structure) => {
+            for (out, &(f, r, c)) in jacobian.iter_mut().zip(structure.jacobian_entries) {
+                *out = of(f)[(r, c)];
+            }
+        }
+        None => {
+            let mut out = jacobian.iter_mut();
+            for f in 0..=NU {
+                for r in 0..NX {
+                    for c in 0..NX {
+                        *out.next().expect("a buffer for every entry") = of(f)[(r, c)];
+                    }
+                }
+            }
+        }
+    }
+    (d.drift, d.fields)
+}
+
+/// The second derivatives of `model`'s [`ControlAffine::DERIVATIVE_STRUCTURE`] at `x`
+/// into `out`, in the order of its entries, one evaluation with scalar hyper-dual
+/// numbers per pair: the default of
+/// [`ControlAffine::structured_second_derivatives_at`]. Writes nothing for a model
+/// without a structure.
+///
+/// # Panics
+/// If `out` is shorter than the structure's `second_derivative_entries`.
+pub fn structured_second_derivatives_by_ad<M, const NX: usize, const NU: usize>(
+    model: &M,
+    x: &SVector<f64, NX>,
+    out: &mut [f64],
+) where
+    M: ControlAffine<NX, NU> + ?Sized,
+{
+    let Some(structure) = M::DERIVATIVE_STRUCTURE else {
+        return;
+    };
+    let mut out = out.iter_mut();
+    for same_pair in structure
+        .second_derivative_entries
+        .chunk_by(|a, b| (a.0, a.1) == (b.0, b.1))
+    {
+        let xd = seeded_pair(x, same_pair[0].0, same_pair[0].1);
+        let (g, h) = (model.drift(&xd), model.fields(&xd));
+        for &(_, _, f, c) in same_pair {
+            let value = if f == 0 { g[c] } else { h[(c, f - 1)] };
+            *out.next().expect("a buffer for every entry") = value.eps1eps2;
+        }
+    }
+}
+
 /// The second derivatives of g and of every hₖ of `model` at `x` on `pairs`, one
 /// evaluation with scalar hyper-dual numbers per pair: the default of
 /// [`ControlAffine::pair_second_derivatives_at`]. `out[(p·(1 + NU) + f)·NX + c]` is
@@ -506,6 +581,28 @@ pub fn gradient_hessian_on_pairs<const NX: usize>(
     (gradient, hessian)
 }
 
+/// g and h of `model` over dual numbers seeded by the colouring: state k on direction
+/// `colors[k]` (none for `None`).
+fn colored_pass<M, const NX: usize, const NU: usize, const NC: usize>(
+    model: &M,
+    x: &SVector<f64, NX>,
+    colors: &[Option<usize>; NX],
+) -> (SVector<DualSVec64<NC>, NX>, SMatrix<DualSVec64<NC>, NX, NU>)
+where
+    M: ControlAffine<NX, NU> + ?Sized,
+{
+    let seeded: SVector<DualSVec64<NC>, NX> = SVector::from_fn(|k, _| match colors[k] {
+        Some(c) => DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NC>, U1, c)),
+        None => DualSVec64::from(x[k]),
+    });
+    (model.drift(&seeded), model.fields(&seeded))
+}
+
+/// Direction `c` of a dual number's derivative part (zero if it has none).
+fn dual_part<const NC: usize>(d: &DualSVec64<NC>, c: usize) -> f64 {
+    d.eps.0.as_ref().map_or(0.0, |eps| eps[c])
+}
+
 /// g, h, Dₓg and every Dₓhᵢ of `model` at `x` by one forward-mode pass with `NC`
 /// dual directions instead of NX: the Jacobians compressed by a column colouring known
 /// at compile time (what `#[derive(ControlAffine)]` emits from the structure of its
@@ -524,20 +621,14 @@ pub fn point_derivatives_by_colored_ad<M, const NX: usize, const NU: usize, cons
 where
     M: ControlAffine<NX, NU> + ?Sized,
 {
-    let seeded: SVector<DualSVec64<NC>, NX> = SVector::from_fn(|k, _| match colors[k] {
-        Some(c) => DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NC>, U1, c)),
-        None => DualSVec64::from(x[k]),
-    });
-    let g = model.drift(&seeded);
-    let h = model.fields(&seeded);
-    let part = |d: &DualSVec64<NC>, c: usize| d.eps.0.as_ref().map_or(0.0, |eps| eps[c]);
+    let (g, h) = colored_pass::<M, NX, NU, NC>(model, x, colors);
     let mut drift_jacobian = SMatrix::<f64, NX, NX>::zeros();
     let mut field_jacobians = [SMatrix::<f64, NX, NX>::zeros(); NU];
     for &(f, row, column, color) in nonzeros {
         if f == 0 {
-            drift_jacobian[(row, column)] = part(&g[row], color);
+            drift_jacobian[(row, column)] = dual_part(&g[row], color);
         } else {
-            field_jacobians[f - 1][(row, column)] = part(&h[(row, f - 1)], color);
+            field_jacobians[f - 1][(row, column)] = dual_part(&h[(row, f - 1)], color);
         }
     }
     PointDerivatives {
@@ -546,4 +637,31 @@ where
         drift_jacobian,
         field_jacobians,
     }
+}
+
+/// The same pass as [`point_derivatives_by_colored_ad`], writing only the listed
+/// entries, in the order of `nonzeros`, into `jacobian`: what
+/// `#[derive(ControlAffine)]` emits as [`ControlAffine::structured_derivatives_at`].
+///
+/// # Panics
+/// If `jacobian` is shorter than `nonzeros`.
+pub fn structured_derivatives_by_colored_ad<M, const NX: usize, const NU: usize, const NC: usize>(
+    model: &M,
+    x: &SVector<f64, NX>,
+    colors: &[Option<usize>; NX],
+    nonzeros: &[(usize, usize, usize, usize)],
+    jacobian: &mut [f64],
+) -> (SVector<f64, NX>, SMatrix<f64, NX, NU>)
+where
+    M: ControlAffine<NX, NU> + ?Sized,
+{
+    let (g, h) = colored_pass::<M, NX, NU, NC>(model, x, colors);
+    for (out, &(f, row, _, color)) in jacobian[..nonzeros.len()].iter_mut().zip(nonzeros) {
+        *out = if f == 0 {
+            dual_part(&g[row], color)
+        } else {
+            dual_part(&h[(row, f - 1)], color)
+        };
+    }
+    (g.map(|d| d.re), h.map(|d| d.re))
 }

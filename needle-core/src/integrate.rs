@@ -5,8 +5,8 @@
 //! the cost and the step dt.
 
 use crate::cost::Cost;
-use crate::derivatives::{Derivatives, PointDerivatives};
 use crate::error::Error;
+use crate::layout::{DerivativeLayout, DriftAndFields};
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
@@ -35,10 +35,12 @@ pub(crate) struct Record<'a> {
     pub(crate) increments: Option<&'a mut [f64]>,
 }
 
-/// What the backward pass fills at every node: the model's derivatives, Dₓl(t_k, x_k)ᵀ,
-/// ρ and (for second order) Ω.
+/// What the backward pass fills at every node: g and h, the Jacobian entries of the
+/// workspace's layout (`layout.jacobian_len()` per node, node after node),
+/// Dₓl(t_k, x_k)ᵀ, ρ and (for second order) Ω.
 pub(crate) struct AdjointTrajectory<'a, const NX: usize, const NU: usize> {
-    pub(crate) node_derivatives: &'a mut [PointDerivatives<NX, NU>],
+    pub(crate) node_points: &'a mut [DriftAndFields<NX, NU>],
+    pub(crate) node_jacobians: &'a mut [f64],
     pub(crate) node_gradients: &'a mut [SVector<f64, NX>],
     pub(crate) rho: &'a mut [SVector<f64, NX>],
     pub(crate) omega: Option<&'a mut [SMatrix<f64, NX, NX>]>,
@@ -238,117 +240,50 @@ where
     })
 }
 
-/// How the backward pass visits a model's derivatives, fixed when a solver is built,
-/// and its buffers: the Hessian pairs, which rows of each pair's second derivatives can
-/// be nonzero, and which entries of Dₓf₁ = Dₓg + Σᵢ vᵢ·Dₓhᵢ can be — from the model's
-/// [`ControlAffine::DERIVATIVE_STRUCTURE`], or without one every entry, every row and
-/// the pairs found at probe states ([`Derivatives::hessian_pairs`](crate::Derivatives::hessian_pairs)).
-/// Allocated once.
+/// The layout of the model's derivatives ([`DerivativeLayout`]) and the backward
+/// pass's buffers for the current step: the second derivatives and Dₓf₁ at its two
+/// ends and its midpoint, and the midpoint's Jacobian entries. Allocated once.
 #[derive(Clone, Debug)]
 pub(crate) struct AdjointWorkspace {
-    /// The (i, j), i ≤ j, whose second derivatives can be nonzero.
-    pairs: Vec<(usize, usize)>,
-    /// The rows c of pair p that can be nonzero for g or some hₖ, ascending:
-    /// `pair_rows[pair_row_starts[p]..pair_row_starts[p + 1]]`.
-    pair_rows: Vec<usize>,
-    pair_row_starts: Vec<usize>,
-    /// The entries (row, column) of Dₓf₁ that can be nonzero, column by column.
-    jacobian_pattern: Vec<(usize, usize)>,
-    /// The second derivatives on the pairs at the two ends and the midpoint of the
-    /// current step.
-    next: Vec<f64>,
-    current: Vec<f64>,
-    mid: Vec<f64>,
-    /// Dₓf₁ on `jacobian_pattern` at the two ends and the midpoint of the current step.
-    jacobian_next: Vec<f64>,
-    jacobian_here: Vec<f64>,
+    pub(crate) layout: DerivativeLayout,
+    second_next: Vec<f64>,
+    second_here: Vec<f64>,
+    second_mid: Vec<f64>,
+    dynamics_next: Vec<f64>,
+    dynamics_here: Vec<f64>,
+    dynamics_mid: Vec<f64>,
     jacobian_mid: Vec<f64>,
+    /// The positions of `dynamics_*`'s values, (row, column), column by column.
+    dynamics_positions: Vec<(usize, usize)>,
 }
 
 impl AdjointWorkspace {
     pub(crate) fn new<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
         model: &M,
     ) -> Self {
-        let (pairs, rows_by_pair, jacobian_pattern) = match M::DERIVATIVE_STRUCTURE {
-            Some(structure) => {
-                let mut by_pair = std::collections::BTreeMap::<(usize, usize), Vec<usize>>::new();
-                for &(i, j, _, c) in structure.second_derivative_entries {
-                    by_pair.entry((i, j)).or_default().push(c);
-                }
-                let mut entries: Vec<(usize, usize)> = structure
-                    .jacobian_entries
-                    .iter()
-                    .map(|&(_, row, column)| (row, column))
-                    .collect();
-                // Column by column, then by row; one entry for all the functions.
-                entries.sort_by_key(|&(row, column)| (column, row));
-                entries.dedup();
-                let (pairs, mut rows): (Vec<_>, Vec<_>) = by_pair.into_iter().unzip();
-                for r in &mut rows {
-                    r.sort_unstable();
-                    r.dedup();
-                }
-                (pairs, rows, entries)
-            }
-            None => {
-                let pairs = model.hessian_pairs(&crate::derivatives::probe_states());
-                let rows = vec![(0..NX).collect(); pairs.len()];
-                let dense = (0..NX).flat_map(|i| (0..NX).map(move |k| (k, i))).collect();
-                (pairs, rows, dense)
-            }
-        };
-        let mut pair_row_starts = vec![0];
-        let mut pair_rows = Vec::new();
-        for rows in rows_by_pair {
-            pair_rows.extend(rows);
-            pair_row_starts.push(pair_rows.len());
-        }
-        let len = pairs.len() * (1 + NU) * NX;
-        let entries = jacobian_pattern.len();
+        let layout = DerivativeLayout::new(model);
+        let (second, dynamics, jacobian) = (
+            layout.second_len(),
+            layout.dynamics_len(),
+            layout.jacobian_len(),
+        );
         AdjointWorkspace {
-            pairs,
-            pair_rows,
-            pair_row_starts,
-            jacobian_pattern,
-            next: vec![0.0; len],
-            current: vec![0.0; len],
-            mid: vec![0.0; len],
-            jacobian_next: vec![0.0; entries],
-            jacobian_here: vec![0.0; entries],
-            jacobian_mid: vec![0.0; entries],
+            second_next: vec![0.0; second],
+            second_here: vec![0.0; second],
+            second_mid: vec![0.0; second],
+            dynamics_next: vec![0.0; dynamics],
+            dynamics_here: vec![0.0; dynamics],
+            dynamics_mid: vec![0.0; dynamics],
+            jacobian_mid: vec![0.0; jacobian],
+            dynamics_positions: layout.dynamics_positions().collect(),
+            layout,
         }
-    }
-}
-
-/// The model's derivatives at one point as the adjoint rates use them: the sparse
-/// pattern and the pairs, shared by every point.
-struct Pattern<'a> {
-    jacobian: &'a [(usize, usize)],
-    pairs: &'a [(usize, usize)],
-    pair_rows: &'a [usize],
-    pair_row_starts: &'a [usize],
-}
-
-/// Dₓf₁ = Dₓg + Σᵢ vᵢ·Dₓhᵢ on `pattern` into `out`: each entry summed as
-/// [`PointDerivatives::dynamics_jacobian`] sums it.
-fn jacobian_on_pattern<const NX: usize, const NU: usize>(
-    derivatives: &PointDerivatives<NX, NU>,
-    v: &SVector<f64, NU>,
-    pattern: &[(usize, usize)],
-    out: &mut [f64],
-) {
-    for (value, &(row, column)) in out.iter_mut().zip(pattern) {
-        let mut a = derivatives.drift_jacobian[(row, column)];
-        for (vi, dhi) in v.iter().zip(&derivatives.field_jacobians) {
-            a += dhi[(row, column)] * vi;
-        }
-        *value = a;
     }
 }
 
 /// What the adjoint rates need at one point of a step, computed once for all the RK4
-/// stages that use the point: Dₓf₁ (with the step's control) on the pattern, ∇ℓ, (for
-/// Ω) ∇²ℓ, and the second derivatives on the pairs.
+/// stages that use the point: Dₓf₁ (with the step's control) on the layout's entries,
+/// ∇ℓ, (for Ω) ∇²ℓ, and the stored second derivatives.
 struct StagePoint<'a, const NX: usize> {
     a: &'a [f64],
     running_gradient: SVector<f64, NX>,
@@ -358,15 +293,16 @@ struct StagePoint<'a, const NX: usize> {
 
 /// The right-hand side of the adjoint equations at one point:
 /// ρ̇ = −∇ℓ − Dₓf₁ᵀρ and Ω̇ = −Dₓf₁ᵀΩ − ΩDₓf₁ − ∇²ℓ − Σᵢ ρᵢ D²ₓf₁ⁱ, the last term
-/// contracted from the point's second derivatives on the pattern's pairs and rows.
+/// contracted from the point's stored second derivatives.
 ///
-/// The products visit only the pattern's entries of Dₓf₁ (and skip those that are zero
-/// at this point); ΩDₓf₁ is formed by contiguous columns and Dₓf₁ᵀΩ is its transpose,
-/// Ω being symmetric.
+/// The products visit only the entries of Dₓf₁ that can be nonzero (and skip those that
+/// are zero at this point); ΩDₓf₁ is formed by contiguous columns and Dₓf₁ᵀΩ is its
+/// transpose, Ω being symmetric.
 #[inline(always)]
 fn adjoint_rates<const NX: usize, const NU: usize>(
     point: &StagePoint<'_, NX>,
-    pattern: &Pattern<'_>,
+    positions: &[(usize, usize)],
+    layout: Option<&DerivativeLayout>,
     v: &SVector<f64, NU>,
     rho: &SVector<f64, NX>,
     omega: Option<&SMatrix<f64, NX, NX>>,
@@ -375,7 +311,7 @@ fn adjoint_rates<const NX: usize, const NU: usize>(
     // Ω·Dₓf₁ column by column, Σₖ Ω[:, k]·aₖᵢ over the nonzero aₖᵢ: it is (Dₓf₁ᵀΩ)ᵀ for
     // the symmetric Ω, with contiguous columns.
     let mut omega_a = SMatrix::<f64, NX, NX>::zeros();
-    for (&a_ki, &(k, i)) in point.a.iter().zip(pattern.jacobian) {
+    for (&a_ki, &(k, i)) in point.a.iter().zip(positions) {
         if a_ki == 0.0 {
             continue;
         }
@@ -389,32 +325,18 @@ fn adjoint_rates<const NX: usize, const NU: usize>(
         }
     }
     let rho_dot = -point.running_gradient - a_t_rho;
-    let omega_dot = match omega {
-        Some(_) => {
+    let omega_dot = match (omega, layout) {
+        (Some(_), Some(layout)) => {
             let mut rate = -(omega_a.transpose() + omega_a) - *point.running_hessian;
-            let block_len = (1 + NU) * NX;
-            for (p, &(i, j)) in pattern.pairs.iter().enumerate() {
-                // Σ_c ρ_c·(g''_c + Σₖ vₖ·h''ₖ_c) over the rows that can be nonzero, in c
-                // order ([`weighted_pair_value`] over every row gives the same sum).
-                let block = &point.second[p * block_len..(p + 1) * block_len];
-                let rows =
-                    &pattern.pair_rows[pattern.pair_row_starts[p]..pattern.pair_row_starts[p + 1]];
-                let mut s = 0.0;
-                for &c in rows {
-                    let mut d = block[c];
-                    for (k, vk) in v.iter().enumerate() {
-                        d += vk * block[(1 + k) * NX + c];
-                    }
-                    s += rho[c] * d;
-                }
+            layout.for_each_weighted_pair(point.second, rho, v, |i, j, s| {
                 rate[(i, j)] -= s;
                 if i != j {
                     rate[(j, i)] -= s;
                 }
-            }
+            });
             rate
         }
-        None => SMatrix::zeros(),
+        _ => SMatrix::zeros(),
     };
     (rho_dot, omega_dot)
 }
@@ -455,10 +377,10 @@ impl<M, C> Simulator<'_, M, C> {
     /// ρ(t_f) = ∇m, Ω(t_f) = ∇²m on the grid of `states` (node 0 at absolute time
     /// `t0`), filling every node of `out`.
     ///
-    /// The model's derivatives are evaluated once per node and once per step midpoint:
-    /// Jacobians, and for Ω the second derivatives on the workspace's pairs (the
-    /// model's structure, [`AdjointWorkspace`]), contracted with each RK4 stage's ρ;
-    /// so are ∇ℓ and (for Ω) ∇²ℓ.
+    /// The model's derivatives are evaluated once per node and once per step midpoint,
+    /// only the entries of the workspace's layout: the Jacobian entries and for Ω the
+    /// second derivatives, contracted with each RK4 stage's ρ; so are ∇ℓ and (for Ω)
+    /// ∇²ℓ.
     #[inline(always)]
     pub(crate) fn adjoints<const NX: usize, const NU: usize>(
         &self,
@@ -474,36 +396,34 @@ impl<M, C> Simulator<'_, M, C> {
     {
         let (model, cost, dt) = (self.model, self.cost, self.dt);
         let AdjointTrajectory {
-            node_derivatives,
+            node_points,
+            node_jacobians,
             node_gradients,
             rho,
             mut omega,
         } = out;
+        let AdjointWorkspace {
+            layout,
+            second_next,
+            second_here,
+            second_mid,
+            dynamics_next,
+            dynamics_here,
+            dynamics_mid,
+            jacobian_mid,
+            dynamics_positions,
+        } = workspace;
+        let layout: &DerivativeLayout = layout;
         let n = controls.len();
         let with_omega = omega.is_some();
-        let AdjointWorkspace {
-            pairs: all_pairs,
-            pair_rows,
-            pair_row_starts,
-            jacobian_pattern,
-            next: second_next,
-            current: second_current,
-            mid: second_mid,
-            jacobian_next,
-            jacobian_here,
-            jacobian_mid,
-        } = workspace;
-        let pairs: &[(usize, usize)] = if with_omega { all_pairs } else { &[] };
-        let pattern = Pattern {
-            jacobian: jacobian_pattern,
-            pairs,
-            pair_rows,
-            pair_row_starts,
-        };
+        let pair_layout = with_omega.then_some(layout);
+        let entries = layout.jacobian_len();
         let t_final = t0 + n as f64 * dt;
         let symmetric_hessians = cost.has_symmetric_hessians();
-        node_derivatives[n] = model.point_derivatives(&states[n]);
-        model.pair_second_derivatives_at(&states[n], pairs, second_next);
+        node_points[n] = layout.evaluate(model, &states[n], &mut node_jacobians[n * entries..]);
+        if with_omega {
+            layout.evaluate_second(model, &states[n], second_next);
+        }
         let (gradient_n, mut next_hessian) =
             self.running_derivatives(t_final, &states[n], with_omega);
         node_gradients[n] = gradient_n;
@@ -519,34 +439,46 @@ impl<M, C> Simulator<'_, M, C> {
             let v = &controls[k];
             let (t_k, t_mid) = (t0 + k as f64 * dt, t0 + (k as f64 + 0.5) * dt);
             let (x_k, x_next) = (&states[k], &states[k + 1]);
-            node_derivatives[k] = model.point_derivatives(x_k);
-            model.pair_second_derivatives_at(x_k, pairs, second_current);
-            let (pd_k, pd_next) = (&node_derivatives[k], &node_derivatives[k + 1]);
-            let x_mid = hermite_midpoint(x_k, x_next, &pd_k.dynamics(v), &pd_next.dynamics(v), dt);
-            let pd_mid = model.point_derivatives(&x_mid);
-            model.pair_second_derivatives_at(&x_mid, pairs, second_mid);
+            let (jacobians_k, jacobians_next) =
+                node_jacobians[k * entries..(k + 2) * entries].split_at_mut(entries);
+            node_points[k] = layout.evaluate(model, x_k, jacobians_k);
+            if with_omega {
+                layout.evaluate_second(model, x_k, second_here);
+            }
+            let (point_k, point_next) = (&node_points[k], &node_points[k + 1]);
+            let x_mid = hermite_midpoint(
+                x_k,
+                x_next,
+                &point_k.dynamics(v),
+                &point_next.dynamics(v),
+                dt,
+            );
+            layout.evaluate(model, &x_mid, jacobian_mid);
+            if with_omega {
+                layout.evaluate_second(model, &x_mid, second_mid);
+            }
             let (k_gradient, k_hessian) = self.running_derivatives(t_k, x_k, with_omega);
             let (mid_gradient, mid_hessian) = self.running_derivatives(t_mid, &x_mid, with_omega);
-            jacobian_on_pattern(pd_next, v, jacobian_pattern, jacobian_next);
-            jacobian_on_pattern(&pd_mid, v, jacobian_pattern, jacobian_mid);
-            jacobian_on_pattern(pd_k, v, jacobian_pattern, jacobian_here);
+            layout.dynamics_jacobian(jacobians_next, v, dynamics_next);
+            layout.dynamics_jacobian(jacobian_mid, v, dynamics_mid);
+            layout.dynamics_jacobian(jacobians_k, v, dynamics_here);
             let next = StagePoint {
-                a: jacobian_next,
+                a: dynamics_next,
                 running_gradient: node_gradients[k + 1],
                 running_hessian: &next_hessian,
                 second: second_next,
             };
             let mid = StagePoint {
-                a: jacobian_mid,
+                a: dynamics_mid,
                 running_gradient: mid_gradient,
                 running_hessian: &mid_hessian,
                 second: second_mid,
             };
             let here = StagePoint {
-                a: jacobian_here,
+                a: dynamics_here,
                 running_gradient: k_gradient,
                 running_hessian: &k_hessian,
-                second: second_current,
+                second: second_here,
             };
             let rho1 = rho[k + 1];
             let omega1 = match omega.as_deref() {
@@ -556,7 +488,7 @@ impl<M, C> Simulator<'_, M, C> {
             let om = |o: SMatrix<f64, NX, NX>| if with_omega { Some(o) } else { None };
             let rates =
                 |point: &StagePoint<'_, NX>, r: &SVector<f64, NX>, o: SMatrix<f64, NX, NX>| {
-                    adjoint_rates(point, &pattern, v, r, om(o).as_ref())
+                    adjoint_rates(point, dynamics_positions, pair_layout, v, r, om(o).as_ref())
                 };
             let (r1, o1) = rates(&next, &rho1, omega1);
             let (r2, o2) = rates(&mid, &(rho1 - r1 * (dt / 2.0)), omega1 - o1 * (dt / 2.0));
@@ -590,7 +522,7 @@ impl<M, C> Simulator<'_, M, C> {
             }
             node_gradients[k] = k_gradient;
             next_hessian = k_hessian;
-            std::mem::swap(second_next, second_current);
+            std::mem::swap(second_next, second_here);
         }
         Ok(())
     }

@@ -20,6 +20,7 @@ pub mod derivatives;
 pub mod error;
 pub mod horizon;
 mod integrate;
+mod layout;
 pub mod mode_insertion;
 pub mod rollout;
 pub mod system;

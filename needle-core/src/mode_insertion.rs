@@ -432,7 +432,7 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
     }
 
     /// The quantities of this insertion, borrowed, as the formulas below take them.
-    fn terms(&self) -> InsertionTerms<'_, PointDerivatives<NX, NU>, NX, NU> {
+    fn terms(&self) -> InsertionTerms<'_, &PointDerivatives<NX, NU>, NX, NU> {
         InsertionTerms {
             rho: &self.rho,
             omega: &self.omega,
@@ -535,6 +535,21 @@ pub(crate) trait PointJacobians<const NX: usize, const NU: usize> {
     }
 }
 
+impl<T: PointJacobians<NX, NU>, const NX: usize, const NU: usize> PointJacobians<NX, NU> for &T {
+    fn drift(&self) -> &SVector<f64, NX> {
+        (**self).drift()
+    }
+    fn fields(&self) -> &SMatrix<f64, NX, NU> {
+        (**self).fields()
+    }
+    fn rho_times(&self, f: usize, rho: &SVector<f64, NX>) -> SVector<f64, NX> {
+        (**self).rho_times(f, rho)
+    }
+    fn dynamics(&self, v: &SVector<f64, NU>) -> SVector<f64, NX> {
+        (**self).dynamics(v)
+    }
+}
+
 impl<const NX: usize, const NU: usize> PointJacobians<NX, NU> for PointDerivatives<NX, NU> {
     fn drift(&self) -> &SVector<f64, NX> {
         &self.drift
@@ -573,7 +588,7 @@ pub(crate) struct InsertionTerms<'a, D, const NX: usize, const NU: usize> {
     /// v(τ⁺).
     pub(crate) v: &'a SVector<f64, NU>,
     /// The model's derivatives at x(τ).
-    pub(crate) derivatives: &'a D,
+    pub(crate) derivatives: D,
     /// Dₓl(τ)ᵀ.
     pub(crate) running_gradient: &'a SVector<f64, NX>,
     /// R.
@@ -639,7 +654,7 @@ impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms
     /// MIG, eq. (4): dJ/dλ⁺ = ρᵀ(f₂ − f₁) + ½‖u − u_ref‖²_R − ½‖v − u_ref‖²_R for the constant u
     /// inserted on [τ, τ + λ].
     pub(crate) fn mig(&self, u: &SVector<f64, NU>) -> f64 {
-        let d = self.derivatives;
+        let d = &self.derivatives;
         let f1 = d.dynamics(self.v);
         let f2 = d.dynamics(u);
         let (du, dv) = (u - self.control_reference, self.v - self.control_reference);
@@ -648,7 +663,7 @@ impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms
 
     /// ρᵀDₓg and every ρᵀDₓhᵢ.
     fn rho_jacobians(&self) -> RhoJacobians<NX, NU> {
-        let d = self.derivatives;
+        let d = &self.derivatives;
         RhoJacobians {
             drift: d.rho_times(0, self.rho),
             fields: std::array::from_fn(|i| d.rho_times(1 + i, self.rho)),
@@ -658,7 +673,7 @@ impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms
     /// MIH, eq. (5): d²J/dλ⁺² = (f₂ − f₁)ᵀΩ(f₂ − f₁) + ρᵀ(Dₓf₂·f₂ + Dₓf₁·f₁ − 2Dₓf₁·f₂)
     /// − Dₓl·(f₂ − f₁), the middle term as (ρᵀDₓf₂)·f₂ + (ρᵀDₓf₁)·(f₁ − 2f₂).
     pub(crate) fn mih(&self, u: &SVector<f64, NU>) -> f64 {
-        let d = self.derivatives;
+        let d = &self.derivatives;
         let f1 = d.dynamics(self.v);
         let f2 = d.dynamics(u);
         let products = self.rho_jacobians();
@@ -688,7 +703,7 @@ impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms
     /// hᵀ(Ω + Ωᵀ)h is M + Mᵀ for M = hᵀ(Ωh). Every sum runs in index order over the
     /// nonzero terms only.
     pub(crate) fn mih_terms(&self) -> (SMatrix<f64, NU, NU>, SVector<f64, NU>) {
-        let d = self.derivatives;
+        let d = &self.derivatives;
         let h = d.fields();
         let products = self.rho_jacobians();
         let rho_a = products.dynamics(self.v);

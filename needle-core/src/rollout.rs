@@ -5,6 +5,7 @@ use crate::derivatives::{Derivatives, PointDerivatives};
 use crate::error::Error;
 use crate::horizon::{Horizon, Nominal};
 use crate::integrate::{self, AdjointTrajectory, Record, Simulator};
+use crate::layout::DriftAndFields;
 use crate::mode_insertion::ModeInsertion;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
@@ -54,7 +55,6 @@ pub struct Rollout<'a, S, const NX: usize, const NU: usize, C = QuadraticCost<NX
     states: Vec<SVector<f64, NX>>,
     rho: Vec<SVector<f64, NX>>,
     omega: Vec<SMatrix<f64, NX, NX>>,
-    node_derivatives: Vec<PointDerivatives<NX, NU>>,
     total_cost: f64,
 }
 
@@ -103,19 +103,22 @@ where
         let total_cost = simulator.simulate(0.0, &controls, &mut states, Record::default())?;
         let mut rho = vec![SVector::zeros(); n + 1];
         let mut omega = vec![SMatrix::zeros(); n + 1];
-        let mut node_derivatives = vec![model.point_derivatives(&x0); n + 1];
+        let mut workspace = integrate::AdjointWorkspace::new(model);
+        let mut node_points = vec![DriftAndFields::zeros(); n + 1];
+        let mut node_jacobians = vec![0.0; (n + 1) * workspace.layout.jacobian_len()];
         let mut node_gradients = vec![SVector::zeros(); n + 1];
         simulator.adjoints(
             0.0,
             &controls,
             &states,
             AdjointTrajectory {
-                node_derivatives: &mut node_derivatives,
+                node_points: &mut node_points,
+                node_jacobians: &mut node_jacobians,
                 node_gradients: &mut node_gradients,
                 rho: &mut rho,
                 omega: Some(&mut omega),
             },
-            &mut integrate::AdjointWorkspace::new(model),
+            &mut workspace,
         )?;
         Ok(Rollout {
             model,
@@ -125,7 +128,6 @@ where
             states,
             rho,
             omega,
-            node_derivatives,
             total_cost,
         })
     }
@@ -177,12 +179,15 @@ where
                 self.rho[k],
                 self.omega[k],
                 v,
-                self.node_derivatives[k],
+                self.model.point_derivatives(&self.states[k]),
                 self.cost.state_cost_gradient(tau, &self.states[k]),
                 self.cost.control_weight(),
             )));
         }
-        let (pd0, pd1) = (&self.node_derivatives[k], &self.node_derivatives[k + 1]);
+        let (pd0, pd1) = (
+            &self.model.point_derivatives(&self.states[k]),
+            &self.model.point_derivatives(&self.states[k + 1]),
+        );
         let (x0, x1) = (self.states[k], self.states[k + 1]);
         let (f0, f1) = (pd0.dynamics(&v), pd1.dynamics(&v));
         let rho_rate = |pd: &PointDerivatives<NX, NU>,

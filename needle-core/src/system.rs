@@ -101,6 +101,34 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
         crate::derivatives::pair_second_derivatives_by_ad(self, x, pairs, out)
     }
 
+    /// g(x), h(x) and the Jacobian entries the solvers store, into `jacobian` in order:
+    /// those of [`DERIVATIVE_STRUCTURE`](Self::DERIVATIVE_STRUCTURE), or without one
+    /// every entry of Dₓg, then of each Dₓhᵢ, row by row. The default reads them off
+    /// [`derivatives_at`](Self::derivatives_at)
+    /// ([`structured_derivatives_by_ad`]); the derive emits one forward pass that
+    /// computes only these.
+    ///
+    /// [`structured_derivatives_by_ad`]: crate::derivatives::structured_derivatives_by_ad
+    fn structured_derivatives_at(
+        &self,
+        x: &SVector<f64, NX>,
+        jacobian: &mut [f64],
+    ) -> (SVector<f64, NX>, SMatrix<f64, NX, NU>) {
+        crate::derivatives::structured_derivatives_by_ad(self, x, jacobian)
+    }
+
+    /// The second derivatives of [`DERIVATIVE_STRUCTURE`](Self::DERIVATIVE_STRUCTURE)
+    /// at x, one per entry of its `second_derivative_entries`, into `out` in that order
+    /// (nothing for a model without a structure: the solvers then use
+    /// [`pair_second_derivatives_at`](Self::pair_second_derivatives_at)). The default
+    /// uses num-dual, one hyper-dual evaluation per pair
+    /// ([`structured_second_derivatives_by_ad`]).
+    ///
+    /// [`structured_second_derivatives_by_ad`]: crate::derivatives::structured_second_derivatives_by_ad
+    fn structured_second_derivatives_at(&self, x: &SVector<f64, NX>, out: &mut [f64]) {
+        crate::derivatives::structured_second_derivatives_by_ad(self, x, out)
+    }
+
     /// Index of the state called `name`, if there is one.
     fn state_index(name: &str) -> Option<usize> {
         Self::STATE_NAMES.iter().position(|n| *n == name)

@@ -469,10 +469,13 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             color_count = color_count.max(c + 1);
         }
     }
-    let color_tokens = colors.iter().map(|c| match c {
-        Some(c) => quote!(::core::option::Option::Some(#c)),
-        None => quote!(::core::option::Option::None),
-    });
+    let color_tokens: Vec<TokenStream> = colors
+        .iter()
+        .map(|c| match c {
+            Some(c) => quote!(::core::option::Option::Some(#c)),
+            None => quote!(::core::option::Option::None),
+        })
+        .collect();
     let mut nonzeros = Vec::new();
     let mut jacobian_entries = Vec::new();
     for (f, column) in entries.iter().enumerate() {
@@ -528,6 +531,32 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             }
         }
     });
+    // The same pairs and entries, written compactly in the order of
+    // `second_derivative_entries`.
+    let mut index = 0usize;
+    let blocks: Vec<TokenStream> = pairs
+        .iter()
+        .map(|(&(i, j), listed)| {
+            let roots: Vec<&Node> = listed.iter().map(|(_, _, n)| *n).collect();
+            let (lets, _) = emitter.bindings(state_arg, &model.defines, &roots);
+            let writes: Vec<TokenStream> = listed
+                .iter()
+                .map(|&(_, _, node)| {
+                    let value = emitter.to_scalar(emitter.emit(node));
+                    let e = index;
+                    index += 1;
+                    quote!(#out[#e] = (#value).eps1eps2;)
+                })
+                .collect();
+            quote! {
+                {
+                    let #state_arg = #root::__private::seeded_pair(#x, #i, #j);
+                    #lets
+                    #(#writes)*
+                }
+            }
+        })
+        .collect();
     quote! {
         const DERIVATIVE_STRUCTURE: ::core::option::Option<#root::derivatives::DerivativeStructure> =
             ::core::option::Option::Some(#root::derivatives::DerivativeStructure {
@@ -545,6 +574,33 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             #root::__private::point_derivatives_by_colored_ad::<Self, #nx, #nu, #nc>(
                 self, #x, &COLORS, &NONZEROS,
             )
+        }
+
+        #[inline]
+        fn structured_derivatives_at(
+            &self,
+            #x: &#root::__private::SVector<f64, #nx>,
+            #out: &mut [f64],
+        ) -> (
+            #root::__private::SVector<f64, #nx>,
+            #root::__private::SMatrix<f64, #nx, #nu>,
+        ) {
+            const COLORS: [::core::option::Option<usize>; #nx] = [#(#color_tokens),*];
+            const NONZEROS: [(usize, usize, usize, usize); #nonzero_count] = [#(#nonzeros),*];
+            #root::__private::structured_derivatives_by_colored_ad::<Self, #nx, #nu, #nc>(
+                self, #x, &COLORS, &NONZEROS, #out,
+            )
+        }
+
+        #[allow(unused_variables)]
+        fn structured_second_derivatives_at(
+            &self,
+            #x: &#root::__private::SVector<f64, #nx>,
+            #out: &mut [f64],
+        ) {
+            #[allow(unused)]
+            type #hyper = #root::__private::HyperDual64;
+            #(#blocks)*
         }
 
         fn pair_second_derivatives_at(

@@ -52,6 +52,58 @@ fn check<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(model: &M, 
             );
         }
         covers_every_nonzero(model, name, &x, &all_pairs, &dense);
+        compact_equals_dense(model, name, &x, &all_pairs, &dense);
+    }
+}
+
+/// The compact evaluations the solvers use (`structured_derivatives_at`,
+/// `structured_second_derivatives_at`, in the order of the structure's entries) are the
+/// dense passes' values at those entries, bit for bit.
+fn compact_equals_dense<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+    model: &M,
+    name: &str,
+    x: &SVector<f64, NX>,
+    all_pairs: &[(usize, usize)],
+    dense_second: &[f64],
+) {
+    let structure = M::DERIVATIVE_STRUCTURE.unwrap();
+    let d = point_derivatives_by_ad(model, x);
+    let mut jacobian = vec![f64::NAN; structure.jacobian_entries.len()];
+    let (drift, fields) = model.structured_derivatives_at(x, &mut jacobian);
+    assert_eq!(
+        (drift, fields),
+        (d.drift, d.fields),
+        "{name}: g and h at {x:?}"
+    );
+    for (value, &(f, r, c)) in jacobian.iter().zip(structure.jacobian_entries) {
+        let dense = if f == 0 {
+            d.drift_jacobian[(r, c)]
+        } else {
+            d.field_jacobians[f - 1][(r, c)]
+        };
+        assert_eq!(
+            value.to_bits(),
+            dense.to_bits(),
+            "{name}: ∂F{f}[{r}]/∂x{c} at {x:?}"
+        );
+    }
+    let mut second = vec![f64::NAN; structure.second_derivative_entries.len()];
+    model.structured_second_derivatives_at(x, &mut second);
+    let mut by_default = vec![f64::NAN; second.len()];
+    needle::core::derivatives::structured_second_derivatives_by_ad(model, x, &mut by_default);
+    for (e, &(i, j, f, c)) in structure.second_derivative_entries.iter().enumerate() {
+        let p = all_pairs.iter().position(|&q| q == (i, j)).unwrap();
+        let dense = dense_second[(p * (1 + NU) + f) * NX + c];
+        assert_eq!(
+            second[e].to_bits(),
+            dense.to_bits(),
+            "{name}: ∂²F{f}[{c}]/∂x{i}∂x{j} at {x:?}"
+        );
+        assert_eq!(
+            by_default[e].to_bits(),
+            dense.to_bits(),
+            "{name}: default ∂²F{f}[{c}]/∂x{i}∂x{j}"
+        );
     }
 }
 

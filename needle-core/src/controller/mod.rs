@@ -19,10 +19,10 @@ pub use receding::{RecedingHorizon, run_receding_horizon};
 pub use settings::NeedleControllerBuilder;
 
 use crate::cost::{Cost, QuadraticCost};
-use crate::derivatives::PointDerivatives;
 use crate::error::Error;
 use crate::horizon::Horizon;
 use crate::integrate;
+use crate::layout::DriftAndFields;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 use settings::{Options, Settings};
@@ -263,7 +263,10 @@ pub struct NeedleController<S, const NX: usize, const NU: usize, C = QuadraticCo
     candidate_states: Vec<SVector<f64, NX>>,
     rho: Vec<SVector<f64, NX>>,
     omega: Vec<SMatrix<f64, NX, NX>>,
-    node_derivatives: Vec<PointDerivatives<NX, NU>>,
+    /// g and h at every node of the last rollout, from the backward pass.
+    node_points: Vec<DriftAndFields<NX, NU>>,
+    /// The Jacobian entries of the workspace's layout at every node, node after node.
+    node_jacobians: Vec<f64>,
     /// Dₓl(t_k, x_k)ᵀ at every node of the last rollout, from the backward pass.
     node_gradients: Vec<SVector<f64, NX>>,
     /// The running cost of the default control accumulated before each node.

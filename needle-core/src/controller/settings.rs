@@ -4,10 +4,10 @@ use super::{
     ApplicationTime, FailurePolicy, LineSearch, NeedleController, NonConvexPolicy, Order, Window,
 };
 use crate::cost::{Cost, QuadraticCost, check_cost_for_model};
-use crate::derivatives::Derivatives;
 use crate::error::Error;
 use crate::horizon::Horizon;
 use crate::integrate;
+use crate::layout::DriftAndFields;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
@@ -253,7 +253,6 @@ where
         }
         let n = horizon.steps();
         let x0 = SVector::<f64, NX>::zeros();
-        let pd = self.model.point_derivatives(&x0);
         let adjoint_workspace = integrate::AdjointWorkspace::new(&self.model);
         Ok(NeedleController {
             settings: Settings {
@@ -271,7 +270,8 @@ where
             candidate_states: vec![x0; n + 1],
             rho: vec![SVector::zeros(); n + 1],
             omega: vec![SMatrix::zeros(); n + 1],
-            node_derivatives: vec![pd; n + 1],
+            node_points: vec![DriftAndFields::zeros(); n + 1],
+            node_jacobians: vec![0.0; (n + 1) * adjoint_workspace.layout.jacobian_len()],
             node_gradients: vec![SVector::zeros(); n + 1],
             running_before: vec![0.0; n + 1],
             running_increments: vec![0.0; n],

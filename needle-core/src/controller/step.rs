@@ -7,9 +7,9 @@ use super::{
     Window,
 };
 use crate::cost::Cost;
-use crate::derivatives::PointDerivatives;
 use crate::error::Error;
 use crate::integrate::{AdjointTrajectory, Record, Simulator};
+use crate::layout::StructuredPoint;
 use crate::mode_insertion::InsertionTerms;
 use crate::system::ControlAffine;
 use nalgebra::SVector;
@@ -99,7 +99,7 @@ where
     #[inline(always)]
     fn action_at(
         &self,
-        insertion: &InsertionTerms<'_, PointDerivatives<NX, NU>, NX, NU>,
+        insertion: &InsertionTerms<'_, StructuredPoint<'_, NX, NU>, NX, NU>,
         tau: f64,
     ) -> Result<NodeAction<NU>, Error> {
         let lambda = self.settings.options.lambda;
@@ -280,7 +280,8 @@ where
             &self.controls,
             &self.states,
             AdjointTrajectory {
-                node_derivatives: &mut self.node_derivatives,
+                node_points: &mut self.node_points,
+                node_jacobians: &mut self.node_jacobians,
                 node_gradients: &mut self.node_gradients,
                 rho: &mut self.rho,
                 omega: if with_omega {
@@ -549,16 +550,27 @@ where
         &self,
         k: usize,
         reference: ControlReference<NU>,
-    ) -> InsertionTerms<'_, PointDerivatives<NX, NU>, NX, NU> {
+    ) -> InsertionTerms<'_, StructuredPoint<'_, NX, NU>, NX, NU> {
         InsertionTerms {
             rho: &self.rho[k],
             omega: &self.omega[k],
             v: &self.controls[k],
-            derivatives: &self.node_derivatives[k],
+            derivatives: self.node_view(k),
             running_gradient: &self.node_gradients[k],
             r: &self.control_weight,
             control_reference: reference.value,
             control_reference_rate: reference.rate,
+        }
+    }
+
+    /// g, h and the stored Jacobian entries at node `k` of the last rollout.
+    fn node_view(&self, k: usize) -> StructuredPoint<'_, NX, NU> {
+        let layout = &self.adjoint_workspace.layout;
+        let entries = layout.jacobian_len();
+        StructuredPoint {
+            values: &self.node_points[k],
+            jacobian: &self.node_jacobians[k * entries..(k + 1) * entries],
+            layout,
         }
     }
 

@@ -1,0 +1,309 @@
+//! How the solvers store and visit a model's derivatives: only the entries its
+//! [`DERIVATIVE_STRUCTURE`](crate::ControlAffine::DERIVATIVE_STRUCTURE) says can be
+//! nonzero (every entry, and the pairs found at probe states, for a model without one).
+//!
+//! Every sum over these entries runs in the order the dense formulas run it, skipping
+//! only terms that are zero by structure; adding such a term can change at most the sign
+//! of a zero, which no later product sees, so the sparse and the dense evaluations give
+//! the same numbers bit for bit (`tests/needle/structured_derivatives.rs` runs the same
+//! closed loop both ways).
+
+use crate::derivatives::Derivatives;
+use crate::mode_insertion::PointJacobians;
+use crate::system::ControlAffine;
+use nalgebra::{SMatrix, SVector};
+use std::ops::Range;
+
+/// g(x) and h(x) at one point: with the Jacobian entries of a [`DerivativeLayout`], all
+/// the solvers keep of a point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct DriftAndFields<const NX: usize, const NU: usize> {
+    pub(crate) drift: SVector<f64, NX>,
+    pub(crate) fields: SMatrix<f64, NX, NU>,
+}
+
+impl<const NX: usize, const NU: usize> DriftAndFields<NX, NU> {
+    /// The point's values, all zero.
+    pub(crate) fn zeros() -> Self {
+        DriftAndFields {
+            drift: SVector::zeros(),
+            fields: SMatrix::zeros(),
+        }
+    }
+
+    /// f(x, v) = g + h·v.
+    pub(crate) fn dynamics(&self, v: &SVector<f64, NU>) -> SVector<f64, NX> {
+        self.drift + self.fields * v
+    }
+}
+
+/// One entry of Dₓf₁ = Dₓg + Σᵢ vᵢ·Dₓhᵢ and where its terms are stored.
+#[derive(Clone, Debug)]
+struct DynamicsEntry {
+    row: usize,
+    column: usize,
+    /// (F, index into a point's Jacobian entries), F ascending.
+    sources: Range<usize>,
+}
+
+/// One row c of a pair's second derivatives: ∂²F^c/∂xᵢ∂xⱼ for the F listed in
+/// `sources` ((F, index into the second-derivative buffer), F ascending).
+#[derive(Clone, Debug)]
+struct PairRow {
+    row: usize,
+    sources: Range<usize>,
+}
+
+/// The layout of a model's derivatives, fixed when a solver is built.
+#[derive(Clone, Debug)]
+pub(crate) struct DerivativeLayout {
+    /// The Jacobian entries stored per point, as (F, row, column) for F₀ = g,
+    /// F₁₊ᵢ = hᵢ: the structure's, in its order, or every entry F by F, row by row.
+    jacobian_entries: Vec<(usize, usize, usize)>,
+    /// For each F, its entries as (index, row, column), by row then column.
+    by_function: Vec<Vec<(usize, usize, usize)>>,
+    /// The entries of Dₓf₁ that can be nonzero, column by column.
+    dynamics_entries: Vec<DynamicsEntry>,
+    dynamics_sources: Vec<(usize, usize)>,
+    /// Whether the second derivatives come from the structure (compact, in the order of
+    /// its entries) or from the probed pairs (the dense layout of
+    /// [`ControlAffine::pair_second_derivatives_at`]).
+    structured_second: bool,
+    /// The pairs (i, j) that can have second derivatives, each with its rows.
+    pairs: Vec<(usize, usize)>,
+    pair_rows: Vec<Range<usize>>,
+    rows: Vec<PairRow>,
+    row_sources: Vec<(usize, usize)>,
+    second_len: usize,
+}
+
+impl DerivativeLayout {
+    /// The layout of `model`'s derivatives.
+    pub(crate) fn new<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+        model: &M,
+    ) -> Self {
+        let jacobian_entries: Vec<(usize, usize, usize)> = match M::DERIVATIVE_STRUCTURE {
+            Some(structure) => structure.jacobian_entries.to_vec(),
+            None => (0..=NU)
+                .flat_map(|f| (0..NX).flat_map(move |r| (0..NX).map(move |c| (f, r, c))))
+                .collect(),
+        };
+        let mut by_function = vec![Vec::new(); 1 + NU];
+        for (e, &(f, r, c)) in jacobian_entries.iter().enumerate() {
+            by_function[f].push((e, r, c));
+        }
+        for entries in &mut by_function {
+            entries.sort_by_key(|&(_, r, c)| (r, c));
+        }
+        // Dₓf₁'s entries column by column, each with its terms F by F.
+        let mut by_position =
+            std::collections::BTreeMap::<(usize, usize), Vec<(usize, usize)>>::new();
+        for (e, &(f, r, c)) in jacobian_entries.iter().enumerate() {
+            by_position.entry((c, r)).or_default().push((f, e));
+        }
+        let mut dynamics_entries = Vec::new();
+        let mut dynamics_sources = Vec::new();
+        for ((column, row), mut sources) in by_position {
+            sources.sort_unstable();
+            let start = dynamics_sources.len();
+            dynamics_sources.extend(sources);
+            dynamics_entries.push(DynamicsEntry {
+                row,
+                column,
+                sources: start..dynamics_sources.len(),
+            });
+        }
+        // The second derivatives: per pair, per row, the functions that have one.
+        type RowsOfPair = Vec<(usize, Vec<(usize, usize)>)>;
+        let (structured_second, pairs, by_pair_row, second_len): (
+            bool,
+            Vec<(usize, usize)>,
+            Vec<RowsOfPair>,
+            usize,
+        ) = match M::DERIVATIVE_STRUCTURE {
+            Some(structure) => {
+                let mut by_pair = std::collections::BTreeMap::<
+                    (usize, usize),
+                    std::collections::BTreeMap<usize, Vec<(usize, usize)>>,
+                >::new();
+                for (e, &(i, j, f, c)) in structure.second_derivative_entries.iter().enumerate() {
+                    by_pair
+                        .entry((i, j))
+                        .or_default()
+                        .entry(c)
+                        .or_default()
+                        .push((f, e));
+                }
+                let pairs = by_pair.keys().copied().collect();
+                let rows = by_pair
+                    .into_values()
+                    .map(|rows| rows.into_iter().collect())
+                    .collect();
+                (true, pairs, rows, structure.second_derivative_entries.len())
+            }
+            None => {
+                let pairs = model.hessian_pairs(&crate::derivatives::probe_states());
+                let block = (1 + NU) * NX;
+                let rows = (0..pairs.len())
+                    .map(|p| {
+                        (0..NX)
+                            .map(|c| (c, (0..=NU).map(|f| (f, p * block + f * NX + c)).collect()))
+                            .collect()
+                    })
+                    .collect();
+                let len = pairs.len() * block;
+                (false, pairs, rows, len)
+            }
+        };
+        let mut pair_rows = Vec::new();
+        let mut rows = Vec::new();
+        let mut row_sources = Vec::new();
+        for by_row in by_pair_row {
+            let start = rows.len();
+            for (row, mut sources) in by_row {
+                sources.sort_unstable();
+                let first = row_sources.len();
+                row_sources.extend(sources);
+                rows.push(PairRow {
+                    row,
+                    sources: first..row_sources.len(),
+                });
+            }
+            pair_rows.push(start..rows.len());
+        }
+        DerivativeLayout {
+            jacobian_entries,
+            by_function,
+            dynamics_entries,
+            dynamics_sources,
+            structured_second,
+            pairs,
+            pair_rows,
+            rows,
+            row_sources,
+            second_len,
+        }
+    }
+
+    /// How many Jacobian entries a point stores.
+    pub(crate) fn jacobian_len(&self) -> usize {
+        self.jacobian_entries.len()
+    }
+
+    /// How many entries of Dₓf₁ can be nonzero.
+    pub(crate) fn dynamics_len(&self) -> usize {
+        self.dynamics_entries.len()
+    }
+
+    /// How many second derivatives a point stores.
+    pub(crate) fn second_len(&self) -> usize {
+        self.second_len
+    }
+
+    /// The entries of Dₓf₁ that can be nonzero, as (row, column), column by column: the
+    /// order of [`dynamics_jacobian`](Self::dynamics_jacobian)'s values.
+    pub(crate) fn dynamics_positions(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        self.dynamics_entries.iter().map(|e| (e.row, e.column))
+    }
+
+    /// g, h and the stored Jacobian entries of `model` at `x`.
+    pub(crate) fn evaluate<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+        &self,
+        model: &M,
+        x: &SVector<f64, NX>,
+        jacobian: &mut [f64],
+    ) -> DriftAndFields<NX, NU> {
+        let (drift, fields) = model.structured_derivatives_at(x, jacobian);
+        DriftAndFields { drift, fields }
+    }
+
+    /// The stored second derivatives of `model` at `x` into `out`.
+    pub(crate) fn evaluate_second<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+        &self,
+        model: &M,
+        x: &SVector<f64, NX>,
+        out: &mut [f64],
+    ) {
+        if self.structured_second {
+            model.structured_second_derivatives_at(x, out);
+        } else {
+            model.pair_second_derivatives_at(x, &self.pairs, out);
+        }
+    }
+
+    /// Dₓf₁ = Dₓg + Σᵢ vᵢ·Dₓhᵢ on the entries that can be nonzero, into `out`, each
+    /// summed as [`PointDerivatives::dynamics_jacobian`](crate::PointDerivatives::dynamics_jacobian)
+    /// sums it (over the terms that exist).
+    pub(crate) fn dynamics_jacobian<const NU: usize>(
+        &self,
+        jacobian: &[f64],
+        v: &SVector<f64, NU>,
+        out: &mut [f64],
+    ) {
+        for (value, entry) in out.iter_mut().zip(&self.dynamics_entries) {
+            let mut a = 0.0;
+            for &(f, e) in &self.dynamics_sources[entry.sources.clone()] {
+                if f == 0 {
+                    a = jacobian[e];
+                } else {
+                    a += jacobian[e] * v[f - 1];
+                }
+            }
+            *value = a;
+        }
+    }
+
+    /// For every pair (i, j) in order, Σ_c ρ_c·∂²f₁^c/∂xᵢ∂xⱼ with f₁ = g + h·v, from a
+    /// point's stored second derivatives: `visit(i, j, value)`.
+    #[inline(always)]
+    pub(crate) fn for_each_weighted_pair<const NX: usize, const NU: usize>(
+        &self,
+        second: &[f64],
+        rho: &SVector<f64, NX>,
+        v: &SVector<f64, NU>,
+        mut visit: impl FnMut(usize, usize, f64),
+    ) {
+        for (&(i, j), rows) in self.pairs.iter().zip(&self.pair_rows) {
+            let mut s = 0.0;
+            for row in &self.rows[rows.clone()] {
+                let mut d = 0.0;
+                for &(f, e) in &self.row_sources[row.sources.clone()] {
+                    if f == 0 {
+                        d = second[e];
+                    } else {
+                        d += v[f - 1] * second[e];
+                    }
+                }
+                s += rho[row.row] * d;
+            }
+            visit(i, j, s);
+        }
+    }
+}
+
+/// A point's g, h and stored Jacobian entries, viewed through a [`DerivativeLayout`]:
+/// what the mode insertion formulas take at the controller's nodes.
+pub(crate) struct StructuredPoint<'a, const NX: usize, const NU: usize> {
+    pub(crate) values: &'a DriftAndFields<NX, NU>,
+    pub(crate) jacobian: &'a [f64],
+    pub(crate) layout: &'a DerivativeLayout,
+}
+
+impl<const NX: usize, const NU: usize> PointJacobians<NX, NU> for StructuredPoint<'_, NX, NU> {
+    fn drift(&self) -> &SVector<f64, NX> {
+        &self.values.drift
+    }
+    fn fields(&self) -> &SMatrix<f64, NX, NU> {
+        &self.values.fields
+    }
+    fn rho_times(&self, f: usize, rho: &SVector<f64, NX>) -> SVector<f64, NX> {
+        let mut out = SVector::<f64, NX>::zeros();
+        for &(e, r, c) in &self.layout.by_function[f] {
+            out[c] += self.jacobian[e] * rho[r];
+        }
+        out
+    }
+    fn dynamics(&self, v: &SVector<f64, NU>) -> SVector<f64, NX> {
+        self.values.dynamics(v)
+    }
+}
