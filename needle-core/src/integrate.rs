@@ -11,7 +11,7 @@ use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
 fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
-    m.iter().all(|v| v.is_finite())
+    m.as_slice().iter().all(|v| v.is_finite())
 }
 
 /// The model, the cost and the integration step that every pass here shares.
@@ -253,8 +253,11 @@ pub(crate) struct AdjointWorkspace {
     dynamics_here: Vec<f64>,
     dynamics_mid: Vec<f64>,
     jacobian_mid: Vec<f64>,
-    /// The positions of `dynamics_*`'s values, (row, column), column by column.
-    dynamics_positions: Vec<(usize, usize)>,
+    /// The second derivatives of f₁ (with the step's control) on the pairs' rows at the
+    /// two ends and the midpoint.
+    rows_next: Vec<f64>,
+    rows_here: Vec<f64>,
+    rows_mid: Vec<f64>,
 }
 
 impl AdjointWorkspace {
@@ -262,10 +265,11 @@ impl AdjointWorkspace {
         model: &M,
     ) -> Self {
         let layout = DerivativeLayout::new(model);
-        let (second, dynamics, jacobian) = (
+        let (second, dynamics, jacobian, rows) = (
             layout.second_len(),
             layout.dynamics_len(),
             layout.jacobian_len(),
+            layout.second_rows_len(),
         );
         AdjointWorkspace {
             second_next: vec![0.0; second],
@@ -275,20 +279,22 @@ impl AdjointWorkspace {
             dynamics_here: vec![0.0; dynamics],
             dynamics_mid: vec![0.0; dynamics],
             jacobian_mid: vec![0.0; jacobian],
-            dynamics_positions: layout.dynamics_positions().collect(),
+            rows_next: vec![0.0; rows],
+            rows_here: vec![0.0; rows],
+            rows_mid: vec![0.0; rows],
             layout,
         }
     }
 }
 
 /// What the adjoint rates need at one point of a step, computed once for all the RK4
-/// stages that use the point: Dₓf₁ (with the step's control) on the layout's entries,
-/// ∇ℓ, (for Ω) ∇²ℓ, and the stored second derivatives.
+/// stages that use the point: Dₓf₁ and (for Ω) its second derivatives on the pairs'
+/// rows, both with the step's control, ∇ℓ and (for Ω) ∇²ℓ.
 struct StagePoint<'a, const NX: usize> {
     a: &'a [f64],
     running_gradient: SVector<f64, NX>,
     running_hessian: &'a SMatrix<f64, NX, NX>,
-    second: &'a [f64],
+    second_rows: &'a [f64],
 }
 
 /// The right-hand side of the adjoint equations at one point:
@@ -299,11 +305,10 @@ struct StagePoint<'a, const NX: usize> {
 /// are zero at this point); ΩDₓf₁ is formed by contiguous columns and Dₓf₁ᵀΩ is its
 /// transpose, Ω being symmetric.
 #[inline(always)]
-fn adjoint_rates<const NX: usize, const NU: usize>(
+fn adjoint_rates<const NX: usize>(
     point: &StagePoint<'_, NX>,
     positions: &[(usize, usize)],
     layout: Option<&DerivativeLayout>,
-    v: &SVector<f64, NU>,
     rho: &SVector<f64, NX>,
     omega: Option<&SMatrix<f64, NX, NX>>,
 ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>) {
@@ -324,11 +329,26 @@ fn adjoint_rates<const NX: usize, const NU: usize>(
             }
         }
     }
-    let rho_dot = -point.running_gradient - a_t_rho;
+    let mut rho_dot = SVector::<f64, NX>::zeros();
+    for ((out, g), a) in rho_dot
+        .as_mut_slice()
+        .iter_mut()
+        .zip(point.running_gradient.as_slice())
+        .zip(a_t_rho.as_slice())
+    {
+        *out = -g - a;
+    }
     let omega_dot = match (omega, layout) {
         (Some(_), Some(layout)) => {
-            let mut rate = -(omega_a.transpose() + omega_a) - *point.running_hessian;
-            layout.for_each_weighted_pair(point.second, rho, v, |i, j, s| {
+            // −(Mᵀ + M) − ∇²ℓ entry by entry, M = ΩDₓf₁.
+            let mut rate = SMatrix::<f64, NX, NX>::zeros();
+            for c in 0..NX {
+                for r in 0..NX {
+                    rate[(r, c)] =
+                        -(omega_a[(c, r)] + omega_a[(r, c)]) - point.running_hessian[(r, c)];
+                }
+            }
+            layout.for_each_weighted_pair(point.second_rows, rho, |i, j, s| {
                 rate[(i, j)] -= s;
                 if i != j {
                     rate[(j, i)] -= s;
@@ -411,9 +431,12 @@ impl<M, C> Simulator<'_, M, C> {
             dynamics_here,
             dynamics_mid,
             jacobian_mid,
-            dynamics_positions,
+            rows_next,
+            rows_here,
+            rows_mid,
         } = workspace;
         let layout: &DerivativeLayout = layout;
+        let dynamics_positions = layout.dynamics_positions();
         let n = controls.len();
         let with_omega = omega.is_some();
         let pair_layout = with_omega.then_some(layout);
@@ -462,23 +485,28 @@ impl<M, C> Simulator<'_, M, C> {
             layout.dynamics_jacobian(jacobians_next, v, dynamics_next);
             layout.dynamics_jacobian(jacobian_mid, v, dynamics_mid);
             layout.dynamics_jacobian(jacobians_k, v, dynamics_here);
+            if with_omega {
+                layout.second_with_control(second_next, v, rows_next);
+                layout.second_with_control(second_mid, v, rows_mid);
+                layout.second_with_control(second_here, v, rows_here);
+            }
             let next = StagePoint {
                 a: dynamics_next,
                 running_gradient: node_gradients[k + 1],
                 running_hessian: &next_hessian,
-                second: second_next,
+                second_rows: rows_next,
             };
             let mid = StagePoint {
                 a: dynamics_mid,
                 running_gradient: mid_gradient,
                 running_hessian: &mid_hessian,
-                second: second_mid,
+                second_rows: rows_mid,
             };
             let here = StagePoint {
                 a: dynamics_here,
                 running_gradient: k_gradient,
                 running_hessian: &k_hessian,
-                second: second_here,
+                second_rows: rows_here,
             };
             let rho1 = rho[k + 1];
             let omega1 = match omega.as_deref() {
@@ -488,7 +516,7 @@ impl<M, C> Simulator<'_, M, C> {
             let om = |o: SMatrix<f64, NX, NX>| if with_omega { Some(o) } else { None };
             let rates =
                 |point: &StagePoint<'_, NX>, r: &SVector<f64, NX>, o: SMatrix<f64, NX, NX>| {
-                    adjoint_rates(point, dynamics_positions, pair_layout, v, r, om(o).as_ref())
+                    adjoint_rates(point, dynamics_positions, pair_layout, r, om(o).as_ref())
                 };
             let (r1, o1) = rates(&next, &rho1, omega1);
             let (r2, o2) = rates(&mid, &(rho1 - r1 * (dt / 2.0)), omega1 - o1 * (dt / 2.0));

@@ -12,7 +12,6 @@ use crate::derivatives::Derivatives;
 use crate::mode_insertion::PointJacobians;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
-use std::ops::Range;
 
 /// g(x) and h(x) at one point: with the Jacobian entries of a [`DerivativeLayout`], all
 /// the solvers keep of a point.
@@ -37,23 +36,6 @@ impl<const NX: usize, const NU: usize> DriftAndFields<NX, NU> {
     }
 }
 
-/// One entry of Dₓf₁ = Dₓg + Σᵢ vᵢ·Dₓhᵢ and where its terms are stored.
-#[derive(Clone, Debug)]
-struct DynamicsEntry {
-    row: usize,
-    column: usize,
-    /// (F, index into a point's Jacobian entries), F ascending.
-    sources: Range<usize>,
-}
-
-/// One row c of a pair's second derivatives: ∂²F^c/∂xᵢ∂xⱼ for the F listed in
-/// `sources` ((F, index into the second-derivative buffer), F ascending).
-#[derive(Clone, Debug)]
-struct PairRow {
-    row: usize,
-    sources: Range<usize>,
-}
-
 /// The layout of a model's derivatives, fixed when a solver is built.
 #[derive(Clone, Debug)]
 pub(crate) struct DerivativeLayout {
@@ -62,18 +44,24 @@ pub(crate) struct DerivativeLayout {
     jacobian_entries: Vec<(usize, usize, usize)>,
     /// For each F, its entries as (index, row, column), by row then column.
     by_function: Vec<Vec<(usize, usize, usize)>>,
-    /// The entries of Dₓf₁ that can be nonzero, column by column.
-    dynamics_entries: Vec<DynamicsEntry>,
-    dynamics_sources: Vec<(usize, usize)>,
+    /// The entries of Dₓf₁ that can be nonzero, as (row, column), column by column.
+    dynamics_positions: Vec<(usize, usize)>,
+    /// For each F, the terms it adds to Dₓf₁: (entry of Dₓf₁, index into a point's
+    /// Jacobian entries).
+    dynamics_terms: Vec<Vec<(usize, usize)>>,
     /// Whether the second derivatives come from the structure (compact, in the order of
     /// its entries) or from the probed pairs (the dense layout of
     /// [`ControlAffine::pair_second_derivatives_at`]).
     structured_second: bool,
-    /// The pairs (i, j) that can have second derivatives, each with its rows.
+    /// The pairs (i, j) that can have second derivatives; pair p has the rows
+    /// `pair_row_starts[p]..pair_row_starts[p + 1]` of `second_rows` (state indices c,
+    /// ascending).
     pairs: Vec<(usize, usize)>,
-    pair_rows: Vec<Range<usize>>,
-    rows: Vec<PairRow>,
-    row_sources: Vec<(usize, usize)>,
+    pair_row_starts: Vec<usize>,
+    second_rows: Vec<usize>,
+    /// For each F, the terms it adds to the rows: (row, index into a point's second
+    /// derivatives).
+    second_terms: Vec<Vec<(usize, usize)>>,
     second_len: usize,
 }
 
@@ -101,17 +89,13 @@ impl DerivativeLayout {
         for (e, &(f, r, c)) in jacobian_entries.iter().enumerate() {
             by_position.entry((c, r)).or_default().push((f, e));
         }
-        let mut dynamics_entries = Vec::new();
-        let mut dynamics_sources = Vec::new();
-        for ((column, row), mut sources) in by_position {
-            sources.sort_unstable();
-            let start = dynamics_sources.len();
-            dynamics_sources.extend(sources);
-            dynamics_entries.push(DynamicsEntry {
-                row,
-                column,
-                sources: start..dynamics_sources.len(),
-            });
+        let mut dynamics_positions = Vec::new();
+        let mut dynamics_terms = vec![Vec::new(); 1 + NU];
+        for (a, ((column, row), sources)) in by_position.into_iter().enumerate() {
+            dynamics_positions.push((row, column));
+            for (f, e) in sources {
+                dynamics_terms[f].push((a, e));
+            }
         }
         // The second derivatives: per pair, per row, the functions that have one.
         type RowsOfPair = Vec<(usize, Vec<(usize, usize)>)>;
@@ -155,32 +139,29 @@ impl DerivativeLayout {
                 (false, pairs, rows, len)
             }
         };
-        let mut pair_rows = Vec::new();
-        let mut rows = Vec::new();
-        let mut row_sources = Vec::new();
+        let mut pair_row_starts = vec![0];
+        let mut second_rows = Vec::new();
+        let mut second_terms = vec![Vec::new(); 1 + NU];
         for by_row in by_pair_row {
-            let start = rows.len();
-            for (row, mut sources) in by_row {
-                sources.sort_unstable();
-                let first = row_sources.len();
-                row_sources.extend(sources);
-                rows.push(PairRow {
-                    row,
-                    sources: first..row_sources.len(),
-                });
+            for (c, sources) in by_row {
+                let row = second_rows.len();
+                second_rows.push(c);
+                for (f, e) in sources {
+                    second_terms[f].push((row, e));
+                }
             }
-            pair_rows.push(start..rows.len());
+            pair_row_starts.push(second_rows.len());
         }
         DerivativeLayout {
             jacobian_entries,
             by_function,
-            dynamics_entries,
-            dynamics_sources,
+            dynamics_positions,
+            dynamics_terms,
             structured_second,
             pairs,
-            pair_rows,
-            rows,
-            row_sources,
+            pair_row_starts,
+            second_rows,
+            second_terms,
             second_len,
         }
     }
@@ -192,7 +173,12 @@ impl DerivativeLayout {
 
     /// How many entries of Dₓf₁ can be nonzero.
     pub(crate) fn dynamics_len(&self) -> usize {
-        self.dynamics_entries.len()
+        self.dynamics_positions.len()
+    }
+
+    /// How many rows of the pairs' second derivatives can be nonzero.
+    pub(crate) fn second_rows_len(&self) -> usize {
+        self.second_rows.len()
     }
 
     /// How many second derivatives a point stores.
@@ -202,8 +188,8 @@ impl DerivativeLayout {
 
     /// The entries of Dₓf₁ that can be nonzero, as (row, column), column by column: the
     /// order of [`dynamics_jacobian`](Self::dynamics_jacobian)'s values.
-    pub(crate) fn dynamics_positions(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
-        self.dynamics_entries.iter().map(|e| (e.row, e.column))
+    pub(crate) fn dynamics_positions(&self) -> &[(usize, usize)] {
+        &self.dynamics_positions
     }
 
     /// g, h and the stored Jacobian entries of `model` at `x`.
@@ -240,41 +226,50 @@ impl DerivativeLayout {
         v: &SVector<f64, NU>,
         out: &mut [f64],
     ) {
-        for (value, entry) in out.iter_mut().zip(&self.dynamics_entries) {
-            let mut a = 0.0;
-            for &(f, e) in &self.dynamics_sources[entry.sources.clone()] {
-                if f == 0 {
-                    a = jacobian[e];
-                } else {
-                    a += jacobian[e] * v[f - 1];
-                }
+        out.fill(0.0);
+        for &(a, e) in &self.dynamics_terms[0] {
+            out[a] = jacobian[e];
+        }
+        for (vi, terms) in v.as_slice().iter().zip(&self.dynamics_terms[1..]) {
+            for &(a, e) in terms {
+                out[a] += jacobian[e] * vi;
             }
-            *value = a;
         }
     }
 
-    /// For every pair (i, j) in order, Σ_c ρ_c·∂²f₁^c/∂xᵢ∂xⱼ with f₁ = g + h·v, from a
-    /// point's stored second derivatives: `visit(i, j, value)`.
-    #[inline(always)]
-    pub(crate) fn for_each_weighted_pair<const NX: usize, const NU: usize>(
+    /// ∂²f₁^c/∂xᵢ∂xⱼ = ∂²g^c + Σₖ vₖ·∂²hₖ^c for f₁ = g + h·v on every row of every pair,
+    /// from a point's stored second derivatives, into `out` (one value per row).
+    pub(crate) fn second_with_control<const NU: usize>(
         &self,
         second: &[f64],
-        rho: &SVector<f64, NX>,
         v: &SVector<f64, NU>,
+        out: &mut [f64],
+    ) {
+        out.fill(0.0);
+        for &(row, e) in &self.second_terms[0] {
+            out[row] = second[e];
+        }
+        for (vk, terms) in v.as_slice().iter().zip(&self.second_terms[1..]) {
+            for &(row, e) in terms {
+                out[row] += vk * second[e];
+            }
+        }
+    }
+
+    /// For every pair (i, j) in order, Σ_c ρ_c·∂²f₁^c/∂xᵢ∂xⱼ from the rows
+    /// [`second_with_control`](Self::second_with_control) wrote: `visit(i, j, value)`.
+    #[inline(always)]
+    pub(crate) fn for_each_weighted_pair<const NX: usize>(
+        &self,
+        rows: &[f64],
+        rho: &SVector<f64, NX>,
         mut visit: impl FnMut(usize, usize, f64),
     ) {
-        for (&(i, j), rows) in self.pairs.iter().zip(&self.pair_rows) {
+        for (p, &(i, j)) in self.pairs.iter().enumerate() {
+            let range = self.pair_row_starts[p]..self.pair_row_starts[p + 1];
             let mut s = 0.0;
-            for row in &self.rows[rows.clone()] {
-                let mut d = 0.0;
-                for &(f, e) in &self.row_sources[row.sources.clone()] {
-                    if f == 0 {
-                        d = second[e];
-                    } else {
-                        d += v[f - 1] * second[e];
-                    }
-                }
-                s += rho[row.row] * d;
+            for (&c, d) in self.second_rows[range.clone()].iter().zip(&rows[range]) {
+                s += rho[c] * d;
             }
             visit(i, j, s);
         }

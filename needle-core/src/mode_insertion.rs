@@ -603,29 +603,50 @@ pub(crate) struct InsertionTerms<'a, D, const NX: usize, const NU: usize> {
 /// cost without a reference computes exactly what the formulas without it compute
 /// (adding a zero would turn a −0 into +0).
 fn is_zero<const N: usize>(v: &SVector<f64, N>) -> bool {
-    v.iter().all(|c| *c == 0.0)
+    v.as_slice().iter().all(|c| *c == 0.0)
 }
 
-/// Σᵣ hᵣⱼ·wᵣ over the nonzero entries of column j of h, in row order.
-fn field_dot<const NX: usize, const NU: usize>(
-    h: &SMatrix<f64, NX, NU>,
-    j: usize,
-    w: &SVector<f64, NX>,
-) -> f64 {
-    let mut sum = 0.0;
-    for r in 0..NX {
-        let entry = h[(r, j)];
-        if entry != 0.0 {
+/// The nonzero entries of h, column by column: (row, value) in row order.
+struct SparseFields<const NX: usize, const NU: usize> {
+    entries: [[(usize, f64); NX]; NU],
+    counts: [usize; NU],
+}
+
+impl<const NX: usize, const NU: usize> SparseFields<NX, NU> {
+    fn new(h: &SMatrix<f64, NX, NU>) -> Self {
+        let mut entries = [[(0, 0.0); NX]; NU];
+        let mut counts = [0; NU];
+        for j in 0..NU {
+            for r in 0..NX {
+                let entry = h[(r, j)];
+                if entry != 0.0 {
+                    entries[j][counts[j]] = (r, entry);
+                    counts[j] += 1;
+                }
+            }
+        }
+        SparseFields { entries, counts }
+    }
+
+    /// The nonzero entries of column j.
+    fn column(&self, j: usize) -> &[(usize, f64)] {
+        &self.entries[j][..self.counts[j]]
+    }
+
+    /// Σᵣ hᵣⱼ·wᵣ over the nonzero entries of column j, in row order.
+    fn dot(&self, j: usize, w: &[f64]) -> f64 {
+        let mut sum = 0.0;
+        for &(r, entry) in self.column(j) {
             sum += entry * w[r];
         }
+        sum
     }
-    sum
 }
 
 /// a·b in index order.
 fn dot_in_order<const N: usize>(a: &SVector<f64, N>, b: &SVector<f64, N>) -> f64 {
     let mut sum = 0.0;
-    for (x, y) in a.iter().zip(b.iter()) {
+    for (x, y) in a.as_slice().iter().zip(b.as_slice()) {
         sum += x * y;
     }
     sum
@@ -641,8 +662,8 @@ impl<const NX: usize, const NU: usize> RhoJacobians<NX, NU> {
     /// ρᵀDₓf(x, w) = ρᵀDₓg + Σᵢ wᵢ·ρᵀDₓhᵢ.
     fn dynamics(&self, w: &SVector<f64, NU>) -> SVector<f64, NX> {
         let mut a = self.drift;
-        for (wi, field) in w.iter().zip(&self.fields) {
-            for (ac, fc) in a.iter_mut().zip(field.iter()) {
+        for (wi, field) in w.as_slice().iter().zip(&self.fields) {
+            for (ac, fc) in a.as_mut_slice().iter_mut().zip(field.as_slice()) {
                 *ac += fc * wi;
             }
         }
@@ -708,15 +729,15 @@ impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms
         let products = self.rho_jacobians();
         let rho_a = products.dynamics(self.v);
         let f1 = d.dynamics(self.v);
+        let h = SparseFields::new(h);
         // Ω·h column by column, Σ_c Ω[:, c]·h_cj.
         let mut omega_h = SMatrix::<f64, NX, NU>::zeros();
         for j in 0..NU {
-            for c in 0..NX {
-                let entry = h[(c, j)];
-                if entry != 0.0 {
-                    for r in 0..NX {
-                        omega_h[(r, j)] += self.omega[(r, c)] * entry;
-                    }
+            for &(c, entry) in h.column(j) {
+                let column = self.omega.column(c);
+                let mut target = omega_h.column_mut(j);
+                for r in 0..NX {
+                    target[r] += column[r] * entry;
                 }
             }
         }
@@ -724,13 +745,14 @@ impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms
         let mut s = SMatrix::<f64, NU, NU>::zeros();
         let mut b = SVector::<f64, NU>::zeros();
         for k in 0..NU {
+            let rho_dhk = products.fields[k].as_slice();
             for j in 0..NU {
-                m[(k, j)] = field_dot(h, k, &omega_h.column(j).into_owned());
-                s[(k, j)] = field_dot(h, j, &products.fields[k]);
+                m[(k, j)] = h.dot(k, omega_h.column(j).as_slice());
+                s[(k, j)] = h.dot(j, rho_dhk);
             }
             b[k] = dot_in_order(&products.fields[k], &f1)
-                - field_dot(h, k, &rho_a)
-                - field_dot(h, k, self.running_gradient);
+                - h.dot(k, rho_a.as_slice())
+                - h.dot(k, self.running_gradient.as_slice());
         }
         let h2 = m + m.transpose() + s + s.transpose();
         if !is_zero(&self.control_reference_rate) {

@@ -43,8 +43,9 @@ struct BestCandidate {
 /// Whether two states are the same floating-point numbers, bit for bit (so 0 and −0
 /// differ): the condition for reusing a predicted trajectory exactly.
 fn same_bits<const NX: usize>(a: &SVector<f64, NX>, b: &SVector<f64, NX>) -> bool {
-    a.iter()
-        .zip(b.iter())
+    a.as_slice()
+        .iter()
+        .zip(b.as_slice())
         .all(|(p, q)| p.to_bits() == q.to_bits())
 }
 
@@ -76,7 +77,7 @@ pub(super) fn check_finite<const N: usize>(
     what: &'static str,
     x: &SVector<f64, N>,
 ) -> Result<(), Error> {
-    if x.iter().all(|v| v.is_finite()) {
+    if x.as_slice().iter().all(|v| v.is_finite()) {
         Ok(())
     } else {
         Err(Error::NonFinite { what })
@@ -317,7 +318,7 @@ where
                 constant.unwrap_or_else(|| self.control_reference_at(t0 + horizon.time(k)));
             let insertion = self.insertion_at_node(k, reference);
             let action = self.action_at(&insertion, horizon.time(k))?;
-            if !action.predicted.is_finite() || action.u.iter().any(|v| !v.is_finite()) {
+            if !action.predicted.is_finite() || action.u.as_slice().iter().any(|v| !v.is_finite()) {
                 return Err(Error::Diverged {
                     what: "action",
                     time: t0 + horizon.time(k),

@@ -189,7 +189,7 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     #[inline(always)]
     pub fn state_error(&self, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
         let mut e = x - self.reference(t);
-        for (ek, is_angle) in e.iter_mut().zip(&self.angles) {
+        for (ek, is_angle) in e.as_mut_slice().iter_mut().zip(&self.angles) {
             if *is_angle {
                 *ek = wrap_angle(*ek);
             }
