@@ -591,15 +591,26 @@ fn colored_pass<M, const NX: usize, const NU: usize, const NC: usize>(
 where
     M: ControlAffine<NX, NU> + ?Sized,
 {
-    let seeded: SVector<DualSVec64<NC>, NX> = SVector::from_fn(|k, _| match colors[k] {
-        Some(c) => DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NC>, U1, c)),
-        None => DualSVec64::from(x[k]),
-    });
+    let seeded = colored_seed::<NX, NC>(x, colors);
     (model.drift(&seeded), model.fields(&seeded))
 }
 
+/// x as dual numbers of `NC` directions, state k seeded on direction `colors[k]`
+/// (none for `None`): the input of a coloured Jacobian pass.
+#[doc(hidden)]
+pub fn colored_seed<const NX: usize, const NC: usize>(
+    x: &SVector<f64, NX>,
+    colors: &[Option<usize>; NX],
+) -> SVector<DualSVec64<NC>, NX> {
+    SVector::from_fn(|k, _| match colors[k] {
+        Some(c) => DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NC>, U1, c)),
+        None => DualSVec64::from(x[k]),
+    })
+}
+
 /// Direction `c` of a dual number's derivative part (zero if it has none).
-fn dual_part<const NC: usize>(d: &DualSVec64<NC>, c: usize) -> f64 {
+#[doc(hidden)]
+pub fn dual_part<const NC: usize>(d: &DualSVec64<NC>, c: usize) -> f64 {
     d.eps.0.as_ref().map_or(0.0, |eps| eps[c])
 }
 
@@ -637,31 +648,4 @@ where
         drift_jacobian,
         field_jacobians,
     }
-}
-
-/// The same pass as [`point_derivatives_by_colored_ad`], writing only the listed
-/// entries, in the order of `nonzeros`, into `jacobian`: what
-/// `#[derive(ControlAffine)]` emits as [`ControlAffine::structured_derivatives_at`].
-///
-/// # Panics
-/// If `jacobian` is shorter than `nonzeros`.
-pub fn structured_derivatives_by_colored_ad<M, const NX: usize, const NU: usize, const NC: usize>(
-    model: &M,
-    x: &SVector<f64, NX>,
-    colors: &[Option<usize>; NX],
-    nonzeros: &[(usize, usize, usize, usize)],
-    jacobian: &mut [f64],
-) -> (SVector<f64, NX>, SMatrix<f64, NX, NU>)
-where
-    M: ControlAffine<NX, NU> + ?Sized,
-{
-    let (g, h) = colored_pass::<M, NX, NU, NC>(model, x, colors);
-    for (out, &(f, row, _, color)) in jacobian[..nonzeros.len()].iter_mut().zip(nonzeros) {
-        *out = if f == 0 {
-            dual_part(&g[row], color)
-        } else {
-            dual_part(&h[(row, f - 1)], color)
-        };
-    }
-    (g.map(|d| d.re), h.map(|d| d.re))
 }
