@@ -40,12 +40,17 @@ pub const ENUMERATED_INPUTS: usize = 2;
 pub const ENUMERATED_NONCONVEX_INPUTS: usize = 6;
 
 /// The Newton step on the inputs not `held`, −K_ff⁻¹∇_f, zero on the held ones; `None`
-/// if K_ff is not positive definite.
+/// if K_ff is not positive definite. With no input held the system is K itself, and
+/// `full` (K's own factorization) solves it.
 fn masked_newton_step<const NU: usize>(
     k: &SMatrix<f64, NU, NU>,
+    full: &nalgebra::Cholesky<f64, nalgebra::Const<NU>>,
     grad: &SVector<f64, NU>,
     held: &[bool; NU],
 ) -> Option<SVector<f64, NU>> {
+    if !held.contains(&true) {
+        return Some(full.solve(&-grad));
+    }
     let mut masked = SMatrix::<f64, NU, NU>::identity();
     let mut rhs = SVector::<f64, NU>::zeros();
     for i in 0..NU {
@@ -136,7 +141,7 @@ impl<const NU: usize> QuadraticModel<NU> {
         u_min: &SVector<f64, NU>,
         u_max: &SVector<f64, NU>,
     ) -> Option<SVector<f64, NU>> {
-        self.hessian.cholesky()?;
+        let full = self.hessian.cholesky()?;
         let lo = u_min - self.v;
         let hi = u_max - self.v;
         let clamp = |d: SVector<f64, NU>| d.sup(&lo).inf(&hi);
@@ -149,7 +154,7 @@ impl<const NU: usize> QuadraticModel<NU> {
             let held: [bool; NU] = std::array::from_fn(|i| {
                 (delta[i] <= lo[i] && grad[i] > 0.0) || (delta[i] >= hi[i] && grad[i] < 0.0)
             });
-            let step = masked_newton_step(&self.hessian, &grad, &held)?;
+            let step = masked_newton_step(&self.hessian, &full, &grad, &held)?;
             let size = step.abs().max();
             if size <= 1e-15 * (1.0 + delta.abs().max()) {
                 return self

@@ -138,12 +138,23 @@ impl<'a> Emitter<'a> {
         defines: &[(Ident, Node)],
         roots: &[&Node],
     ) -> (TokenStream, bool) {
+        self.bindings_with(defines, roots, |i| quote!(#state_arg[#i]))
+    }
+
+    /// [`bindings`](Self::bindings) with state `i` bound to `state(i)`.
+    pub fn bindings_with(
+        &self,
+        defines: &[(Ident, Node)],
+        roots: &[&Node],
+        state: impl Fn(usize) -> TokenStream,
+    ) -> (TokenStream, bool) {
         let scalar = self.scalar;
         let (states_needed, defines_needed) = needed(self.state_vars.len(), defines, roots);
         let mut lets = TokenStream::new();
         for (i, var) in self.state_vars.iter().enumerate() {
             if states_needed[i] {
-                lets.extend(quote!(let #var: #scalar = #state_arg[#i];));
+                let value = state(i);
+                lets.extend(quote!(let #var: #scalar = #value;));
             }
         }
         for (i, var) in self.define_vars.iter().enumerate() {
@@ -580,7 +591,13 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
         .iter()
         .map(|(&(i, j), listed)| {
             let roots: Vec<&Node> = listed.iter().map(|(_, _, n)| *n).collect();
-            let (lets, _) = emitter.bindings(state_arg, &model.defines, &roots);
+            // Only the states the pair's entries read, each seeded on its own (ε₁ on
+            // xᵢ, ε₂ on xⱼ, as `seeded_pair` seeds them).
+            let (lets, _) = emitter.bindings_with(&model.defines, &roots, |k| {
+                let e1 = if k == i { 1.0f64 } else { 0.0 };
+                let e2 = if k == j { 1.0f64 } else { 0.0 };
+                quote!(#root::__private::HyperDual64::new(#x[#k], #e1, #e2, 0.0))
+            });
             let writes: Vec<TokenStream> = listed
                 .iter()
                 .map(|&(_, _, node)| {
@@ -592,7 +609,6 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
                 .collect();
             quote! {
                 {
-                    let #state_arg = #root::__private::seeded_pair(#x, #i, #j);
                     #lets
                     #(#writes)*
                 }
