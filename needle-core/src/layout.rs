@@ -46,9 +46,9 @@ pub(crate) struct DerivativeLayout {
     by_function: Vec<Vec<(usize, usize, usize)>>,
     /// The entries of Dₓf₁ that can be nonzero, as (row, column), column by column.
     dynamics_positions: Vec<(usize, usize)>,
-    /// For each F, the terms it adds to Dₓf₁: (entry of Dₓf₁, index into a point's
-    /// Jacobian entries).
-    dynamics_terms: Vec<Vec<(usize, usize)>>,
+    /// The terms of Dₓf₁, F by F: (F, entry of Dₓf₁, index into a point's Jacobian
+    /// entries).
+    dynamics_terms: Vec<(usize, usize, usize)>,
     /// Whether the second derivatives come from the structure (compact, in the order of
     /// its entries) or from the probed pairs (the dense layout of
     /// [`ControlAffine::pair_second_derivatives_at`]).
@@ -59,9 +59,9 @@ pub(crate) struct DerivativeLayout {
     pairs: Vec<(usize, usize)>,
     pair_row_starts: Vec<usize>,
     second_rows: Vec<usize>,
-    /// For each F, the terms it adds to the rows: (row, index into a point's second
+    /// The terms of the rows, F by F: (F, row, index into a point's second
     /// derivatives).
-    second_terms: Vec<Vec<(usize, usize)>>,
+    second_terms: Vec<(usize, usize, usize)>,
     second_len: usize,
 }
 
@@ -90,13 +90,14 @@ impl DerivativeLayout {
             by_position.entry((c, r)).or_default().push((f, e));
         }
         let mut dynamics_positions = Vec::new();
-        let mut dynamics_terms = vec![Vec::new(); 1 + NU];
+        let mut dynamics_terms = Vec::new();
         for (a, ((column, row), sources)) in by_position.into_iter().enumerate() {
             dynamics_positions.push((row, column));
             for (f, e) in sources {
-                dynamics_terms[f].push((a, e));
+                dynamics_terms.push((f, a, e));
             }
         }
+        dynamics_terms.sort_by_key(|&(f, a, _)| (f, a));
         // The second derivatives: per pair, per row, the functions that have one.
         type RowsOfPair = Vec<(usize, Vec<(usize, usize)>)>;
         let (structured_second, pairs, by_pair_row, second_len): (
@@ -141,17 +142,18 @@ impl DerivativeLayout {
         };
         let mut pair_row_starts = vec![0];
         let mut second_rows = Vec::new();
-        let mut second_terms = vec![Vec::new(); 1 + NU];
+        let mut second_terms = Vec::new();
         for by_row in by_pair_row {
             for (c, sources) in by_row {
                 let row = second_rows.len();
                 second_rows.push(c);
                 for (f, e) in sources {
-                    second_terms[f].push((row, e));
+                    second_terms.push((f, row, e));
                 }
             }
             pair_row_starts.push(second_rows.len());
         }
+        second_terms.sort_by_key(|&(f, row, _)| (f, row));
         DerivativeLayout {
             jacobian_entries,
             by_function,
@@ -220,6 +222,7 @@ impl DerivativeLayout {
     /// Dₓf₁ = Dₓg + Σᵢ vᵢ·Dₓhᵢ on the entries that can be nonzero, into `out`, each
     /// summed as [`PointDerivatives::dynamics_jacobian`](crate::PointDerivatives::dynamics_jacobian)
     /// sums it (over the terms that exist).
+    #[inline(always)]
     pub(crate) fn dynamics_jacobian<const NU: usize>(
         &self,
         jacobian: &[f64],
@@ -227,18 +230,18 @@ impl DerivativeLayout {
         out: &mut [f64],
     ) {
         out.fill(0.0);
-        for &(a, e) in &self.dynamics_terms[0] {
-            out[a] = jacobian[e];
-        }
-        for (vi, terms) in v.as_slice().iter().zip(&self.dynamics_terms[1..]) {
-            for &(a, e) in terms {
-                out[a] += jacobian[e] * vi;
+        for &(f, a, e) in &self.dynamics_terms {
+            if f == 0 {
+                out[a] = jacobian[e];
+            } else {
+                out[a] += jacobian[e] * v[f - 1];
             }
         }
     }
 
     /// ∂²f₁^c/∂xᵢ∂xⱼ = ∂²g^c + Σₖ vₖ·∂²hₖ^c for f₁ = g + h·v on every row of every pair,
     /// from a point's stored second derivatives, into `out` (one value per row).
+    #[inline(always)]
     pub(crate) fn second_with_control<const NU: usize>(
         &self,
         second: &[f64],
@@ -246,12 +249,11 @@ impl DerivativeLayout {
         out: &mut [f64],
     ) {
         out.fill(0.0);
-        for &(row, e) in &self.second_terms[0] {
-            out[row] = second[e];
-        }
-        for (vk, terms) in v.as_slice().iter().zip(&self.second_terms[1..]) {
-            for &(row, e) in terms {
-                out[row] += vk * second[e];
+        for &(f, row, e) in &self.second_terms {
+            if f == 0 {
+                out[row] = second[e];
+            } else {
+                out[row] += v[f - 1] * second[e];
             }
         }
     }
@@ -291,6 +293,7 @@ impl<const NX: usize, const NU: usize> PointJacobians<NX, NU> for StructuredPoin
     fn fields(&self) -> &SMatrix<f64, NX, NU> {
         &self.values.fields
     }
+    #[inline(always)]
     fn rho_times(&self, f: usize, rho: &SVector<f64, NX>) -> SVector<f64, NX> {
         let mut out = SVector::<f64, NX>::zeros();
         for &(e, r, c) in &self.layout.by_function[f] {
