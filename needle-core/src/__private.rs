@@ -58,6 +58,6 @@ pub fn constant<S: Scalar>(c: f64) -> S {
 
 pub use crate::derivatives::gradient_hessian_on_pairs;
 pub use crate::derivatives::{
-    point_derivatives_by_colored_ad, seeded_pair, structured_derivatives_by_colored_ad,
+    colored_seed, dual_part, point_derivatives_by_colored_ad, seeded_pair,
 };
 pub use num_dual::HyperDual64;

@@ -649,30 +649,3 @@ where
         field_jacobians,
     }
 }
-
-/// The same pass as [`point_derivatives_by_colored_ad`], writing only the listed
-/// entries, in the order of `nonzeros`, into `jacobian`: what
-/// `#[derive(ControlAffine)]` emits as [`ControlAffine::structured_derivatives_at`].
-///
-/// # Panics
-/// If `jacobian` is shorter than `nonzeros`.
-pub fn structured_derivatives_by_colored_ad<M, const NX: usize, const NU: usize, const NC: usize>(
-    model: &M,
-    x: &SVector<f64, NX>,
-    colors: &[Option<usize>; NX],
-    nonzeros: &[(usize, usize, usize, usize)],
-    jacobian: &mut [f64],
-) -> (SVector<f64, NX>, SMatrix<f64, NX, NU>)
-where
-    M: ControlAffine<NX, NU> + ?Sized,
-{
-    let (g, h) = colored_pass::<M, NX, NU, NC>(model, x, colors);
-    for (out, &(f, row, _, color)) in jacobian[..nonzeros.len()].iter_mut().zip(nonzeros) {
-        *out = if f == 0 {
-            dual_part(&g[row], color)
-        } else {
-            dual_part(&h[(row, f - 1)], color)
-        };
-    }
-    (g.map(|d| d.re), h.map(|d| d.re))
-}

@@ -244,7 +244,7 @@ where
 /// pass's buffers for the current step: the second derivatives and Dₓf₁ at its two
 /// ends and its midpoint, and the midpoint's Jacobian entries. Allocated once.
 #[derive(Clone, Debug)]
-pub(crate) struct AdjointWorkspace {
+pub(crate) struct AdjointWorkspace<const NX: usize> {
     pub(crate) layout: DerivativeLayout,
     second_next: Vec<f64>,
     second_here: Vec<f64>,
@@ -258,12 +258,14 @@ pub(crate) struct AdjointWorkspace {
     rows_next: Vec<f64>,
     rows_here: Vec<f64>,
     rows_mid: Vec<f64>,
+    /// Ω̇ at the four RK4 stages, a stage's Ω, and ΩDₓf₁.
+    stage_rates: [SMatrix<f64, NX, NX>; 4],
+    stage: SMatrix<f64, NX, NX>,
+    product: SMatrix<f64, NX, NX>,
 }
 
-impl AdjointWorkspace {
-    pub(crate) fn new<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
-        model: &M,
-    ) -> Self {
+impl<const NX: usize> AdjointWorkspace<NX> {
+    pub(crate) fn new<M: ControlAffine<NX, NU>, const NU: usize>(model: &M) -> Self {
         let layout = DerivativeLayout::new(model);
         let (second, dynamics, jacobian, rows) = (
             layout.second_len(),
@@ -282,6 +284,9 @@ impl AdjointWorkspace {
             rows_next: vec![0.0; rows],
             rows_here: vec![0.0; rows],
             rows_mid: vec![0.0; rows],
+            stage_rates: [SMatrix::zeros(); 4],
+            stage: SMatrix::zeros(),
+            product: SMatrix::zeros(),
             layout,
         }
     }
@@ -297,36 +302,18 @@ struct StagePoint<'a, const NX: usize> {
     second_rows: &'a [f64],
 }
 
-/// The right-hand side of the adjoint equations at one point:
-/// ρ̇ = −∇ℓ − Dₓf₁ᵀρ and Ω̇ = −Dₓf₁ᵀΩ − ΩDₓf₁ − ∇²ℓ − Σᵢ ρᵢ D²ₓf₁ⁱ, the last term
-/// contracted from the point's stored second derivatives.
-///
-/// The products visit only the entries of Dₓf₁ that can be nonzero (and skip those that
-/// are zero at this point); ΩDₓf₁ is formed by contiguous columns and Dₓf₁ᵀΩ is its
-/// transpose, Ω being symmetric.
+/// ρ̇ = −∇ℓ − Dₓf₁ᵀρ at one point, over the entries of Dₓf₁ that can be nonzero (and
+/// are nonzero here).
 #[inline(always)]
-fn adjoint_rates<const NX: usize>(
+fn rho_rate<const NX: usize>(
     point: &StagePoint<'_, NX>,
     positions: &[(usize, usize)],
-    layout: Option<&DerivativeLayout>,
     rho: &SVector<f64, NX>,
-    omega: Option<&SMatrix<f64, NX, NX>>,
-) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>) {
+) -> SVector<f64, NX> {
     let mut a_t_rho = SVector::<f64, NX>::zeros();
-    // Ω·Dₓf₁ column by column, Σₖ Ω[:, k]·aₖᵢ over the nonzero aₖᵢ: it is (Dₓf₁ᵀΩ)ᵀ for
-    // the symmetric Ω, with contiguous columns.
-    let mut omega_a = SMatrix::<f64, NX, NX>::zeros();
     for (&a_ki, &(k, i)) in point.a.iter().zip(positions) {
-        if a_ki == 0.0 {
-            continue;
-        }
-        a_t_rho[i] += a_ki * rho[k];
-        if let Some(omega) = omega {
-            let column = omega.column(k);
-            let mut target = omega_a.column_mut(i);
-            for j in 0..NX {
-                target[j] += column[j] * a_ki;
-            }
+        if a_ki != 0.0 {
+            a_t_rho[i] += a_ki * rho[k];
         }
     }
     let mut rho_dot = SVector::<f64, NX>::zeros();
@@ -338,27 +325,79 @@ fn adjoint_rates<const NX: usize>(
     {
         *out = -g - a;
     }
-    let omega_dot = match (omega, layout) {
-        (Some(_), Some(layout)) => {
-            // −(Mᵀ + M) − ∇²ℓ entry by entry, M = ΩDₓf₁.
-            let mut rate = SMatrix::<f64, NX, NX>::zeros();
-            for c in 0..NX {
-                for r in 0..NX {
-                    rate[(r, c)] =
-                        -(omega_a[(c, r)] + omega_a[(r, c)]) - point.running_hessian[(r, c)];
-                }
-            }
-            layout.for_each_weighted_pair(point.second_rows, rho, |i, j, s| {
-                rate[(i, j)] -= s;
-                if i != j {
-                    rate[(j, i)] -= s;
-                }
-            });
-            rate
+    rho_dot
+}
+
+/// Ω̇ = −Dₓf₁ᵀΩ − ΩDₓf₁ − ∇²ℓ − Σᵢ ρᵢ D²ₓf₁ⁱ at one point into `rate`, the last term
+/// contracted from the point's second derivatives on the layout's pairs; `product`
+/// is scratch for M = ΩDₓf₁.
+///
+/// M is formed column by column over the entries of Dₓf₁ that can be nonzero (and are
+/// nonzero here), Σₖ Ω[:, k]·aₖᵢ; Dₓf₁ᵀΩ is Mᵀ, Ω being symmetric. With `symmetric`
+/// (∇²ℓ exactly symmetric) the rate is formed on one triangle and mirrored: the other
+/// triangle's formula gives the same numbers.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn omega_rate<const NX: usize>(
+    point: &StagePoint<'_, NX>,
+    positions: &[(usize, usize)],
+    layout: &DerivativeLayout,
+    rho: &SVector<f64, NX>,
+    omega: &SMatrix<f64, NX, NX>,
+    symmetric: bool,
+    product: &mut SMatrix<f64, NX, NX>,
+    rate: &mut SMatrix<f64, NX, NX>,
+) {
+    product.as_mut_slice().fill(0.0);
+    for (&a_ki, &(k, i)) in point.a.iter().zip(positions) {
+        if a_ki == 0.0 {
+            continue;
         }
-        _ => SMatrix::zeros(),
-    };
-    (rho_dot, omega_dot)
+        let column = omega.column(k);
+        let mut target = product.column_mut(i);
+        for j in 0..NX {
+            target[j] += column[j] * a_ki;
+        }
+    }
+    let hessian = point.running_hessian;
+    if symmetric {
+        for c in 0..NX {
+            for r in 0..=c {
+                let value = -(product[(c, r)] + product[(r, c)]) - hessian[(r, c)];
+                rate[(r, c)] = value;
+                rate[(c, r)] = value;
+            }
+        }
+    } else {
+        for c in 0..NX {
+            for r in 0..NX {
+                rate[(r, c)] = -(product[(c, r)] + product[(r, c)]) - hessian[(r, c)];
+            }
+        }
+    }
+    layout.for_each_weighted_pair(point.second_rows, rho, |i, j, s| {
+        rate[(i, j)] -= s;
+        if i != j {
+            rate[(j, i)] -= s;
+        }
+    });
+}
+
+/// `out` = `base` − `rate`·`h`, entry by entry: an RK4 stage's state of Ω.
+fn stage_input<const NX: usize>(
+    base: &SMatrix<f64, NX, NX>,
+    rate: &SMatrix<f64, NX, NX>,
+    h: f64,
+    out: &mut SMatrix<f64, NX, NX>,
+) {
+    for ((o, b), r) in out
+        .as_mut_slice()
+        .iter_mut()
+        .zip(base.as_slice())
+        .zip(rate.as_slice())
+    {
+        *o = b - r * h;
+    }
 }
 
 /// x at the midpoint of step k by cubic Hermite interpolation from x and f at its ends
@@ -408,7 +447,7 @@ impl<M, C> Simulator<'_, M, C> {
         controls: &[SVector<f64, NU>],
         states: &[SVector<f64, NX>],
         out: AdjointTrajectory<'_, NX, NU>,
-        workspace: &mut AdjointWorkspace,
+        workspace: &mut AdjointWorkspace<NX>,
     ) -> Result<(), Error>
     where
         M: ControlAffine<NX, NU>,
@@ -434,12 +473,14 @@ impl<M, C> Simulator<'_, M, C> {
             rows_next,
             rows_here,
             rows_mid,
+            stage_rates,
+            stage,
+            product,
         } = workspace;
         let layout: &DerivativeLayout = layout;
         let dynamics_positions = layout.dynamics_positions();
         let n = controls.len();
         let with_omega = omega.is_some();
-        let pair_layout = with_omega.then_some(layout);
         let entries = layout.jacobian_len();
         let t_final = t0 + n as f64 * dt;
         let symmetric_hessians = cost.has_symmetric_hessians();
@@ -509,21 +550,10 @@ impl<M, C> Simulator<'_, M, C> {
                 second_rows: rows_here,
             };
             let rho1 = rho[k + 1];
-            // Ω's stages only where Ω is wanted: first order carries no zero matrices.
-            let omega1 = match omega.as_deref() {
-                Some(o) => o[k + 1],
-                None => SMatrix::zeros(),
-            };
-            let rates = |point: &StagePoint<'_, NX>,
-                         r: &SVector<f64, NX>,
-                         o: Option<SMatrix<f64, NX, NX>>| {
-                adjoint_rates(point, dynamics_positions, pair_layout, r, o.as_ref())
-            };
-            let stage = |o: &SMatrix<f64, NX, NX>, h: f64| with_omega.then(|| omega1 - o * h);
-            let (r1, o1) = rates(&next, &rho1, with_omega.then_some(omega1));
-            let (r2, o2) = rates(&mid, &(rho1 - r1 * (dt / 2.0)), stage(&o1, dt / 2.0));
-            let (r3, o3) = rates(&mid, &(rho1 - r2 * (dt / 2.0)), stage(&o2, dt / 2.0));
-            let (r4, o4) = rates(&here, &(rho1 - r3 * dt), stage(&o3, dt));
+            let r1 = rho_rate(&next, dynamics_positions, &rho1);
+            let r2 = rho_rate(&mid, dynamics_positions, &(rho1 - r1 * (dt / 2.0)));
+            let r3 = rho_rate(&mid, dynamics_positions, &(rho1 - r2 * (dt / 2.0)));
+            let r4 = rho_rate(&here, dynamics_positions, &(rho1 - r3 * dt));
             let rho_k = rho1 - (r1 + (r2 + r3) * 2.0 + r4) * (dt / 6.0);
             if !all_finite(&rho_k) {
                 return Err(Error::Diverged {
@@ -531,25 +561,59 @@ impl<M, C> Simulator<'_, M, C> {
                     time: t_k,
                 });
             }
-            rho[k] = rho_k;
             if let Some(omega) = omega.as_deref_mut() {
-                let o = omega1 - (o1 + (o2 + o3) * 2.0 + o4) * (dt / 6.0);
+                let (done, ahead) = omega.split_at_mut(k + 1);
+                let omega1 = &ahead[0];
+                let [o1, o2, o3, o4] = stage_rates;
+                let rate = |point: &StagePoint<'_, NX>,
+                            r: &SVector<f64, NX>,
+                            o: &SMatrix<f64, NX, NX>,
+                            product: &mut SMatrix<f64, NX, NX>,
+                            out: &mut SMatrix<f64, NX, NX>| {
+                    omega_rate(
+                        point,
+                        dynamics_positions,
+                        layout,
+                        r,
+                        o,
+                        symmetric_hessians,
+                        product,
+                        out,
+                    )
+                };
+                rate(&next, &rho1, omega1, product, o1);
+                stage_input(omega1, o1, dt / 2.0, stage);
+                rate(&mid, &(rho1 - r1 * (dt / 2.0)), stage, product, o2);
+                stage_input(omega1, o2, dt / 2.0, stage);
+                rate(&mid, &(rho1 - r2 * (dt / 2.0)), stage, product, o3);
+                stage_input(omega1, o3, dt, stage);
+                rate(&here, &(rho1 - r3 * dt), stage, product, o4);
+                let o = &mut done[k];
+                for (((((out, w), a), b), c), d) in o
+                    .as_mut_slice()
+                    .iter_mut()
+                    .zip(omega1.as_slice())
+                    .zip(o1.as_slice())
+                    .zip(o2.as_slice())
+                    .zip(o3.as_slice())
+                    .zip(o4.as_slice())
+                {
+                    *out = w - (a + (b + c) * 2.0 + d) * (dt / 6.0);
+                }
                 // With exactly symmetric Hessians of ℓ and m, every stage rate is
                 // (−(M + Mᵀ) with M = ΩDₓf₁, the pair terms mirrored), so Ω stays
                 // symmetric bit for bit and (Ω + Ωᵀ)/2 would return it unchanged.
-                let o = if symmetric_hessians {
-                    o
-                } else {
-                    (o + o.transpose()) * 0.5
-                };
-                if !all_finite(&o) {
+                if !symmetric_hessians {
+                    *o = (*o + o.transpose()) * 0.5;
+                }
+                if !all_finite(o) {
                     return Err(Error::Diverged {
                         what: "adjoint Ω",
                         time: t_k,
                     });
                 }
-                omega[k] = o;
             }
+            rho[k] = rho_k;
             node_gradients[k] = k_gradient;
             next_hessian = k_hessian;
             std::mem::swap(second_next, second_here);

@@ -542,6 +542,48 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             }
         }
     });
+    // The Jacobian pass as straight-line code: each entry of g and h once over the
+    // colouring's dual numbers, its value and its listed derivatives read out directly
+    // (the same arithmetic as `drift` and `fields` over those numbers).
+    let dual = Ident::new("NeedleDual", Span::mixed_site());
+    let dual_emitter = Emitter::new(root, &dual, &model.states, &model.defines);
+    let drift_out = Ident::new("needle_drift", Span::mixed_site());
+    let fields_out = Ident::new("needle_fields", Span::mixed_site());
+    let value = Ident::new("needle_value", Span::mixed_site());
+    let all_roots: Vec<&Node> = entries.iter().flatten().filter_map(|(_, n)| *n).collect();
+    let (dual_lets, _) = dual_emitter.bindings(state_arg, &model.defines, &all_roots);
+    let mut jacobian_index = 0usize;
+    let mut jacobian_writes = Vec::new();
+    for (f, column) in entries.iter().enumerate() {
+        for (row, (s, node)) in column.iter().enumerate() {
+            let Some(node) = node else { continue };
+            let target = if f == 0 {
+                quote!(#drift_out[#row])
+            } else {
+                let input = f - 1;
+                quote!(#fields_out[(#row, #input)])
+            };
+            let code = dual_emitter.emit(node);
+            if code.constant {
+                let tokens = code.tokens;
+                jacobian_writes.push(quote!(#target = #tokens;));
+                continue;
+            }
+            let tokens = code.tokens;
+            let parts = s.states.iter().map(|&k| {
+                let color = colors[k].unwrap_or(0);
+                let e = jacobian_index;
+                jacobian_index += 1;
+                quote!(#out[#e] = #root::__private::dual_part(&#value, #color);)
+            });
+            let parts: Vec<TokenStream> = parts.collect();
+            jacobian_writes.push(quote! {
+                let #value: #dual = #tokens;
+                #target = #value.re;
+                #(#parts)*
+            });
+        }
+    }
     // The same pairs and entries, written compactly in the order of
     // `second_derivative_entries`.
     let mut index = 0usize;
@@ -592,7 +634,7 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             )
         }
 
-        #[inline]
+        #[inline(always)]
         fn structured_derivatives_at(
             &self,
             #x: &#root::__private::SVector<f64, #nx>,
@@ -602,10 +644,15 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             #root::__private::SMatrix<f64, #nx, #nu>,
         ) {
             const COLORS: [::core::option::Option<usize>; #nx] = [#(#color_tokens),*];
-            const NONZEROS: [(usize, usize, usize, usize); #nonzero_count] = [#(#nonzeros),*];
-            #root::__private::structured_derivatives_by_colored_ad::<Self, #nx, #nu, #nc>(
-                self, #x, &COLORS, &NONZEROS, #out,
-            )
+            #[allow(unused)]
+            type #dual = #root::__private::num_dual::DualSVec64<#nc>;
+            #[allow(unused_variables)]
+            let #state_arg = #root::__private::colored_seed::<#nx, #nc>(#x, &COLORS);
+            #dual_lets
+            let mut #drift_out = #root::__private::SVector::<f64, #nx>::zeros();
+            let mut #fields_out = #root::__private::SMatrix::<f64, #nx, #nu>::zeros();
+            #(#jacobian_writes)*
+            (#drift_out, #fields_out)
         }
 
         #[allow(unused_variables)]

@@ -284,7 +284,7 @@ pub struct NeedleController<S, const NX: usize, const NU: usize, C = QuadraticCo
     /// node `shift` of it is node 0 of the current horizon.
     prediction: Option<usize>,
     /// The backward pass's view of the model's structure, and its buffers.
-    adjoint_workspace: integrate::AdjointWorkspace,
+    adjoint_workspace: integrate::AdjointWorkspace<NX>,
 }
 
 impl<S, C, const NX: usize, const NU: usize> NeedleController<S, NX, NU, C>
