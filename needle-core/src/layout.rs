@@ -39,9 +39,9 @@ impl<const NX: usize, const NU: usize> DriftAndFields<NX, NU> {
 /// The layout of a model's derivatives, fixed when a solver is built.
 #[derive(Clone, Debug)]
 pub(crate) struct DerivativeLayout {
-    /// The Jacobian entries stored per point, as (F, row, column) for F₀ = g,
-    /// F₁₊ᵢ = hᵢ: the structure's, in its order, or every entry F by F, row by row.
-    jacobian_entries: Vec<(usize, usize, usize)>,
+    /// How many Jacobian entries a point stores: the structure's (F, row, column), in
+    /// its order, or every entry F by F, row by row (F₀ = g, F₁₊ᵢ = hᵢ).
+    jacobian_len: usize,
     /// For each F, its entries as (index, row, column), by row then column.
     by_function: Vec<Vec<(usize, usize, usize)>>,
     /// The entries of Dₓf₁ that can be nonzero, as (row, column), column by column.
@@ -155,7 +155,7 @@ impl DerivativeLayout {
         }
         second_terms.sort_by_key(|&(f, row, _)| (f, row));
         DerivativeLayout {
-            jacobian_entries,
+            jacobian_len: jacobian_entries.len(),
             by_function,
             dynamics_positions,
             dynamics_terms,
@@ -170,7 +170,7 @@ impl DerivativeLayout {
 
     /// How many Jacobian entries a point stores.
     pub(crate) fn jacobian_len(&self) -> usize {
-        self.jacobian_entries.len()
+        self.jacobian_len
     }
 
     /// How many entries of Dₓf₁ can be nonzero.
@@ -229,14 +229,7 @@ impl DerivativeLayout {
         v: &SVector<f64, NU>,
         out: &mut [f64],
     ) {
-        out.fill(0.0);
-        for &(f, a, e) in &self.dynamics_terms {
-            if f == 0 {
-                out[a] = jacobian[e];
-            } else {
-                out[a] += jacobian[e] * v[f - 1];
-            }
-        }
+        with_control(&self.dynamics_terms, jacobian, v, out);
     }
 
     /// ∂²f₁^c/∂xᵢ∂xⱼ = ∂²g^c + Σₖ vₖ·∂²hₖ^c for f₁ = g + h·v on every row of every pair,
@@ -248,14 +241,7 @@ impl DerivativeLayout {
         v: &SVector<f64, NU>,
         out: &mut [f64],
     ) {
-        out.fill(0.0);
-        for &(f, row, e) in &self.second_terms {
-            if f == 0 {
-                out[row] = second[e];
-            } else {
-                out[row] += v[f - 1] * second[e];
-            }
-        }
+        with_control(&self.second_terms, second, v, out);
     }
 
     /// For every pair (i, j) in order, Σ_c ρ_c·∂²f₁^c/∂xᵢ∂xⱼ from the rows
@@ -274,6 +260,26 @@ impl DerivativeLayout {
                 s += rho[c] * d;
             }
             visit(i, j, s);
+        }
+    }
+}
+
+/// Σ_F of `terms` (F, target, index), F₀ = g first: `out[target]` = the drift's value,
+/// then + vᵢ·value for each F₁₊ᵢ in order (zero where no term lands): a quantity of
+/// g + h·v from a point's stored derivatives.
+#[inline(always)]
+fn with_control<const NU: usize>(
+    terms: &[(usize, usize, usize)],
+    values: &[f64],
+    v: &SVector<f64, NU>,
+    out: &mut [f64],
+) {
+    out.fill(0.0);
+    for &(f, target, e) in terms {
+        if f == 0 {
+            out[target] = values[e];
+        } else {
+            out[target] += values[e] * v[f - 1];
         }
     }
 }
