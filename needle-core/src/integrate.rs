@@ -10,8 +10,17 @@ use crate::layout::{DerivativeLayout, DriftAndFields};
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
+/// Whether every entry of `m` is finite. Beyond a few entries as one pass without a
+/// branch per entry, which the compiler vectorizes: v·0 is ±0 for a finite v and NaN
+/// otherwise, so the sum of those products is zero exactly when all are finite.
+#[inline(always)]
 fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
-    m.as_slice().iter().all(|v| v.is_finite())
+    let entries = m.as_slice();
+    if R * C <= 8 {
+        entries.iter().all(|v| v.is_finite())
+    } else {
+        entries.iter().map(|v| v * 0.0).sum::<f64>() == 0.0
+    }
 }
 
 /// The model, the cost and the integration step that every pass here shares.
@@ -333,18 +342,14 @@ fn rho_rate<const NX: usize>(
 /// is scratch for M = ΩDₓf₁.
 ///
 /// M is formed column by column over the entries of Dₓf₁ that can be nonzero (and are
-/// nonzero here), Σₖ Ω[:, k]·aₖᵢ; Dₓf₁ᵀΩ is Mᵀ, Ω being symmetric. With `symmetric`
-/// (∇²ℓ exactly symmetric) the rate is formed on one triangle and mirrored: the other
-/// triangle's formula gives the same numbers.
+/// nonzero here), Σₖ Ω[:, k]·aₖᵢ; Dₓf₁ᵀΩ is Mᵀ, Ω being symmetric.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn omega_rate<const NX: usize>(
     point: &StagePoint<'_, NX>,
     positions: &[(usize, usize)],
     layout: &DerivativeLayout,
     rho: &SVector<f64, NX>,
     omega: &SMatrix<f64, NX, NX>,
-    symmetric: bool,
     product: &mut SMatrix<f64, NX, NX>,
     rate: &mut SMatrix<f64, NX, NX>,
 ) {
@@ -353,32 +358,28 @@ fn omega_rate<const NX: usize>(
         if a_ki == 0.0 {
             continue;
         }
-        let column = omega.column(k);
-        let mut target = product.column_mut(i);
+        // The columns as arrays of known length: one bounds check each.
+        let column = &omega.data.0[k];
+        let target = &mut product.data.0[i];
         for j in 0..NX {
             target[j] += column[j] * a_ki;
         }
     }
     let hessian = point.running_hessian;
-    if symmetric {
-        for c in 0..NX {
-            for r in 0..=c {
-                let value = -(product[(c, r)] + product[(r, c)]) - hessian[(r, c)];
-                rate[(r, c)] = value;
-                rate[(c, r)] = value;
-            }
-        }
-    } else {
-        for c in 0..NX {
-            for r in 0..NX {
-                rate[(r, c)] = -(product[(c, r)] + product[(r, c)]) - hessian[(r, c)];
-            }
+    // Entry (r, c) of a matrix is `.data.0[c][r]`: columns as arrays of known length,
+    // so these loops unroll and vectorize without bounds checks (cheaper, even on 12
+    // states, than one triangle mirrored).
+    let (p, h) = (&product.data.0, &hessian.data.0);
+    let entries = &mut rate.data.0;
+    for c in 0..NX {
+        for r in 0..NX {
+            entries[c][r] = -(p[r][c] + p[c][r]) - h[c][r];
         }
     }
     layout.for_each_weighted_pair(point.second_rows, rho, |i, j, s| {
-        rate[(i, j)] -= s;
+        entries[j][i] -= s;
         if i != j {
-            rate[(j, i)] -= s;
+            entries[i][j] -= s;
         }
     });
 }
@@ -570,16 +571,7 @@ impl<M, C> Simulator<'_, M, C> {
                             o: &SMatrix<f64, NX, NX>,
                             product: &mut SMatrix<f64, NX, NX>,
                             out: &mut SMatrix<f64, NX, NX>| {
-                    omega_rate(
-                        point,
-                        dynamics_positions,
-                        layout,
-                        r,
-                        o,
-                        symmetric_hessians,
-                        product,
-                        out,
-                    )
+                    omega_rate(point, dynamics_positions, layout, r, o, product, out)
                 };
                 rate(&next, &rho1, omega1, product, o1);
                 stage_input(omega1, o1, dt / 2.0, stage);

@@ -46,9 +46,9 @@ pub(crate) struct DerivativeLayout {
     by_function: Vec<Vec<(usize, usize, usize)>>,
     /// The entries of Dₓf₁ that can be nonzero, as (row, column), column by column.
     dynamics_positions: Vec<(usize, usize)>,
-    /// The terms of Dₓf₁, F by F: (F, entry of Dₓf₁, index into a point's Jacobian
-    /// entries).
-    dynamics_terms: Vec<(usize, usize, usize)>,
+    /// The terms of Dₓf₁ = Dₓg + Σᵢ vᵢ·Dₓhᵢ on its entries, from a point's Jacobian
+    /// entries.
+    dynamics_terms: TermsWithControl,
     /// Whether the second derivatives come from the structure (compact, in the order of
     /// its entries) or from the probed pairs (the dense layout of
     /// [`ControlAffine::pair_second_derivatives_at`]).
@@ -59,9 +59,9 @@ pub(crate) struct DerivativeLayout {
     pairs: Vec<(usize, usize)>,
     pair_row_starts: Vec<usize>,
     second_rows: Vec<usize>,
-    /// The terms of the rows, F by F: (F, row, index into a point's second
-    /// derivatives).
-    second_terms: Vec<(usize, usize, usize)>,
+    /// The terms of the rows' second derivatives of g + h·v, from a point's second
+    /// derivatives.
+    second_terms: TermsWithControl,
     second_len: usize,
 }
 
@@ -97,7 +97,7 @@ impl DerivativeLayout {
                 dynamics_terms.push((f, a, e));
             }
         }
-        dynamics_terms.sort_by_key(|&(f, a, _)| (f, a));
+        let dynamics_terms = TermsWithControl::new(dynamics_terms);
         // The second derivatives: per pair, per row, the functions that have one.
         type RowsOfPair = Vec<(usize, Vec<(usize, usize)>)>;
         let (structured_second, pairs, by_pair_row, second_len): (
@@ -153,7 +153,7 @@ impl DerivativeLayout {
             }
             pair_row_starts.push(second_rows.len());
         }
-        second_terms.sort_by_key(|&(f, row, _)| (f, row));
+        let second_terms = TermsWithControl::new(second_terms);
         DerivativeLayout {
             jacobian_len: jacobian_entries.len(),
             by_function,
@@ -229,7 +229,7 @@ impl DerivativeLayout {
         v: &SVector<f64, NU>,
         out: &mut [f64],
     ) {
-        with_control(&self.dynamics_terms, jacobian, v, out);
+        self.dynamics_terms.apply(jacobian, v, out);
     }
 
     /// ∂²f₁^c/∂xᵢ∂xⱼ = ∂²g^c + Σₖ vₖ·∂²hₖ^c for f₁ = g + h·v on every row of every pair,
@@ -241,7 +241,7 @@ impl DerivativeLayout {
         v: &SVector<f64, NU>,
         out: &mut [f64],
     ) {
-        with_control(&self.second_terms, second, v, out);
+        self.second_terms.apply(second, v, out);
     }
 
     /// For every pair (i, j) in order, Σ_c ρ_c·∂²f₁^c/∂xᵢ∂xⱼ from the rows
@@ -264,22 +264,43 @@ impl DerivativeLayout {
     }
 }
 
-/// Σ_F of `terms` (F, target, index), F₀ = g first: `out[target]` = the drift's value,
-/// then + vᵢ·value for each F₁₊ᵢ in order (zero where no term lands): a quantity of
-/// g + h·v from a point's stored derivatives.
-#[inline(always)]
-fn with_control<const NU: usize>(
-    terms: &[(usize, usize, usize)],
-    values: &[f64],
-    v: &SVector<f64, NU>,
-    out: &mut [f64],
-) {
-    out.fill(0.0);
-    for &(f, target, e) in terms {
-        if f == 0 {
+/// The terms of a quantity of f₁ = g + h·v (a Jacobian entry, a row of second
+/// derivatives) summed from a point's stored values: the drift's value, then + vᵢ·value
+/// for each field hᵢ in order, zero where no term lands.
+#[derive(Clone, Debug)]
+struct TermsWithControl {
+    /// The drift's terms: (target, index into the values).
+    drift: Vec<(usize, usize)>,
+    /// The fields' terms, field by field, target by target: (i of hᵢ, target, index).
+    fields: Vec<(usize, usize, usize)>,
+}
+
+impl TermsWithControl {
+    /// The terms (F, target, index), F₀ = g, F₁₊ᵢ = hᵢ; at most one per F and target.
+    fn new(mut terms: Vec<(usize, usize, usize)>) -> Self {
+        terms.sort_by_key(|&(f, target, _)| (f, target));
+        let drift = terms
+            .iter()
+            .filter(|&&(f, _, _)| f == 0)
+            .map(|&(_, target, e)| (target, e))
+            .collect();
+        let fields = terms
+            .iter()
+            .filter(|&&(f, _, _)| f > 0)
+            .map(|&(f, target, e)| (f - 1, target, e))
+            .collect();
+        TermsWithControl { drift, fields }
+    }
+
+    /// The quantity with control `v` from `values` into `out` (one value per target).
+    #[inline(always)]
+    fn apply<const NU: usize>(&self, values: &[f64], v: &SVector<f64, NU>, out: &mut [f64]) {
+        out.fill(0.0);
+        for &(target, e) in &self.drift {
             out[target] = values[e];
-        } else {
-            out[target] += values[e] * v[f - 1];
+        }
+        for &(i, target, e) in &self.fields {
+            out[target] += values[e] * v[i];
         }
     }
 }
