@@ -6,7 +6,7 @@
 
 use crate::cost::Cost;
 use crate::error::Error;
-use crate::layout::{DerivativeLayout, DriftAndFields};
+use crate::layout::{DerivativeLayout, DriftAndFields, DynamicsEntries};
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
@@ -258,9 +258,10 @@ pub(crate) struct AdjointWorkspace<const NX: usize> {
     second_next: Vec<f64>,
     second_here: Vec<f64>,
     second_mid: Vec<f64>,
-    dynamics_next: Vec<f64>,
-    dynamics_here: Vec<f64>,
-    dynamics_mid: Vec<f64>,
+    /// Dₓf₁ at the two ends and the midpoint (see [`DerivativeLayout::dynamics_jacobian`]).
+    dynamics_next: SMatrix<f64, NX, NX>,
+    dynamics_here: SMatrix<f64, NX, NX>,
+    dynamics_mid: SMatrix<f64, NX, NX>,
     jacobian_mid: Vec<f64>,
     /// The second derivatives of f₁ (with the step's control) on the pairs' rows at the
     /// two ends and the midpoint.
@@ -276,9 +277,8 @@ pub(crate) struct AdjointWorkspace<const NX: usize> {
 impl<const NX: usize> AdjointWorkspace<NX> {
     pub(crate) fn new<M: ControlAffine<NX, NU>, const NU: usize>(model: &M) -> Self {
         let layout = DerivativeLayout::new(model);
-        let (second, dynamics, jacobian, rows) = (
+        let (second, jacobian, rows) = (
             layout.second_len(),
-            layout.dynamics_len(),
             layout.jacobian_len(),
             layout.second_rows_len(),
         );
@@ -286,9 +286,9 @@ impl<const NX: usize> AdjointWorkspace<NX> {
             second_next: vec![0.0; second],
             second_here: vec![0.0; second],
             second_mid: vec![0.0; second],
-            dynamics_next: vec![0.0; dynamics],
-            dynamics_here: vec![0.0; dynamics],
-            dynamics_mid: vec![0.0; dynamics],
+            dynamics_next: SMatrix::zeros(),
+            dynamics_here: SMatrix::zeros(),
+            dynamics_mid: SMatrix::zeros(),
             jacobian_mid: vec![0.0; jacobian],
             rows_next: vec![0.0; rows],
             rows_here: vec![0.0; rows],
@@ -305,7 +305,7 @@ impl<const NX: usize> AdjointWorkspace<NX> {
 /// stages that use the point: Dₓf₁ and (for Ω) its second derivatives on the pairs'
 /// rows, both with the step's control, ∇ℓ and (for Ω) ∇²ℓ.
 struct StagePoint<'a, const NX: usize> {
-    a: &'a [f64],
+    a: &'a SMatrix<f64, NX, NX>,
     running_gradient: SVector<f64, NX>,
     running_hessian: &'a SMatrix<f64, NX, NX>,
     second_rows: &'a [f64],
@@ -316,13 +316,27 @@ struct StagePoint<'a, const NX: usize> {
 #[inline(always)]
 fn rho_rate<const NX: usize>(
     point: &StagePoint<'_, NX>,
-    positions: &[(usize, usize)],
+    entries: DynamicsEntries<'_>,
     rho: &SVector<f64, NX>,
 ) -> SVector<f64, NX> {
     let mut a_t_rho = SVector::<f64, NX>::zeros();
-    for (&a_ki, &(k, i)) in point.a.iter().zip(positions) {
-        if a_ki != 0.0 {
-            a_t_rho[i] += a_ki * rho[k];
+    match entries {
+        DynamicsEntries::Dense => {
+            // Column i of Dₓf₁ is `.data.0[i]`.
+            for (i, column) in point.a.data.0.iter().enumerate() {
+                for (k, &a_ki) in column.iter().enumerate() {
+                    if a_ki != 0.0 {
+                        a_t_rho[i] += a_ki * rho[k];
+                    }
+                }
+            }
+        }
+        DynamicsEntries::Listed(positions) => {
+            for (&a_ki, &(k, i)) in point.a.as_slice().iter().zip(positions) {
+                if a_ki != 0.0 {
+                    a_t_rho[i] += a_ki * rho[k];
+                }
+            }
         }
     }
     let mut rho_dot = SVector::<f64, NX>::zeros();
@@ -346,7 +360,7 @@ fn rho_rate<const NX: usize>(
 #[inline(always)]
 fn omega_rate<const NX: usize>(
     point: &StagePoint<'_, NX>,
-    positions: &[(usize, usize)],
+    entries: DynamicsEntries<'_>,
     layout: &DerivativeLayout,
     rho: &SVector<f64, NX>,
     omega: &SMatrix<f64, NX, NX>,
@@ -354,22 +368,28 @@ fn omega_rate<const NX: usize>(
     rate: &mut SMatrix<f64, NX, NX>,
 ) {
     product.as_mut_slice().fill(0.0);
-    for (&a_ki, &(k, i)) in point.a.iter().zip(positions) {
-        if a_ki == 0.0 {
-            continue;
+    match entries {
+        DynamicsEntries::Dense => {
+            for (i, a_column) in point.a.data.0.iter().enumerate() {
+                for (k, &a_ki) in a_column.iter().enumerate() {
+                    if a_ki != 0.0 {
+                        add_scaled_column(product, omega, k, i, a_ki);
+                    }
+                }
+            }
         }
-        // The columns as arrays of known length: one bounds check each.
-        let column = &omega.data.0[k];
-        let target = &mut product.data.0[i];
-        for j in 0..NX {
-            target[j] += column[j] * a_ki;
+        DynamicsEntries::Listed(positions) => {
+            for (&a_ki, &(k, i)) in point.a.as_slice().iter().zip(positions) {
+                if a_ki != 0.0 {
+                    add_scaled_column(product, omega, k, i, a_ki);
+                }
+            }
         }
     }
-    let hessian = point.running_hessian;
     // Entry (r, c) of a matrix is `.data.0[c][r]`: columns as arrays of known length,
     // so these loops unroll and vectorize without bounds checks (cheaper, even on 12
     // states, than one triangle mirrored).
-    let (p, h) = (&product.data.0, &hessian.data.0);
+    let (p, h) = (&product.data.0, &point.running_hessian.data.0);
     let entries = &mut rate.data.0;
     for c in 0..NX {
         for r in 0..NX {
@@ -382,6 +402,23 @@ fn omega_rate<const NX: usize>(
             entries[i][j] -= s;
         }
     });
+}
+
+/// Column `i` of `product` += column `k` of `omega` · `a`, the columns as arrays of
+/// known length (one bounds check each).
+#[inline(always)]
+fn add_scaled_column<const NX: usize>(
+    product: &mut SMatrix<f64, NX, NX>,
+    omega: &SMatrix<f64, NX, NX>,
+    k: usize,
+    i: usize,
+    a: f64,
+) {
+    let column = &omega.data.0[k];
+    let target = &mut product.data.0[i];
+    for j in 0..NX {
+        target[j] += column[j] * a;
+    }
 }
 
 /// `out` = `base` − `rate`·`h`, entry by entry: an RK4 stage's state of Ω.
@@ -479,7 +516,8 @@ impl<M, C> Simulator<'_, M, C> {
             product,
         } = workspace;
         let layout: &DerivativeLayout = layout;
-        let dynamics_positions = layout.dynamics_positions();
+        let dynamics_entries =
+            layout.dynamics_entries(const { crate::layout::dense_dynamics::<M, NX, NU>() });
         let n = controls.len();
         let with_omega = omega.is_some();
         let entries = layout.jacobian_len();
@@ -551,10 +589,10 @@ impl<M, C> Simulator<'_, M, C> {
                 second_rows: rows_here,
             };
             let rho1 = rho[k + 1];
-            let r1 = rho_rate(&next, dynamics_positions, &rho1);
-            let r2 = rho_rate(&mid, dynamics_positions, &(rho1 - r1 * (dt / 2.0)));
-            let r3 = rho_rate(&mid, dynamics_positions, &(rho1 - r2 * (dt / 2.0)));
-            let r4 = rho_rate(&here, dynamics_positions, &(rho1 - r3 * dt));
+            let r1 = rho_rate(&next, dynamics_entries, &rho1);
+            let r2 = rho_rate(&mid, dynamics_entries, &(rho1 - r1 * (dt / 2.0)));
+            let r3 = rho_rate(&mid, dynamics_entries, &(rho1 - r2 * (dt / 2.0)));
+            let r4 = rho_rate(&here, dynamics_entries, &(rho1 - r3 * dt));
             let rho_k = rho1 - (r1 + (r2 + r3) * 2.0 + r4) * (dt / 6.0);
             if !all_finite(&rho_k) {
                 return Err(Error::Diverged {
@@ -571,7 +609,7 @@ impl<M, C> Simulator<'_, M, C> {
                             o: &SMatrix<f64, NX, NX>,
                             product: &mut SMatrix<f64, NX, NX>,
                             out: &mut SMatrix<f64, NX, NX>| {
-                    omega_rate(point, dynamics_positions, layout, r, o, product, out)
+                    omega_rate(point, dynamics_entries, layout, r, o, product, out)
                 };
                 rate(&next, &rho1, omega1, product, o1);
                 stage_input(omega1, o1, dt / 2.0, stage);

@@ -13,6 +13,58 @@ use crate::mode_insertion::PointJacobians;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
+/// Up to this many states, and where Dₓf₁ can have at least one nonzero entry per
+/// column on average, the backward pass keeps Dₓf₁ as a dense matrix and visits it
+/// with loops of known length (the same sums in the same order, skipping zeros as the
+/// listed visit does); otherwise only the entries that can be nonzero, in a list.
+/// Chosen by instruction counts per control step (`docs/performance.md`).
+const DENSE_DYNAMICS_UP_TO_STATES: usize = 6;
+
+/// Whether the backward pass keeps Dₓf₁ of `M` dense ([`DENSE_DYNAMICS_UP_TO_STATES`]),
+/// decided at compile time from its structure, so that the visit of Dₓf₁ compiles to
+/// one of the two loops.
+pub(crate) const fn dense_dynamics<M, const NX: usize, const NU: usize>() -> bool
+where
+    M: ControlAffine<NX, NU>,
+{
+    if NX > DENSE_DYNAMICS_UP_TO_STATES {
+        return false;
+    }
+    let Some(structure) = M::DERIVATIVE_STRUCTURE else {
+        return true;
+    };
+    // The distinct (row, column) among the Jacobian entries.
+    let entries = structure.jacobian_entries;
+    let mut distinct = 0;
+    let mut i = 0;
+    while i < entries.len() {
+        let (_, row, column) = entries[i];
+        let mut seen = false;
+        let mut j = 0;
+        while j < i {
+            seen |= entries[j].1 == row && entries[j].2 == column;
+            j += 1;
+        }
+        if !seen {
+            distinct += 1;
+        }
+        i += 1;
+    }
+    distinct >= NX
+}
+
+/// How the backward pass visits the values of Dₓf₁ that
+/// [`DerivativeLayout::dynamics_jacobian`] writes.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum DynamicsEntries<'a> {
+    /// Every entry: value (row, column) at column·NX + row, zero where none can be
+    /// nonzero.
+    Dense,
+    /// The entries that can be nonzero, value k at `positions[k]` = (row, column),
+    /// column by column.
+    Listed(&'a [(usize, usize)]),
+}
+
 /// g(x) and h(x) at one point: with the Jacobian entries of a [`DerivativeLayout`], all
 /// the solvers keep of a point.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -49,6 +101,10 @@ pub(crate) struct DerivativeLayout {
     /// The terms of Dₓf₁ = Dₓg + Σᵢ vᵢ·Dₓhᵢ on its entries, from a point's Jacobian
     /// entries.
     dynamics_terms: TermsWithControl,
+    /// How many values of Dₓf₁ [`dynamics_jacobian`](Self::dynamics_jacobian) writes,
+    /// and whether they are all its entries ([`DynamicsEntries::Dense`]).
+    dynamics_targets: usize,
+    dynamics_dense: bool,
     /// Whether the second derivatives come from the structure (compact, in the order of
     /// its entries) or from the probed pairs (the dense layout of
     /// [`ControlAffine::pair_second_derivatives_at`]).
@@ -89,15 +145,22 @@ impl DerivativeLayout {
         for (e, &(f, r, c)) in jacobian_entries.iter().enumerate() {
             by_position.entry((c, r)).or_default().push((f, e));
         }
+        let dynamics_dense = dense_dynamics::<M, NX, NU>();
         let mut dynamics_positions = Vec::new();
         let mut dynamics_terms = Vec::new();
         for (a, ((column, row), sources)) in by_position.into_iter().enumerate() {
             dynamics_positions.push((row, column));
+            let target = if dynamics_dense { column * NX + row } else { a };
             for (f, e) in sources {
-                dynamics_terms.push((f, a, e));
+                dynamics_terms.push((f, target, e));
             }
         }
-        let dynamics_terms = TermsWithControl::new(dynamics_terms);
+        let targets = if dynamics_dense {
+            NX * NX
+        } else {
+            dynamics_positions.len()
+        };
+        let dynamics_terms = TermsWithControl::new(dynamics_terms, targets);
         // The second derivatives: per pair, per row, the functions that have one.
         type RowsOfPair = Vec<(usize, Vec<(usize, usize)>)>;
         let (structured_second, pairs, by_pair_row, second_len): (
@@ -153,12 +216,14 @@ impl DerivativeLayout {
             }
             pair_row_starts.push(second_rows.len());
         }
-        let second_terms = TermsWithControl::new(second_terms);
+        let second_terms = TermsWithControl::new(second_terms, second_rows.len());
         DerivativeLayout {
             jacobian_len: jacobian_entries.len(),
             by_function,
             dynamics_positions,
             dynamics_terms,
+            dynamics_targets: targets,
+            dynamics_dense,
             structured_second,
             pairs,
             pair_row_starts,
@@ -173,11 +238,6 @@ impl DerivativeLayout {
         self.jacobian_len
     }
 
-    /// How many entries of Dₓf₁ can be nonzero.
-    pub(crate) fn dynamics_len(&self) -> usize {
-        self.dynamics_positions.len()
-    }
-
     /// How many rows of the pairs' second derivatives can be nonzero.
     pub(crate) fn second_rows_len(&self) -> usize {
         self.second_rows.len()
@@ -188,10 +248,17 @@ impl DerivativeLayout {
         self.second_len
     }
 
-    /// The entries of Dₓf₁ that can be nonzero, as (row, column), column by column: the
-    /// order of [`dynamics_jacobian`](Self::dynamics_jacobian)'s values.
-    pub(crate) fn dynamics_positions(&self) -> &[(usize, usize)] {
-        &self.dynamics_positions
+    /// Where [`dynamics_jacobian`](Self::dynamics_jacobian) puts which entry: `dense`
+    /// is [`dense_dynamics`] of the layout's model, passed in as a constant so that
+    /// the visits compile to one loop.
+    #[inline(always)]
+    pub(crate) fn dynamics_entries(&self, dense: bool) -> DynamicsEntries<'_> {
+        debug_assert_eq!(dense, self.dynamics_dense);
+        if dense {
+            DynamicsEntries::Dense
+        } else {
+            DynamicsEntries::Listed(&self.dynamics_positions)
+        }
     }
 
     /// g, h and the stored Jacobian entries of `model` at `x`.
@@ -219,17 +286,20 @@ impl DerivativeLayout {
         }
     }
 
-    /// Dₓf₁ = Dₓg + Σᵢ vᵢ·Dₓhᵢ on the entries that can be nonzero, into `out`, each
-    /// summed as [`PointDerivatives::dynamics_jacobian`](crate::PointDerivatives::dynamics_jacobian)
+    /// Dₓf₁ = Dₓg + Σᵢ vᵢ·Dₓhᵢ into `out`'s entries as
+    /// [`dynamics_entries`](Self::dynamics_entries) says, each summed as
+    /// [`PointDerivatives::dynamics_jacobian`](crate::PointDerivatives::dynamics_jacobian)
     /// sums it (over the terms that exist).
     #[inline(always)]
-    pub(crate) fn dynamics_jacobian<const NU: usize>(
+    pub(crate) fn dynamics_jacobian<const NX: usize, const NU: usize>(
         &self,
         jacobian: &[f64],
         v: &SVector<f64, NU>,
-        out: &mut [f64],
+        out: &mut SMatrix<f64, NX, NX>,
     ) {
-        self.dynamics_terms.apply(jacobian, v, out);
+        let targets = self.dynamics_targets;
+        self.dynamics_terms
+            .apply(jacobian, v, &mut out.as_mut_slice()[..targets]);
     }
 
     /// ∂²f₁^c/∂xᵢ∂xⱼ = ∂²g^c + Σₖ vₖ·∂²hₖ^c for f₁ = g + h·v on every row of every pair,
@@ -273,11 +343,17 @@ struct TermsWithControl {
     drift: Vec<(usize, usize)>,
     /// The fields' terms, field by field, target by target: (i of hᵢ, target, index).
     fields: Vec<(usize, usize, usize)>,
+    /// The targets without a drift term, which start from zero: set one by one, or
+    /// with all targets at once where they are more than a quarter of them (measured:
+    /// fewer instructions either way).
+    without_drift: Vec<usize>,
+    zero_all: bool,
 }
 
 impl TermsWithControl {
-    /// The terms (F, target, index), F₀ = g, F₁₊ᵢ = hᵢ; at most one per F and target.
-    fn new(mut terms: Vec<(usize, usize, usize)>) -> Self {
+    /// The terms (F, target, index) of targets `0..targets`, F₀ = g, F₁₊ᵢ = hᵢ; at most
+    /// one per F and target.
+    fn new(mut terms: Vec<(usize, usize, usize)>, targets: usize) -> Self {
         terms.sort_by_key(|&(f, target, _)| (f, target));
         let drift = terms
             .iter()
@@ -289,13 +365,27 @@ impl TermsWithControl {
             .filter(|&&(f, _, _)| f > 0)
             .map(|&(f, target, e)| (f - 1, target, e))
             .collect();
-        TermsWithControl { drift, fields }
+        let without_drift: Vec<usize> = (0..targets)
+            .filter(|&t| !terms.iter().any(|&(f, target, _)| f == 0 && target == t))
+            .collect();
+        TermsWithControl {
+            drift,
+            fields,
+            zero_all: 4 * without_drift.len() > targets,
+            without_drift,
+        }
     }
 
     /// The quantity with control `v` from `values` into `out` (one value per target).
     #[inline(always)]
     fn apply<const NU: usize>(&self, values: &[f64], v: &SVector<f64, NU>, out: &mut [f64]) {
-        out.fill(0.0);
+        if self.zero_all {
+            out.fill(0.0);
+        } else {
+            for &target in &self.without_drift {
+                out[target] = 0.0;
+            }
+        }
         for &(target, e) in &self.drift {
             out[target] = values[e];
         }

@@ -212,17 +212,71 @@ fn the_structured_backward_pass_equals_the_dense_one_bit_for_bit() {
         .bounds(lo, hi)
         .build()
         .unwrap();
-    let (a, b) = (trace(structured, start), trace(dense, start));
+    let (a, b) = (trace(structured, start, 0.6), trace(dense, start, 0.6));
     assert!(a.contains("accepted: true"));
     assert_eq!(a, b);
 }
 
-/// Every number of a 0.6 s closed loop from `start`, as text that round-trips f64.
-fn trace<M: ControlAffine<12, 4> + Clone>(
-    mut controller: NeedleController<M, 12, 4, QuadraticCost<12, 4>>,
-    start: SVector<f64, 12>,
+/// The differential drive written by hand (no structure).
+#[derive(Clone)]
+struct DiffDriveWithoutStructure(DiffDrive);
+
+impl ControlAffine<3, 2> for DiffDriveWithoutStructure {
+    const STATE_NAMES: [&'static str; 3] = DiffDrive::STATE_NAMES;
+    const INPUT_NAMES: [&'static str; 2] = DiffDrive::INPUT_NAMES;
+    fn drift<S: Scalar>(&self, x: &SVector<S, 3>) -> SVector<S, 3> {
+        self.0.drift(x)
+    }
+    fn fields<S: Scalar>(&self, x: &SVector<S, 3>) -> needle::nalgebra::SMatrix<S, 3, 2> {
+        self.0.fields(x)
+    }
+}
+
+/// Below a few states the backward pass keeps Dₓf₁ dense and visits it with loops of
+/// known length, unless the structure leaves less than one entry per column: the
+/// derived drive's Dₓf₁ can have 2 nonzero entries for 3 states (a list is visited),
+/// its hand-written twin has no structure (every entry, densely). Both visits compute
+/// the same numbers: 1 s of the drive to its target, second order.
+#[test]
+fn the_dense_and_the_listed_visits_of_the_jacobian_agree_bit_for_bit() {
+    assert_eq!(
+        DiffDrive::DERIVATIVE_STRUCTURE
+            .unwrap()
+            .jacobian_entries
+            .iter()
+            .map(|&(_, r, c)| (r, c))
+            .collect::<std::collections::BTreeSet<_>>()
+            .len(),
+        2
+    );
+    let cost = needle::paper::diff_drive_to_target_cost();
+    let structured = NeedleController::builder(DiffDrive::paper_millimetres(), cost.clone())
+        .horizon(0.5)
+        .lambda(0.1)
+        .build()
+        .unwrap();
+    let dense = NeedleController::builder(
+        DiffDriveWithoutStructure(DiffDrive::paper_millimetres()),
+        cost,
+    )
+    .horizon(0.5)
+    .lambda(0.1)
+    .build()
+    .unwrap();
+    let start = SVector::<f64, 3>::zeros();
+    let (a, b) = (trace(structured, start, 1.0), trace(dense, start, 1.0));
+    assert!(a.contains("accepted: true"));
+    assert_eq!(a, b);
+}
+
+/// Every number of a closed loop of `seconds` from `start`, as text that round-trips
+/// f64.
+fn trace<M: ControlAffine<NX, NU> + Clone, const NX: usize, const NU: usize>(
+    mut controller: NeedleController<M, NX, NU, QuadraticCost<NX, NU>>,
+    start: SVector<f64, NX>,
+    seconds: f64,
 ) -> String {
-    let run = controller.run(start, 0.6).unwrap();
+    let run = controller.run(start, seconds).unwrap();
     format!(
         "{:?} {:?} {:?}",
         run.states,
