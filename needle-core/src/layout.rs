@@ -273,6 +273,7 @@ impl DerivativeLayout {
     }
 
     /// The stored second derivatives of `model` at `x` into `out`.
+    #[inline(always)]
     pub(crate) fn evaluate_second<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
         &self,
         model: &M,

@@ -611,14 +611,28 @@ fn is_zero<const N: usize>(v: &SVector<f64, N>) -> bool {
     v.as_slice().iter().all(|c| *c == 0.0)
 }
 
-/// The nonzero entries of h, column by column: (row, value) in row order.
-struct SparseFields<const NX: usize, const NU: usize> {
-    entries: [[(usize, f64); NX]; NU],
-    counts: [usize; NU],
+/// Up to this many states the MIH's products with h visit every entry of a column
+/// with loops of known length (skipping zeros); above, a list of each column's
+/// nonzero entries made once per point. The same sums in the same order either way.
+const DENSE_FIELDS_UP_TO_STATES: usize = 6;
+
+/// The nonzero entries of h, column by column, in row order.
+enum NonzeroFields<'a, const NX: usize, const NU: usize> {
+    /// h itself: its zeros are skipped as they are met.
+    Dense(&'a SMatrix<f64, NX, NU>),
+    /// (row, value) of column j's nonzero entries in `entries[j][..counts[j]]`.
+    Listed {
+        entries: [[(usize, f64); NX]; NU],
+        counts: [usize; NU],
+    },
 }
 
-impl<const NX: usize, const NU: usize> SparseFields<NX, NU> {
-    fn new(h: &SMatrix<f64, NX, NU>) -> Self {
+impl<'a, const NX: usize, const NU: usize> NonzeroFields<'a, NX, NU> {
+    #[inline(always)]
+    fn new(h: &'a SMatrix<f64, NX, NU>) -> Self {
+        if NX <= DENSE_FIELDS_UP_TO_STATES {
+            return NonzeroFields::Dense(h);
+        }
         let mut entries = [[(0, 0.0); NX]; NU];
         let mut counts = [0; NU];
         for j in 0..NU {
@@ -630,20 +644,33 @@ impl<const NX: usize, const NU: usize> SparseFields<NX, NU> {
                 }
             }
         }
-        SparseFields { entries, counts }
+        NonzeroFields::Listed { entries, counts }
     }
 
-    /// The nonzero entries of column j.
-    fn column(&self, j: usize) -> &[(usize, f64)] {
-        &self.entries[j][..self.counts[j]]
+    /// `visit(r, h_rj)` for the nonzero entries of column j, in row order.
+    #[inline(always)]
+    fn for_each_in_column(&self, j: usize, mut visit: impl FnMut(usize, f64)) {
+        match self {
+            NonzeroFields::Dense(h) => {
+                for (r, &entry) in h.data.0[j].iter().enumerate() {
+                    if entry != 0.0 {
+                        visit(r, entry);
+                    }
+                }
+            }
+            NonzeroFields::Listed { entries, counts } => {
+                for &(r, entry) in &entries[j][..counts[j]] {
+                    visit(r, entry);
+                }
+            }
+        }
     }
 
     /// Σᵣ hᵣⱼ·wᵣ over the nonzero entries of column j, in row order.
-    fn dot(&self, j: usize, w: &[f64]) -> f64 {
+    #[inline(always)]
+    fn dot(&self, j: usize, w: &[f64; NX]) -> f64 {
         let mut sum = 0.0;
-        for &(r, entry) in self.column(j) {
-            sum += entry * w[r];
-        }
+        self.for_each_in_column(j, |r, entry| sum += entry * w[r]);
         sum
     }
 }
@@ -734,30 +761,34 @@ impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms
         let products = self.rho_jacobians();
         let rho_a = products.dynamics(self.v);
         let f1 = d.dynamics(self.v);
-        let h = SparseFields::new(h);
+        let h = NonzeroFields::new(h);
         // Ω·h column by column, Σ_c Ω[:, c]·h_cj.
         let mut omega_h = SMatrix::<f64, NX, NU>::zeros();
         for j in 0..NU {
-            for &(c, entry) in h.column(j) {
-                let column = self.omega.column(c);
-                let mut target = omega_h.column_mut(j);
+            let target = &mut omega_h.data.0[j];
+            h.for_each_in_column(j, |c, entry| {
+                let column = &self.omega.data.0[c];
                 for r in 0..NX {
                     target[r] += column[r] * entry;
                 }
-            }
+            });
         }
         let mut m = SMatrix::<f64, NU, NU>::zeros();
         let mut s = SMatrix::<f64, NU, NU>::zeros();
         let mut b = SVector::<f64, NU>::zeros();
+        // A vector's entries (or a column's) as an array of known length.
+        fn entries<const N: usize>(v: &SVector<f64, N>) -> &[f64; N] {
+            &v.data.0[0]
+        }
         for k in 0..NU {
-            let rho_dhk = products.fields[k].as_slice();
+            let rho_dhk = entries(&products.fields[k]);
             for j in 0..NU {
-                m[(k, j)] = h.dot(k, omega_h.column(j).as_slice());
+                m[(k, j)] = h.dot(k, &omega_h.data.0[j]);
                 s[(k, j)] = h.dot(j, rho_dhk);
             }
             b[k] = dot_in_order(&products.fields[k], &f1)
-                - h.dot(k, rho_a.as_slice())
-                - h.dot(k, self.running_gradient.as_slice());
+                - h.dot(k, entries(&rho_a))
+                - h.dot(k, entries(self.running_gradient));
         }
         let h2 = m + m.transpose() + s + s.transpose();
         if !is_zero(&self.control_reference_rate) {

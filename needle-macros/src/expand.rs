@@ -655,6 +655,7 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             (#drift_out, #fields_out)
         }
 
+        #[inline(always)]
         #[allow(unused_variables)]
         fn structured_second_derivatives_at(
             &self,
