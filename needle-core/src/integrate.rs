@@ -404,6 +404,10 @@ fn omega_rate<const NX: usize>(
     });
 }
 
+/// Up to this many states the RK4 stages of Ω are local matrices (kept in registers),
+/// above, the workspace's (measured: `docs/performance.md`).
+const LOCAL_STAGES_UP_TO_STATES: usize = 6;
+
 /// Column `i` of `product` += column `k` of `omega` · `a`, the columns as arrays of
 /// known length (one bounds check each).
 #[inline(always)]
@@ -603,7 +607,15 @@ impl<M, C> Simulator<'_, M, C> {
             if let Some(omega) = omega.as_deref_mut() {
                 let (done, ahead) = omega.split_at_mut(k + 1);
                 let omega1 = &ahead[0];
-                let [o1, o2, o3, o4] = stage_rates;
+                // A small model's stage matrices as locals, which the compiler keeps in
+                // registers; a larger one's in the workspace.
+                let mut local_rates = [SMatrix::<f64, NX, NX>::zeros(); 4];
+                let (mut local_stage, mut local_product) = (SMatrix::zeros(), SMatrix::zeros());
+                let ([o1, o2, o3, o4], stage, product) = if NX <= LOCAL_STAGES_UP_TO_STATES {
+                    (&mut local_rates, &mut local_stage, &mut local_product)
+                } else {
+                    (&mut *stage_rates, &mut *stage, &mut *product)
+                };
                 let rate = |point: &StagePoint<'_, NX>,
                             r: &SVector<f64, NX>,
                             o: &SMatrix<f64, NX, NX>,
