@@ -566,9 +566,17 @@ impl<M, C> Simulator<'_, M, C> {
             }
             let (k_gradient, k_hessian) = self.running_derivatives(t_k, x_k, with_omega);
             let (mid_gradient, mid_hessian) = self.running_derivatives(t_mid, &x_mid, with_omega);
-            layout.dynamics_jacobian(jacobians_next, v, dynamics_next);
-            layout.dynamics_jacobian(jacobian_mid, v, dynamics_mid);
-            layout.dynamics_jacobian(jacobians_k, v, dynamics_here);
+            // Dense, the model's straight-line sums where it has them (the same numbers).
+            let dense = matches!(dynamics_entries, DynamicsEntries::Dense);
+            let dynamics_jacobian = |jacobian: &[f64], out: &mut SMatrix<f64, NX, NX>| match dense
+                .then(|| model.structured_dynamics_jacobian(jacobian, v))
+            {
+                Some(Some(a)) => *out = a,
+                _ => layout.dynamics_jacobian(jacobian, v, out),
+            };
+            dynamics_jacobian(jacobians_next, dynamics_next);
+            dynamics_jacobian(jacobian_mid, dynamics_mid);
+            dynamics_jacobian(jacobians_k, dynamics_here);
             if with_omega {
                 layout.second_with_control(second_next, v, rows_next);
                 layout.second_with_control(second_mid, v, rows_mid);

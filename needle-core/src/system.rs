@@ -129,6 +129,24 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
         crate::derivatives::structured_second_derivatives_by_ad(self, x, out)
     }
 
+    /// Dₓf = Dₓg + Σᵢ vᵢ·Dₓhᵢ at the control `v`, densely, from the Jacobian entries
+    /// [`structured_derivatives_at`](Self::structured_derivatives_at) wrote into
+    /// `jacobian`: each entry the drift's value (zero without one), then + vᵢ·value for
+    /// each field in order, over the entries of
+    /// [`DERIVATIVE_STRUCTURE`](Self::DERIVATIVE_STRUCTURE); zero where none can be
+    /// nonzero. The backward pass of a small model uses it where it is given; `None`
+    /// (the default) makes it sum the same terms from a list, the same numbers. The
+    /// derive emits it, as straight-line code, for models of up to 6 states.
+    #[inline(always)]
+    fn structured_dynamics_jacobian(
+        &self,
+        jacobian: &[f64],
+        v: &SVector<f64, NU>,
+    ) -> Option<SMatrix<f64, NX, NX>> {
+        let _ = (jacobian, v);
+        None
+    }
+
     /// Index of the state called `name`, if there is one.
     fn state_index(name: &str) -> Option<usize> {
         Self::STATE_NAMES.iter().position(|n| *n == name)

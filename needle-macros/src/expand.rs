@@ -419,6 +419,10 @@ fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream
     }
 }
 
+/// Up to this many states the macro emits `structured_dynamics_jacobian` (dense Dₓf
+/// in straight-line code), as far as the solvers keep Dₓf₁ dense.
+const DENSE_JACOBIAN_UP_TO_STATES: usize = 6;
+
 /// The most states for which the macro emits the structured derivatives (beyond, the
 /// generated code would grow with NX² entries and pairs; the dense defaults apply).
 const MAX_STRUCTURED_STATES: usize = 128;
@@ -584,6 +588,47 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             });
         }
     }
+    // Dₓf = Dₓg + Σᵢ vᵢ·Dₓhᵢ from the entries just listed (index = position in
+    // `jacobian_entries`), densely, for small models: the drift's entries assigned, then
+    // each field's added in order, as the solvers' term lists sum them.
+    let dense_dynamics = if nx <= DENSE_JACOBIAN_UP_TO_STATES {
+        let v = Ident::new("needle_v", Span::mixed_site());
+        let a = Ident::new("needle_a", Span::mixed_site());
+        let mut index = 0usize;
+        let mut drift_terms = Vec::new();
+        let mut field_terms = Vec::new();
+        for (f, column) in entries.iter().enumerate() {
+            for (row, (s, _)) in column.iter().enumerate() {
+                for &k in &s.states {
+                    let e = index;
+                    index += 1;
+                    if f == 0 {
+                        drift_terms.push(quote!(#a[(#row, #k)] = #out[#e];));
+                    } else {
+                        let input = f - 1;
+                        field_terms.push(quote!(#a[(#row, #k)] += #out[#e] * #v[#input];));
+                    }
+                }
+            }
+        }
+        quote! {
+            #[inline(always)]
+            #[allow(unused_variables, unused_mut)]
+            fn structured_dynamics_jacobian(
+                &self,
+                #out: &[f64],
+                #v: &#root::__private::SVector<f64, #nu>,
+            ) -> ::core::option::Option<#root::__private::SMatrix<f64, #nx, #nx>> {
+                let #out = &#out[..#index];
+                let mut #a = #root::__private::SMatrix::<f64, #nx, #nx>::zeros();
+                #(#drift_terms)*
+                #(#field_terms)*
+                ::core::option::Option::Some(#a)
+            }
+        }
+    } else {
+        TokenStream::new()
+    };
     // The same pairs and entries, written compactly in the order of
     // `second_derivative_entries`.
     let mut index = 0usize;
@@ -621,6 +666,8 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
                 jacobian_entries: &[#(#jacobian_entries),*],
                 second_derivative_entries: &[#(#second_derivative_entries),*],
             });
+
+        #dense_dynamics
 
         #[inline]
         fn derivatives_at(

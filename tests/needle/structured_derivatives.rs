@@ -87,6 +87,23 @@ fn compact_equals_dense<M: ControlAffine<NX, NU>, const NX: usize, const NU: usi
             "{name}: ∂F{f}[{r}]/∂x{c} at {x:?}"
         );
     }
+    // Dₓf = Dₓg + Σᵢ vᵢ·Dₓhᵢ from the compact entries, emitted for up to 6 states: the
+    // dense passes' sum, bit for bit where nonzero (a zero's sign is not kept).
+    for t in 0..3 {
+        let v = SVector::<f64, NU>::from_fn(|i, _| 1.7 * ((i + 2 * t) as f64 * 0.913).cos());
+        match model.structured_dynamics_jacobian(&jacobian, &v) {
+            Some(emitted) => {
+                let dense = d.dynamics_jacobian(&v);
+                for (e, d) in emitted.iter().zip(dense.iter()) {
+                    assert!(
+                        e == d && (*e == 0.0 || e.to_bits() == d.to_bits()),
+                        "{name}: Dₓf at {x:?}, {v:?}: emitted {emitted}, dense {dense}"
+                    );
+                }
+            }
+            None => assert!(NX > 6, "{name}: no dense Dₓf emitted"),
+        }
+    }
     let mut second = vec![f64::NAN; structure.second_derivative_entries.len()];
     model.structured_second_derivatives_at(x, &mut second);
     let mut by_default = vec![f64::NAN; second.len()];
@@ -265,6 +282,47 @@ fn the_dense_and_the_listed_visits_of_the_jacobian_agree_bit_for_bit() {
     .unwrap();
     let start = SVector::<f64, 3>::zeros();
     let (a, b) = (trace(structured, start, 1.0), trace(dense, start, 1.0));
+    assert!(a.contains("accepted: true"));
+    assert_eq!(a, b);
+}
+
+/// The cart pendulum written by hand (no structure).
+#[derive(Clone)]
+struct CartPendulumWithoutStructure(CartPendulum);
+
+impl ControlAffine<4, 1> for CartPendulumWithoutStructure {
+    const STATE_NAMES: [&'static str; 4] = CartPendulum::STATE_NAMES;
+    const INPUT_NAMES: [&'static str; 1] = CartPendulum::INPUT_NAMES;
+    fn drift<S: Scalar>(&self, x: &SVector<S, 4>) -> SVector<S, 4> {
+        self.0.drift(x)
+    }
+    fn fields<S: Scalar>(&self, x: &SVector<S, 4>) -> needle::nalgebra::SMatrix<S, 4, 1> {
+        self.0.fields(x)
+    }
+}
+
+/// The derived cart pendulum's backward pass forms Dₓf₁ with the straight-line code the
+/// derive emits (`structured_dynamics_jacobian`); its hand-written twin sums every
+/// entry from the term lists. The same numbers: 1 s of the swing-up, second order.
+#[test]
+fn the_emitted_dense_jacobian_gives_the_closed_loop_of_the_term_lists() {
+    let cost = needle::paper::cart_pendulum_swing_up_cost(0.3);
+    let (lo, hi) = (SVector::from([-20.0]), SVector::from([20.0]));
+    let derived = NeedleController::builder(CartPendulum::default(), cost.clone())
+        .horizon(1.2)
+        .lambda(1e-3)
+        .bounds(lo, hi)
+        .build()
+        .unwrap();
+    let twin =
+        NeedleController::builder(CartPendulumWithoutStructure(CartPendulum::default()), cost)
+            .horizon(1.2)
+            .lambda(1e-3)
+            .bounds(lo, hi)
+            .build()
+            .unwrap();
+    let start = needle::nalgebra::Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let (a, b) = (trace(derived, start, 1.0), trace(twin, start, 1.0));
     assert!(a.contains("accepted: true"));
     assert_eq!(a, b);
 }
