@@ -191,21 +191,32 @@ fn the_structured_derivatives_are_the_dense_ones_bit_for_bit() {
     check(&Everything { a: 0.7, b: 1.3 }, "Everything");
 }
 
-/// The quadrotor written by hand (its g and h delegated, no structure): the solvers
+/// `$twin`: `$model` written by hand (its g and h delegated, no structure): the solvers
 /// then take every Jacobian entry as possibly nonzero and probe the Hessian pairs.
-#[derive(Clone)]
-struct QuadrotorWithoutStructure(Quadrotor);
+macro_rules! without_structure {
+    ($twin:ident, $model:ty, $nx:literal, $nu:literal) => {
+        #[derive(Clone)]
+        struct $twin($model);
 
-impl ControlAffine<12, 4> for QuadrotorWithoutStructure {
-    const STATE_NAMES: [&'static str; 12] = Quadrotor::STATE_NAMES;
-    const INPUT_NAMES: [&'static str; 4] = Quadrotor::INPUT_NAMES;
-    fn drift<S: Scalar>(&self, x: &SVector<S, 12>) -> SVector<S, 12> {
-        self.0.drift(x)
-    }
-    fn fields<S: Scalar>(&self, x: &SVector<S, 12>) -> needle::nalgebra::SMatrix<S, 12, 4> {
-        self.0.fields(x)
-    }
+        impl ControlAffine<$nx, $nu> for $twin {
+            const STATE_NAMES: [&'static str; $nx] = <$model>::STATE_NAMES;
+            const INPUT_NAMES: [&'static str; $nu] = <$model>::INPUT_NAMES;
+            fn drift<S: Scalar>(&self, x: &SVector<S, $nx>) -> SVector<S, $nx> {
+                self.0.drift(x)
+            }
+            fn fields<S: Scalar>(
+                &self,
+                x: &SVector<S, $nx>,
+            ) -> needle::nalgebra::SMatrix<S, $nx, $nu> {
+                self.0.fields(x)
+            }
+        }
+    };
 }
+
+without_structure!(QuadrotorWithoutStructure, Quadrotor, 12, 4);
+without_structure!(DiffDriveWithoutStructure, DiffDrive, 3, 2);
+without_structure!(CartPendulumWithoutStructure, CartPendulum, 4, 1);
 
 /// A closed loop that follows the emitted structure (sparse Jacobian products, only
 /// the structural pairs and rows of the second derivatives) computes what the dense
@@ -232,21 +243,6 @@ fn the_structured_backward_pass_equals_the_dense_one_bit_for_bit() {
     let (a, b) = (trace(structured, start, 0.6), trace(dense, start, 0.6));
     assert!(a.contains("accepted: true"));
     assert_eq!(a, b);
-}
-
-/// The differential drive written by hand (no structure).
-#[derive(Clone)]
-struct DiffDriveWithoutStructure(DiffDrive);
-
-impl ControlAffine<3, 2> for DiffDriveWithoutStructure {
-    const STATE_NAMES: [&'static str; 3] = DiffDrive::STATE_NAMES;
-    const INPUT_NAMES: [&'static str; 2] = DiffDrive::INPUT_NAMES;
-    fn drift<S: Scalar>(&self, x: &SVector<S, 3>) -> SVector<S, 3> {
-        self.0.drift(x)
-    }
-    fn fields<S: Scalar>(&self, x: &SVector<S, 3>) -> needle::nalgebra::SMatrix<S, 3, 2> {
-        self.0.fields(x)
-    }
 }
 
 /// Below a few states the backward pass keeps Dₓf₁ dense and visits it with loops of
@@ -284,21 +280,6 @@ fn the_dense_and_the_listed_visits_of_the_jacobian_agree_bit_for_bit() {
     let (a, b) = (trace(structured, start, 1.0), trace(dense, start, 1.0));
     assert!(a.contains("accepted: true"));
     assert_eq!(a, b);
-}
-
-/// The cart pendulum written by hand (no structure).
-#[derive(Clone)]
-struct CartPendulumWithoutStructure(CartPendulum);
-
-impl ControlAffine<4, 1> for CartPendulumWithoutStructure {
-    const STATE_NAMES: [&'static str; 4] = CartPendulum::STATE_NAMES;
-    const INPUT_NAMES: [&'static str; 1] = CartPendulum::INPUT_NAMES;
-    fn drift<S: Scalar>(&self, x: &SVector<S, 4>) -> SVector<S, 4> {
-        self.0.drift(x)
-    }
-    fn fields<S: Scalar>(&self, x: &SVector<S, 4>) -> needle::nalgebra::SMatrix<S, 4, 1> {
-        self.0.fields(x)
-    }
 }
 
 /// The derived cart pendulum's backward pass forms Dₓf₁ with the straight-line code the
