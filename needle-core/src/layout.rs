@@ -398,13 +398,17 @@ impl TermsWithControl {
 
 /// A point's g, h and stored Jacobian entries, viewed through a [`DerivativeLayout`]:
 /// what the mode insertion formulas take at the controller's nodes.
-pub(crate) struct StructuredPoint<'a, const NX: usize, const NU: usize> {
+pub(crate) struct StructuredPoint<'a, M, const NX: usize, const NU: usize> {
+    /// The model, for its straight-line sums where it has them.
+    pub(crate) model: &'a M,
     pub(crate) values: &'a DriftAndFields<NX, NU>,
     pub(crate) jacobian: &'a [f64],
     pub(crate) layout: &'a DerivativeLayout,
 }
 
-impl<const NX: usize, const NU: usize> PointJacobians<NX, NU> for StructuredPoint<'_, NX, NU> {
+impl<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize> PointJacobians<NX, NU>
+    for StructuredPoint<'_, M, NX, NU>
+{
     fn drift(&self) -> &SVector<f64, NX> {
         &self.values.drift
     }
@@ -413,6 +417,9 @@ impl<const NX: usize, const NU: usize> PointJacobians<NX, NU> for StructuredPoin
     }
     #[inline(always)]
     fn rho_times(&self, f: usize, rho: &SVector<f64, NX>) -> SVector<f64, NX> {
+        if let Some(out) = self.model.structured_rho_jacobian(self.jacobian, f, rho) {
+            return out;
+        }
         let mut out = SVector::<f64, NX>::zeros();
         for &(e, r, c) in &self.layout.by_function[f] {
             out[c] += self.jacobian[e] * rho[r];

@@ -147,6 +147,24 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
         None
     }
 
+    /// ρᵀDₓF for F₀ = g (`function` 0) or F₁₊ᵢ = hᵢ (`function` 1 + i), from the
+    /// Jacobian entries [`structured_derivatives_at`](Self::structured_derivatives_at)
+    /// wrote into `jacobian`: for every column c, Σ_r ρ_r·∂F^r/∂x_c over F's entries of
+    /// [`DERIVATIVE_STRUCTURE`](Self::DERIVATIVE_STRUCTURE), row by row. The mode
+    /// insertion terms at a controller's nodes use it where it is given; `None` (the
+    /// default) makes them sum the same terms from a list, the same numbers. The derive
+    /// emits it, as straight-line code, for models of up to 6 states.
+    #[inline(always)]
+    fn structured_rho_jacobian(
+        &self,
+        jacobian: &[f64],
+        function: usize,
+        rho: &SVector<f64, NX>,
+    ) -> Option<SVector<f64, NX>> {
+        let _ = (jacobian, function, rho);
+        None
+    }
+
     /// Index of the state called `name`, if there is one.
     fn state_index(name: &str) -> Option<usize> {
         Self::STATE_NAMES.iter().position(|n| *n == name)

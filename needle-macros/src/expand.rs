@@ -420,7 +420,8 @@ fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream
 }
 
 /// Up to this many states the macro emits `structured_dynamics_jacobian` (dense Dₓf
-/// in straight-line code), as far as the solvers keep Dₓf₁ dense.
+/// in straight-line code, as far as the solvers keep Dₓf₁ dense) and
+/// `structured_rho_jacobian` (ρᵀDₓF likewise).
 const DENSE_JACOBIAN_UP_TO_STATES: usize = 6;
 
 /// The most states for which the macro emits the structured derivatives (beyond, the
@@ -594,10 +595,14 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
     let dense_dynamics = if nx <= DENSE_JACOBIAN_UP_TO_STATES {
         let v = Ident::new("needle_v", Span::mixed_site());
         let a = Ident::new("needle_a", Span::mixed_site());
+        let rho = Ident::new("needle_rho", Span::mixed_site());
+        let function = Ident::new("needle_function", Span::mixed_site());
         let mut index = 0usize;
         let mut drift_terms = Vec::new();
         let mut field_terms = Vec::new();
+        let mut rho_arms = Vec::new();
         for (f, column) in entries.iter().enumerate() {
+            let mut rho_terms = Vec::new();
             for (row, (s, _)) in column.iter().enumerate() {
                 for &k in &s.states {
                     let e = index;
@@ -608,8 +613,10 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
                         let input = f - 1;
                         field_terms.push(quote!(#a[(#row, #k)] += #out[#e] * #v[#input];));
                     }
+                    rho_terms.push(quote!(#a[#k] += #out[#e] * #rho[#row];));
                 }
             }
+            rho_arms.push(quote!(#f => { #(#rho_terms)* }));
         }
         quote! {
             #[inline(always)]
@@ -623,6 +630,23 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
                 let mut #a = #root::__private::SMatrix::<f64, #nx, #nx>::zeros();
                 #(#drift_terms)*
                 #(#field_terms)*
+                ::core::option::Option::Some(#a)
+            }
+
+            #[inline(always)]
+            #[allow(unused_variables, unused_mut)]
+            fn structured_rho_jacobian(
+                &self,
+                #out: &[f64],
+                #function: usize,
+                #rho: &#root::__private::SVector<f64, #nx>,
+            ) -> ::core::option::Option<#root::__private::SVector<f64, #nx>> {
+                let #out = &#out[..#index];
+                let mut #a = #root::__private::SVector::<f64, #nx>::zeros();
+                match #function {
+                    #(#rho_arms)*
+                    _ => {}
+                }
                 ::core::option::Option::Some(#a)
             }
         }

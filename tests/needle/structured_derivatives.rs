@@ -104,6 +104,32 @@ fn compact_equals_dense<M: ControlAffine<NX, NU>, const NX: usize, const NU: usi
             None => assert!(NX > 6, "{name}: no dense Dₓf emitted"),
         }
     }
+    // ρᵀDₓF from the compact entries, emitted for up to 6 states: the dense passes'
+    // column sums in row order, bit for bit where nonzero.
+    let rho = SVector::<f64, NX>::from_fn(|r, _| 0.8 - 0.37 * r as f64);
+    for f in 0..=NU {
+        let dense_f = if f == 0 {
+            d.drift_jacobian
+        } else {
+            d.field_jacobians[f - 1]
+        };
+        match model.structured_rho_jacobian(&jacobian, f, &rho) {
+            Some(emitted) => {
+                for c in 0..NX {
+                    let mut sum = 0.0;
+                    for r in 0..NX {
+                        sum += dense_f[(r, c)] * rho[r];
+                    }
+                    assert!(
+                        emitted[c] == sum && (sum == 0.0 || emitted[c].to_bits() == sum.to_bits()),
+                        "{name}: ρᵀDₓF{f} at {x:?}: emitted {}, dense {sum}",
+                        emitted[c]
+                    );
+                }
+            }
+            None => assert!(NX > 6, "{name}: no ρᵀDₓF emitted"),
+        }
+    }
     let mut second = vec![f64::NAN; structure.second_derivative_entries.len()];
     model.structured_second_derivatives_at(x, &mut second);
     let mut by_default = vec![f64::NAN; second.len()];

@@ -100,7 +100,7 @@ where
     #[inline(always)]
     fn action_at(
         &self,
-        insertion: &InsertionTerms<'_, StructuredPoint<'_, NX, NU>, NX, NU>,
+        insertion: &InsertionTerms<'_, StructuredPoint<'_, S, NX, NU>, NX, NU>,
         tau: f64,
     ) -> Result<NodeAction<NU>, Error> {
         let lambda = self.settings.options.lambda;
@@ -551,7 +551,7 @@ where
         &self,
         k: usize,
         reference: ControlReference<NU>,
-    ) -> InsertionTerms<'_, StructuredPoint<'_, NX, NU>, NX, NU> {
+    ) -> InsertionTerms<'_, StructuredPoint<'_, S, NX, NU>, NX, NU> {
         InsertionTerms {
             rho: &self.rho[k],
             omega: &self.omega[k],
@@ -565,10 +565,11 @@ where
     }
 
     /// g, h and the stored Jacobian entries at node `k` of the last rollout.
-    fn node_view(&self, k: usize) -> StructuredPoint<'_, NX, NU> {
+    fn node_view(&self, k: usize) -> StructuredPoint<'_, S, NX, NU> {
         let layout = &self.adjoint_workspace.layout;
         let entries = layout.jacobian_len();
         StructuredPoint {
+            model: &self.model,
             values: &self.node_points[k],
             jacobian: &self.node_jacobians[k * entries..(k + 1) * entries],
             layout,
