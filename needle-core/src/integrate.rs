@@ -358,7 +358,9 @@ fn rho_rate<const NX: usize>(
 /// M is formed column by column over the entries of Dₓf₁ that can be nonzero (and are
 /// nonzero here), Σₖ Ω[:, k]·aₖᵢ; Dₓf₁ᵀΩ is Mᵀ, Ω being symmetric.
 #[inline(always)]
-fn omega_rate<const NX: usize>(
+#[allow(clippy::too_many_arguments)]
+fn omega_rate<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+    model: &M,
     point: &StagePoint<'_, NX>,
     entries: DynamicsEntries<'_>,
     layout: &DerivativeLayout,
@@ -396,12 +398,17 @@ fn omega_rate<const NX: usize>(
             entries[c][r] = -(p[r][c] + p[c][r]) - h[c][r];
         }
     }
-    layout.for_each_weighted_pair(point.second_rows, rho, |i, j, s| {
+    let mut subtract = |i: usize, j: usize, s: f64| {
         entries[j][i] -= s;
         if i != j {
             entries[i][j] -= s;
         }
-    });
+    };
+    if !(layout.structured_second()
+        && model.structured_weighted_pairs(point.second_rows, rho, &mut subtract))
+    {
+        layout.for_each_weighted_pair(point.second_rows, rho, subtract);
+    }
 }
 
 /// Up to this many states the RK4 stages of Ω are local matrices (kept in registers),
@@ -578,9 +585,16 @@ impl<M, C> Simulator<'_, M, C> {
             dynamics_jacobian(jacobian_mid, dynamics_mid);
             dynamics_jacobian(jacobians_k, dynamics_here);
             if with_omega {
-                layout.second_with_control(second_next, v, rows_next);
-                layout.second_with_control(second_mid, v, rows_mid);
-                layout.second_with_control(second_here, v, rows_here);
+                // The model's straight-line sums where it has them (the same numbers).
+                let structured = layout.structured_second();
+                let second_rows = |second: &[f64], rows: &mut [f64]| {
+                    if !(structured && model.structured_second_rows(second, v, rows)) {
+                        layout.second_with_control(second, v, rows);
+                    }
+                };
+                second_rows(second_next, rows_next);
+                second_rows(second_mid, rows_mid);
+                second_rows(second_here, rows_here);
             }
             let next = StagePoint {
                 a: dynamics_next,
@@ -629,7 +643,7 @@ impl<M, C> Simulator<'_, M, C> {
                             o: &SMatrix<f64, NX, NX>,
                             product: &mut SMatrix<f64, NX, NX>,
                             out: &mut SMatrix<f64, NX, NX>| {
-                    omega_rate(point, dynamics_entries, layout, r, o, product, out)
+                    omega_rate(model, point, dynamics_entries, layout, r, o, product, out)
                 };
                 rate(&next, &rho1, omega1, product, o1);
                 stage_input(omega1, o1, dt / 2.0, stage);

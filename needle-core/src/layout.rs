@@ -243,6 +243,12 @@ impl DerivativeLayout {
         self.second_rows.len()
     }
 
+    /// Whether the second derivatives are the structure's (compact, in the order of its
+    /// entries), so that the model's own straight-line sums over them apply.
+    pub(crate) fn structured_second(&self) -> bool {
+        self.structured_second
+    }
+
     /// How many second derivatives a point stores.
     pub(crate) fn second_len(&self) -> usize {
         self.second_len

@@ -165,6 +165,40 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
         None
     }
 
+    /// The second derivatives of f = g + h·v on the rows of the structure's pairs, from
+    /// those [`structured_second_derivatives_at`](Self::structured_second_derivatives_at)
+    /// wrote into `second`: pair by pair as the pairs (i, j) of
+    /// [`DERIVATIVE_STRUCTURE`](Self::DERIVATIVE_STRUCTURE) ascend, the rows c that any
+    /// of its entries has, ascending, one value each into `rows` (the drift's value or
+    /// zero, then + vᵢ·value for each field in order). Returns whether it wrote them;
+    /// `false` (the default) makes the solvers sum the same terms from a list, the same
+    /// numbers. The derive emits it, as straight-line code, for models of up to 6 states.
+    #[inline(always)]
+    fn structured_second_rows(
+        &self,
+        second: &[f64],
+        v: &SVector<f64, NU>,
+        rows: &mut [f64],
+    ) -> bool {
+        let _ = (second, v, rows);
+        false
+    }
+
+    /// For every pair (i, j) of the structure in order, Σ_c ρ_c·row_c over its rows as
+    /// [`structured_second_rows`](Self::structured_second_rows) wrote them (ascending
+    /// c): `visit(i, j, value)`. Returns whether it visited them; `false` (the default)
+    /// makes the solvers sum from a list, the same numbers. Emitted with it.
+    #[inline(always)]
+    fn structured_weighted_pairs(
+        &self,
+        rows: &[f64],
+        rho: &SVector<f64, NX>,
+        visit: impl FnMut(usize, usize, f64),
+    ) -> bool {
+        let _ = (rows, rho, visit);
+        false
+    }
+
     /// Index of the state called `name`, if there is one.
     fn state_index(name: &str) -> Option<usize> {
         Self::STATE_NAMES.iter().position(|n| *n == name)

@@ -653,6 +653,80 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
     } else {
         TokenStream::new()
     };
+    // The pairs' rows with the control and their contraction with ρ, straight-line, for
+    // small models: rows pair by pair, c ascending; each the drift's value (or zero),
+    // then + vᵢ·value field by field, as the solvers' term lists sum them.
+    let second_rows = if nx <= DENSE_JACOBIAN_UP_TO_STATES {
+        let v = Ident::new("needle_v", Span::mixed_site());
+        let rows = Ident::new("needle_rows", Span::mixed_site());
+        let rho = Ident::new("needle_rho", Span::mixed_site());
+        let visit = Ident::new("needle_visit", Span::mixed_site());
+        let sum = Ident::new("needle_sum", Span::mixed_site());
+        let mut e = 0usize;
+        let mut row = 0usize;
+        let (mut starts, mut field_terms, mut contractions) = (Vec::new(), Vec::new(), Vec::new());
+        for (&(i, j), listed) in &pairs {
+            let mut by_row = std::collections::BTreeMap::<usize, Vec<(usize, usize)>>::new();
+            for &(f, c, _) in listed {
+                by_row.entry(c).or_default().push((f, e));
+                e += 1;
+            }
+            let mut terms = Vec::new();
+            for (c, sources) in by_row {
+                match sources.iter().find(|&&(f, _)| f == 0) {
+                    Some(&(_, e)) => starts.push(quote!(#rows[#row] = #out[#e];)),
+                    None => starts.push(quote!(#rows[#row] = 0.0;)),
+                }
+                for &(f, e) in sources.iter().filter(|&&(f, _)| f > 0) {
+                    field_terms.push((f, row, e));
+                }
+                terms.push(quote!(#sum += #rho[#c] * #rows[#row];));
+                row += 1;
+            }
+            contractions.push(quote! {
+                let mut #sum = 0.0;
+                #(#terms)*
+                #visit(#i, #j, #sum);
+            });
+        }
+        field_terms.sort_by_key(|&(f, row, _)| (f, row));
+        let field_terms = field_terms.iter().map(|&(f, row, e)| {
+            let input = f - 1;
+            quote!(#rows[#row] += #out[#e] * #v[#input];)
+        });
+        let (second_len, row_count) = (e, row);
+        quote! {
+            #[inline(always)]
+            #[allow(unused_variables)]
+            fn structured_second_rows(
+                &self,
+                #out: &[f64],
+                #v: &#root::__private::SVector<f64, #nu>,
+                #rows: &mut [f64],
+            ) -> bool {
+                let #out = &#out[..#second_len];
+                let #rows = &mut #rows[..#row_count];
+                #(#starts)*
+                #(#field_terms)*
+                true
+            }
+
+            #[inline(always)]
+            #[allow(unused_variables, unused_mut)]
+            fn structured_weighted_pairs(
+                &self,
+                #rows: &[f64],
+                #rho: &#root::__private::SVector<f64, #nx>,
+                mut #visit: impl FnMut(usize, usize, f64),
+            ) -> bool {
+                let #rows = &#rows[..#row_count];
+                #(#contractions)*
+                true
+            }
+        }
+    } else {
+        TokenStream::new()
+    };
     // The same pairs and entries, written compactly in the order of
     // `second_derivative_entries`.
     let mut index = 0usize;
@@ -692,6 +766,8 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             });
 
         #dense_dynamics
+
+        #second_rows
 
         #[inline]
         fn derivatives_at(

@@ -132,6 +132,55 @@ fn compact_equals_dense<M: ControlAffine<NX, NU>, const NX: usize, const NU: usi
     }
     let mut second = vec![f64::NAN; structure.second_derivative_entries.len()];
     model.structured_second_derivatives_at(x, &mut second);
+    // The pairs' rows with a control and their contraction with ρ, emitted for up to 6
+    // states: the dense passes' sums (g's second derivative, then + vₖ·hₖ's), bit for
+    // bit where nonzero.
+    let mut rows_of_pairs = std::collections::BTreeMap::<(usize, usize), Vec<usize>>::new();
+    for &(i, j, _, c) in structure.second_derivative_entries {
+        let rows = rows_of_pairs.entry((i, j)).or_default();
+        if !rows.contains(&c) {
+            rows.push(c);
+        }
+    }
+    let row_count: usize = rows_of_pairs.values().map(|r| r.len()).sum();
+    let v = SVector::<f64, NU>::from_fn(|i, _| 0.9 - 0.61 * i as f64);
+    let mut rows = vec![f64::NAN; row_count];
+    if model.structured_second_rows(&second, &v, &mut rows) {
+        let mut expected_rows = Vec::new();
+        let mut expected_pairs = Vec::new();
+        for (&(i, j), cs) in &rows_of_pairs {
+            let mut cs = cs.clone();
+            cs.sort();
+            let p = all_pairs.iter().position(|&q| q == (i, j)).unwrap();
+            let mut contraction = 0.0;
+            for c in cs {
+                let mut value = dense_second[p * (1 + NU) * NX + c];
+                for k in 0..NU {
+                    value += dense_second[(p * (1 + NU) + 1 + k) * NX + c] * v[k];
+                }
+                contraction += rho[c] * value;
+                expected_rows.push(value);
+            }
+            expected_pairs.push((i, j, contraction));
+        }
+        for (e, d) in rows.iter().zip(&expected_rows) {
+            assert!(
+                e == d && (*d == 0.0 || e.to_bits() == d.to_bits()),
+                "{name}: pair rows at {x:?}: emitted {rows:?}, dense {expected_rows:?}"
+            );
+        }
+        let mut visited = Vec::new();
+        assert!(model.structured_weighted_pairs(&rows, &rho, |i, j, s| visited.push((i, j, s))));
+        assert_eq!(visited.len(), expected_pairs.len(), "{name}: pairs visited");
+        for (&(i, j, s), &(ei, ej, es)) in visited.iter().zip(&expected_pairs) {
+            assert!(
+                (i, j) == (ei, ej) && s == es && (es == 0.0 || s.to_bits() == es.to_bits()),
+                "{name}: pair ({i}, {j}) contracted {s}, dense ({ei}, {ej}) {es}"
+            );
+        }
+    } else {
+        assert!(NX > 6, "{name}: no pair rows emitted");
+    }
     let mut by_default = vec![f64::NAN; second.len()];
     needle::core::derivatives::structured_second_derivatives_by_ad(model, x, &mut by_default);
     for (e, &(i, j, f, c)) in structure.second_derivative_entries.iter().enumerate() {
