@@ -575,11 +575,20 @@ impl<M, C> Simulator<'_, M, C> {
             let (mid_gradient, mid_hessian) = self.running_derivatives(t_mid, &x_mid, with_omega);
             // Dense, the model's straight-line sums where it has them (the same numbers).
             let dense = matches!(dynamics_entries, DynamicsEntries::Dense);
-            let dynamics_jacobian = |jacobian: &[f64], out: &mut SMatrix<f64, NX, NX>| match dense
-                .then(|| model.structured_dynamics_jacobian(jacobian, v))
-            {
-                Some(Some(a)) => *out = a,
-                _ => layout.dynamics_jacobian(jacobian, v, out),
+            let listed = layout.dynamics_values();
+            let dynamics_jacobian = |jacobian: &[f64], out: &mut SMatrix<f64, NX, NX>| {
+                if dense {
+                    match model.structured_dynamics_jacobian(jacobian, v) {
+                        Some(a) => *out = a,
+                        None => layout.dynamics_jacobian(jacobian, v, out),
+                    }
+                } else if !model.structured_dynamics_entries(
+                    jacobian,
+                    v,
+                    &mut out.as_mut_slice()[..listed],
+                ) {
+                    layout.dynamics_jacobian(jacobian, v, out);
+                }
             };
             dynamics_jacobian(jacobians_next, dynamics_next);
             dynamics_jacobian(jacobian_mid, dynamics_mid);

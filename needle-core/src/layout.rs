@@ -243,6 +243,12 @@ impl DerivativeLayout {
         self.second_rows.len()
     }
 
+    /// How many values of Dₓf₁ [`dynamics_jacobian`](Self::dynamics_jacobian) writes: all
+    /// NX² if dense, else one per entry that can be nonzero.
+    pub(crate) fn dynamics_values(&self) -> usize {
+        self.dynamics_targets
+    }
+
     /// Whether the second derivatives are the structure's (compact, in the order of its
     /// entries), so that the model's own straight-line sums over them apply.
     pub(crate) fn structured_second(&self) -> bool {

@@ -147,13 +147,32 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
         None
     }
 
+    /// Dₓf = Dₓg + Σᵢ vᵢ·Dₓhᵢ at the control `v` on the entries of
+    /// [`DERIVATIVE_STRUCTURE`](Self::DERIVATIVE_STRUCTURE) that can be nonzero, column by
+    /// column (rows ascending), one value each into `values`, from the Jacobian entries
+    /// [`structured_derivatives_at`](Self::structured_derivatives_at) wrote into
+    /// `jacobian` (each the drift's value or zero, then + vᵢ·value for each field in
+    /// order). Returns whether it wrote them; `false` (the default) makes the solvers sum
+    /// the same terms from a list, the same numbers. The derive emits it as straight-line
+    /// code.
+    #[inline(always)]
+    fn structured_dynamics_entries(
+        &self,
+        jacobian: &[f64],
+        v: &SVector<f64, NU>,
+        values: &mut [f64],
+    ) -> bool {
+        let _ = (jacobian, v, values);
+        false
+    }
+
     /// ρᵀDₓF for F₀ = g (`function` 0) or F₁₊ᵢ = hᵢ (`function` 1 + i), from the
     /// Jacobian entries [`structured_derivatives_at`](Self::structured_derivatives_at)
     /// wrote into `jacobian`: for every column c, Σ_r ρ_r·∂F^r/∂x_c over F's entries of
     /// [`DERIVATIVE_STRUCTURE`](Self::DERIVATIVE_STRUCTURE), row by row. The mode
     /// insertion terms at a controller's nodes use it where it is given; `None` (the
     /// default) makes them sum the same terms from a list, the same numbers. The derive
-    /// emits it, as straight-line code, for models of up to 6 states.
+    /// emits it as straight-line code.
     #[inline(always)]
     fn structured_rho_jacobian(
         &self,
@@ -172,7 +191,7 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
     /// of its entries has, ascending, one value each into `rows` (the drift's value or
     /// zero, then + vᵢ·value for each field in order). Returns whether it wrote them;
     /// `false` (the default) makes the solvers sum the same terms from a list, the same
-    /// numbers. The derive emits it, as straight-line code, for models of up to 6 states.
+    /// numbers. The derive emits it as straight-line code.
     #[inline(always)]
     fn structured_second_rows(
         &self,

@@ -419,9 +419,8 @@ fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream
     }
 }
 
-/// Up to this many states the macro emits `structured_dynamics_jacobian` (dense Dₓf
-/// in straight-line code, as far as the solvers keep Dₓf₁ dense) and
-/// `structured_rho_jacobian` (ρᵀDₓF likewise).
+/// Up to this many states the macro emits `structured_dynamics_jacobian` (dense Dₓf in
+/// straight-line code), as far as the solvers keep Dₓf₁ dense.
 const DENSE_JACOBIAN_UP_TO_STATES: usize = 6;
 
 /// The most states for which the macro emits the structured derivatives (beyond, the
@@ -589,10 +588,11 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             });
         }
     }
-    // Dₓf = Dₓg + Σᵢ vᵢ·Dₓhᵢ from the entries just listed (index = position in
-    // `jacobian_entries`), densely, for small models: the drift's entries assigned, then
-    // each field's added in order, as the solvers' term lists sum them.
-    let dense_dynamics = if nx <= DENSE_JACOBIAN_UP_TO_STATES {
+    // Dₓf = Dₓg + Σᵢ vᵢ·Dₓhᵢ and ρᵀDₓF from the entries just listed (index = position in
+    // `jacobian_entries`) as straight-line code: Dₓf densely for small models, otherwise
+    // on its possible entries column by column (the solvers' order); each entry the
+    // drift's value (or zero), then + vᵢ·value field by field, as their term lists sum.
+    let jacobian_sums = {
         let v = Ident::new("needle_v", Span::mixed_site());
         let a = Ident::new("needle_a", Span::mixed_site());
         let rho = Ident::new("needle_rho", Span::mixed_site());
@@ -601,6 +601,9 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
         let mut drift_terms = Vec::new();
         let mut field_terms = Vec::new();
         let mut rho_arms = Vec::new();
+        // (column, row) → the terms (F, entry) of Dₓf there.
+        let mut by_position =
+            std::collections::BTreeMap::<(usize, usize), Vec<(usize, usize)>>::new();
         for (f, column) in entries.iter().enumerate() {
             let mut rho_terms = Vec::new();
             for (row, (s, _)) in column.iter().enumerate() {
@@ -614,23 +617,64 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
                         field_terms.push(quote!(#a[(#row, #k)] += #out[#e] * #v[#input];));
                     }
                     rho_terms.push(quote!(#a[#k] += #out[#e] * #rho[#row];));
+                    by_position.entry((k, row)).or_default().push((f, e));
                 }
             }
             rho_arms.push(quote!(#f => { #(#rho_terms)* }));
         }
+        let values = Ident::new("needle_values", Span::mixed_site());
+        let mut listed_starts = Vec::new();
+        let mut listed_fields = Vec::new();
+        for (position, terms) in by_position.values().enumerate() {
+            match terms.iter().find(|&&(f, _)| f == 0) {
+                Some(&(_, e)) => listed_starts.push(quote!(#values[#position] = #out[#e];)),
+                None => listed_starts.push(quote!(#values[#position] = 0.0;)),
+            }
+            for &(f, e) in terms.iter().filter(|&&(f, _)| f > 0) {
+                listed_fields.push((f, position, e));
+            }
+        }
+        listed_fields.sort_by_key(|&(f, position, _)| (f, position));
+        let listed_fields = listed_fields.iter().map(|&(f, position, e)| {
+            let input = f - 1;
+            quote!(#values[#position] += #out[#e] * #v[#input];)
+        });
+        let position_count = by_position.len();
+        let dense = if nx <= DENSE_JACOBIAN_UP_TO_STATES {
+            quote! {
+                #[inline(always)]
+                #[allow(unused_variables, unused_mut)]
+                fn structured_dynamics_jacobian(
+                    &self,
+                    #out: &[f64],
+                    #v: &#root::__private::SVector<f64, #nu>,
+                ) -> ::core::option::Option<#root::__private::SMatrix<f64, #nx, #nx>> {
+                    let #out = &#out[..#index];
+                    let mut #a = #root::__private::SMatrix::<f64, #nx, #nx>::zeros();
+                    #(#drift_terms)*
+                    #(#field_terms)*
+                    ::core::option::Option::Some(#a)
+                }
+            }
+        } else {
+            TokenStream::new()
+        };
         quote! {
+            #dense
+
             #[inline(always)]
-            #[allow(unused_variables, unused_mut)]
-            fn structured_dynamics_jacobian(
+            #[allow(unused_variables)]
+            fn structured_dynamics_entries(
                 &self,
                 #out: &[f64],
                 #v: &#root::__private::SVector<f64, #nu>,
-            ) -> ::core::option::Option<#root::__private::SMatrix<f64, #nx, #nx>> {
+                #values: &mut [f64],
+            ) -> bool {
                 let #out = &#out[..#index];
-                let mut #a = #root::__private::SMatrix::<f64, #nx, #nx>::zeros();
-                #(#drift_terms)*
-                #(#field_terms)*
-                ::core::option::Option::Some(#a)
+                let #values = &mut #values[..#position_count];
+                #(#listed_starts)*
+                #(#listed_fields)*
+                true
             }
 
             #[inline(always)]
@@ -650,13 +694,11 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
                 ::core::option::Option::Some(#a)
             }
         }
-    } else {
-        TokenStream::new()
     };
-    // The pairs' rows with the control and their contraction with ρ, straight-line, for
-    // small models: rows pair by pair, c ascending; each the drift's value (or zero),
-    // then + vᵢ·value field by field, as the solvers' term lists sum them.
-    let second_rows = if nx <= DENSE_JACOBIAN_UP_TO_STATES {
+    // The pairs' rows with the control and their contraction with ρ, straight-line:
+    // rows pair by pair, c ascending; each the drift's value (or zero), then + vᵢ·value
+    // field by field, as the solvers' term lists sum them.
+    let second_rows = {
         let v = Ident::new("needle_v", Span::mixed_site());
         let rows = Ident::new("needle_rows", Span::mixed_site());
         let rho = Ident::new("needle_rho", Span::mixed_site());
@@ -724,8 +766,6 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
                 true
             }
         }
-    } else {
-        TokenStream::new()
     };
     // The same pairs and entries, written compactly in the order of
     // `second_derivative_entries`.
@@ -765,7 +805,7 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
                 second_derivative_entries: &[#(#second_derivative_entries),*],
             });
 
-        #dense_dynamics
+        #jacobian_sums
 
         #second_rows
 

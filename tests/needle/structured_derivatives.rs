@@ -103,8 +103,29 @@ fn compact_equals_dense<M: ControlAffine<NX, NU>, const NX: usize, const NU: usi
             }
             None => assert!(NX > 6, "{name}: no dense Dₓf emitted"),
         }
+        // And on the entries that can be nonzero, column by column (every derived model).
+        let mut positions: Vec<(usize, usize)> = structure
+            .jacobian_entries
+            .iter()
+            .map(|&(_, r, c)| (c, r))
+            .collect();
+        positions.sort();
+        positions.dedup();
+        let mut values = vec![f64::NAN; positions.len()];
+        assert!(
+            model.structured_dynamics_entries(&jacobian, &v, &mut values),
+            "{name}: no listed Dₓf emitted"
+        );
+        let dense = d.dynamics_jacobian(&v);
+        for (e, &(c, r)) in values.iter().zip(&positions) {
+            let d = dense[(r, c)];
+            assert!(
+                *e == d && (d == 0.0 || e.to_bits() == d.to_bits()),
+                "{name}: Dₓf[{r}, {c}] at {x:?}, {v:?}: emitted {e}, dense {d}"
+            );
+        }
     }
-    // ρᵀDₓF from the compact entries, emitted for up to 6 states: the dense passes'
+    // ρᵀDₓF from the compact entries, emitted for every derived model: the dense passes'
     // column sums in row order, bit for bit where nonzero.
     let rho = SVector::<f64, NX>::from_fn(|r, _| 0.8 - 0.37 * r as f64);
     for f in 0..=NU {
@@ -127,13 +148,13 @@ fn compact_equals_dense<M: ControlAffine<NX, NU>, const NX: usize, const NU: usi
                     );
                 }
             }
-            None => assert!(NX > 6, "{name}: no ρᵀDₓF emitted"),
+            None => panic!("{name}: no ρᵀDₓF emitted"),
         }
     }
     let mut second = vec![f64::NAN; structure.second_derivative_entries.len()];
     model.structured_second_derivatives_at(x, &mut second);
-    // The pairs' rows with a control and their contraction with ρ, emitted for up to 6
-    // states: the dense passes' sums (g's second derivative, then + vₖ·hₖ's), bit for
+    // The pairs' rows with a control and their contraction with ρ, emitted for every
+    // derived model: the dense passes' sums (g's second derivative, then + vₖ·hₖ's), bit for
     // bit where nonzero.
     let mut rows_of_pairs = std::collections::BTreeMap::<(usize, usize), Vec<usize>>::new();
     for &(i, j, _, c) in structure.second_derivative_entries {
@@ -179,7 +200,7 @@ fn compact_equals_dense<M: ControlAffine<NX, NU>, const NX: usize, const NU: usi
             );
         }
     } else {
-        assert!(NX > 6, "{name}: no pair rows emitted");
+        panic!("{name}: no pair rows emitted");
     }
     let mut by_default = vec![f64::NAN; second.len()];
     needle::core::derivatives::structured_second_derivatives_by_ad(model, x, &mut by_default);
