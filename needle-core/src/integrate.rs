@@ -6,7 +6,7 @@
 
 use crate::cost::Cost;
 use crate::error::Error;
-use crate::layout::{DerivativeLayout, DriftAndFields, DynamicsEntries};
+use crate::layout::{DerivativeLayout, DriftAndFields, DynamicsEntries, SMALL_MODEL_STATES};
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
@@ -411,10 +411,6 @@ fn omega_rate<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
     }
 }
 
-/// Up to this many states the RK4 stages of Ω are local matrices (kept in registers),
-/// above, the workspace's (measured: `docs/performance.md`).
-const LOCAL_STAGES_UP_TO_STATES: usize = 6;
-
 /// Column `i` of `product` += column `k` of `omega` · `a`, the columns as arrays of
 /// known length (one bounds check each).
 #[inline(always)]
@@ -642,7 +638,7 @@ impl<M, C> Simulator<'_, M, C> {
                 // registers; a larger one's in the workspace.
                 let mut local_rates = [SMatrix::<f64, NX, NX>::zeros(); 4];
                 let (mut local_stage, mut local_product) = (SMatrix::zeros(), SMatrix::zeros());
-                let ([o1, o2, o3, o4], stage, product) = if NX <= LOCAL_STAGES_UP_TO_STATES {
+                let ([o1, o2, o3, o4], stage, product) = if NX <= SMALL_MODEL_STATES {
                     (&mut local_rates, &mut local_stage, &mut local_product)
                 } else {
                     (&mut *stage_rates, &mut *stage, &mut *product)

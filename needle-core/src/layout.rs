@@ -13,21 +13,24 @@ use crate::mode_insertion::PointJacobians;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
-/// Up to this many states, and where Dₓf₁ can have at least one nonzero entry per
-/// column on average, the backward pass keeps Dₓf₁ as a dense matrix and visits it
+/// Up to this many states a model is small: the backward pass keeps its Dₓf₁ dense
+/// (where the structure has at least one entry per column on average) and visits it
 /// with loops of known length (the same sums in the same order, skipping zeros as the
-/// listed visit does); otherwise only the entries that can be nonzero, in a list.
-/// Chosen by instruction counts per control step (`docs/performance.md`).
-const DENSE_DYNAMICS_UP_TO_STATES: usize = 6;
+/// listed visit does), its Ω stages are local matrices, and the MIH's products with h
+/// visit every entry of a column; above, lists of the entries that can be nonzero and
+/// the workspace's matrices. Chosen by instruction counts and timed steps
+/// (`docs/performance.md`; 6 against 8 for Dₓf₁); the derive emits its dense Dₓf up to
+/// the same count.
+pub(crate) const SMALL_MODEL_STATES: usize = 6;
 
-/// Whether the backward pass keeps Dₓf₁ of `M` dense ([`DENSE_DYNAMICS_UP_TO_STATES`]),
+/// Whether the backward pass keeps Dₓf₁ of `M` dense ([`SMALL_MODEL_STATES`]),
 /// decided at compile time from its structure, so that the visit of Dₓf₁ compiles to
 /// one of the two loops.
 pub(crate) const fn dense_dynamics<M, const NX: usize, const NU: usize>() -> bool
 where
     M: ControlAffine<NX, NU>,
 {
-    if NX > DENSE_DYNAMICS_UP_TO_STATES {
+    if NX > SMALL_MODEL_STATES {
         return false;
     }
     let Some(structure) = M::DERIVATIVE_STRUCTURE else {

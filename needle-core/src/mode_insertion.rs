@@ -611,12 +611,9 @@ fn is_zero<const N: usize>(v: &SVector<f64, N>) -> bool {
     v.as_slice().iter().all(|c| *c == 0.0)
 }
 
-/// Up to this many states the MIH's products with h visit every entry of a column
-/// with loops of known length (skipping zeros); above, a list of each column's
-/// nonzero entries made once per point. The same sums in the same order either way.
-const DENSE_FIELDS_UP_TO_STATES: usize = 6;
-
-/// The nonzero entries of h, column by column, in row order.
+/// The nonzero entries of h, column by column, in row order: h itself for a small model
+/// ([`SMALL_MODEL_STATES`](crate::layout::SMALL_MODEL_STATES)), else a list made once
+/// per point. The same sums in the same order either way.
 enum NonzeroFields<'a, const NX: usize, const NU: usize> {
     /// h itself: its zeros are skipped as they are met.
     Dense(&'a SMatrix<f64, NX, NU>),
@@ -630,7 +627,7 @@ enum NonzeroFields<'a, const NX: usize, const NU: usize> {
 impl<'a, const NX: usize, const NU: usize> NonzeroFields<'a, NX, NU> {
     #[inline(always)]
     fn new(h: &'a SMatrix<f64, NX, NU>) -> Self {
-        if NX <= DENSE_FIELDS_UP_TO_STATES {
+        if NX <= crate::layout::SMALL_MODEL_STATES {
             return NonzeroFields::Dense(h);
         }
         let mut entries = [[(0, 0.0); NX]; NU];

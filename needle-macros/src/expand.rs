@@ -419,8 +419,37 @@ fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream
     }
 }
 
+/// Straight-line sums of f = g + h·v from stored values: for each target (its place,
+/// and its terms (F, index into `values`), F₀ = g, F₁₊ᵢ = hᵢ) the drift's value or zero,
+/// then + vᵢ·value field by field — the order in which the solvers' term lists sum.
+fn sums_with_control(
+    targets: &[(TokenStream, Vec<(usize, usize)>)],
+    values: &Ident,
+    v: &Ident,
+) -> TokenStream {
+    let mut starts = Vec::new();
+    let mut fields = Vec::new();
+    for (place, terms) in targets {
+        match terms.iter().find(|&&(f, _)| f == 0) {
+            Some(&(_, e)) => starts.push(quote!(#place = #values[#e];)),
+            None => starts.push(quote!(#place = 0.0;)),
+        }
+        for &(f, e) in terms.iter().filter(|&&(f, _)| f > 0) {
+            fields.push((f, place, e));
+        }
+    }
+    // Field by field, targets in order within one (a stable sort).
+    fields.sort_by_key(|&(f, _, _)| f);
+    let fields = fields.iter().map(|&(f, place, e)| {
+        let input = f - 1;
+        quote!(#place += #values[#e] * #v[#input];)
+    });
+    quote!(#(#starts)* #(#fields)*)
+}
+
 /// Up to this many states the macro emits `structured_dynamics_jacobian` (dense Dₓf in
-/// straight-line code), as far as the solvers keep Dₓf₁ dense.
+/// straight-line code): needle-core's `SMALL_MODEL_STATES`, up to which the solvers
+/// keep Dₓf₁ dense.
 const DENSE_JACOBIAN_UP_TO_STATES: usize = 6;
 
 /// The most states for which the macro emits the structured derivatives (beyond, the
@@ -598,8 +627,6 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
         let rho = Ident::new("needle_rho", Span::mixed_site());
         let function = Ident::new("needle_function", Span::mixed_site());
         let mut index = 0usize;
-        let mut drift_terms = Vec::new();
-        let mut field_terms = Vec::new();
         let mut rho_arms = Vec::new();
         // (column, row) → the terms (F, entry) of Dₓf there.
         let mut by_position =
@@ -610,12 +637,6 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
                 for &k in &s.states {
                     let e = index;
                     index += 1;
-                    if f == 0 {
-                        drift_terms.push(quote!(#a[(#row, #k)] = #out[#e];));
-                    } else {
-                        let input = f - 1;
-                        field_terms.push(quote!(#a[(#row, #k)] += #out[#e] * #v[#input];));
-                    }
                     rho_terms.push(quote!(#a[#k] += #out[#e] * #rho[#row];));
                     by_position.entry((k, row)).or_default().push((f, e));
                 }
@@ -623,22 +644,17 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             rho_arms.push(quote!(#f => { #(#rho_terms)* }));
         }
         let values = Ident::new("needle_values", Span::mixed_site());
-        let mut listed_starts = Vec::new();
-        let mut listed_fields = Vec::new();
-        for (position, terms) in by_position.values().enumerate() {
-            match terms.iter().find(|&&(f, _)| f == 0) {
-                Some(&(_, e)) => listed_starts.push(quote!(#values[#position] = #out[#e];)),
-                None => listed_starts.push(quote!(#values[#position] = 0.0;)),
-            }
-            for &(f, e) in terms.iter().filter(|&&(f, _)| f > 0) {
-                listed_fields.push((f, position, e));
-            }
-        }
-        listed_fields.sort_by_key(|&(f, position, _)| (f, position));
-        let listed_fields = listed_fields.iter().map(|&(f, position, e)| {
-            let input = f - 1;
-            quote!(#values[#position] += #out[#e] * #v[#input];)
-        });
+        let listed: Vec<_> = by_position
+            .values()
+            .enumerate()
+            .map(|(position, terms)| (quote!(#values[#position]), terms.clone()))
+            .collect();
+        let listed_sums = sums_with_control(&listed, &out, &v);
+        let dense: Vec<_> = by_position
+            .iter()
+            .map(|(&(k, row), terms)| (quote!(#a[(#row, #k)]), terms.clone()))
+            .collect();
+        let dense_sums = sums_with_control(&dense, &out, &v);
         let position_count = by_position.len();
         let dense = if nx <= DENSE_JACOBIAN_UP_TO_STATES {
             quote! {
@@ -651,8 +667,7 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
                 ) -> ::core::option::Option<#root::__private::SMatrix<f64, #nx, #nx>> {
                     let #out = &#out[..#index];
                     let mut #a = #root::__private::SMatrix::<f64, #nx, #nx>::zeros();
-                    #(#drift_terms)*
-                    #(#field_terms)*
+                    #dense_sums
                     ::core::option::Option::Some(#a)
                 }
             }
@@ -672,8 +687,7 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             ) -> bool {
                 let #out = &#out[..#index];
                 let #values = &mut #values[..#position_count];
-                #(#listed_starts)*
-                #(#listed_fields)*
+                #listed_sums
                 true
             }
 
@@ -706,7 +720,7 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
         let sum = Ident::new("needle_sum", Span::mixed_site());
         let mut e = 0usize;
         let mut row = 0usize;
-        let (mut starts, mut field_terms, mut contractions) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut row_terms, mut contractions) = (Vec::new(), Vec::new());
         for (&(i, j), listed) in &pairs {
             let mut by_row = std::collections::BTreeMap::<usize, Vec<(usize, usize)>>::new();
             for &(f, c, _) in listed {
@@ -715,13 +729,7 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             }
             let mut terms = Vec::new();
             for (c, sources) in by_row {
-                match sources.iter().find(|&&(f, _)| f == 0) {
-                    Some(&(_, e)) => starts.push(quote!(#rows[#row] = #out[#e];)),
-                    None => starts.push(quote!(#rows[#row] = 0.0;)),
-                }
-                for &(f, e) in sources.iter().filter(|&&(f, _)| f > 0) {
-                    field_terms.push((f, row, e));
-                }
+                row_terms.push((quote!(#rows[#row]), sources));
                 terms.push(quote!(#sum += #rho[#c] * #rows[#row];));
                 row += 1;
             }
@@ -731,11 +739,7 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
                 #visit(#i, #j, #sum);
             });
         }
-        field_terms.sort_by_key(|&(f, row, _)| (f, row));
-        let field_terms = field_terms.iter().map(|&(f, row, e)| {
-            let input = f - 1;
-            quote!(#rows[#row] += #out[#e] * #v[#input];)
-        });
+        let row_sums = sums_with_control(&row_terms, &out, &v);
         let (second_len, row_count) = (e, row);
         quote! {
             #[inline(always)]
@@ -748,8 +752,7 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
             ) -> bool {
                 let #out = &#out[..#second_len];
                 let #rows = &mut #rows[..#row_count];
-                #(#starts)*
-                #(#field_terms)*
+                #row_sums
                 true
             }
 
