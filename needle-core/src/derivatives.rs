@@ -294,7 +294,7 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
         weighted_hessian_from_pairs(pairs, &values, rho, u)
     }
 
-    /// [g, hᵢ](x) = (Dₓhᵢ)·g − (Dₓg)·hᵢ.
+    /// \[g, hᵢ\](x) = (Dₓhᵢ)·g − (Dₓg)·hᵢ.
     ///
     /// # Panics
     /// If `i ≥ NU`.
@@ -302,7 +302,7 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
         self.point_derivatives(x).lie_bracket_drift(i)
     }
 
-    /// [hᵢ, hⱼ](x) = (Dₓhⱼ)·hᵢ − (Dₓhᵢ)·hⱼ.
+    /// \[hᵢ, hⱼ\](x) = (Dₓhⱼ)·hᵢ − (Dₓhᵢ)·hⱼ.
     ///
     /// # Panics
     /// If `i ≥ NU` or `j ≥ NU`.

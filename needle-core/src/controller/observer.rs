@@ -11,7 +11,7 @@ pub trait Observer<const NU: usize> {
     /// Called after every iteration of the fixed-horizon mode.
     fn on_iteration(&mut self, _record: &IterationRecord<NU>) {}
     /// Called when a step failed on a non-finite value and the plant got the default
-    /// control instead ([`FailurePolicy::KeepDefaultControl`]).
+    /// control instead ([`FailurePolicy::KeepDefaultControl`](crate::controller::FailurePolicy::KeepDefaultControl)).
     fn on_fallback(&mut self, _time: f64, _error: &Error) {}
 }
 

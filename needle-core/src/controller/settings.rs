@@ -126,7 +126,7 @@ where
     /// line search simulates no further candidate and keeps the best one so far (at
     /// least one candidate is always simulated, so a step still acts). A robot's loop
     /// sets it below its sample time; the step reports when it was hit
-    /// ([`StepReport::budget_exhausted`]). Timing changes the result: with a budget,
+    /// ([`StepReport::budget_exhausted`](crate::controller::StepReport::budget_exhausted)). Timing changes the result: with a budget,
     /// runs are no longer reproducible bit for bit.
     pub fn step_budget(mut self, budget: std::time::Duration) -> Self {
         self.options.step_budget = Some(budget);
