@@ -137,6 +137,10 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
     /// nonzero. The backward pass of a small model uses it where it is given; `None`
     /// (the default) makes it sum the same terms from a list, the same numbers. The
     /// derive emits it, as straight-line code, for models of up to 6 states.
+    ///
+    /// # Panics
+    /// As the derive emits it, if a slice is shorter than the structure's counts (the
+    /// solvers size theirs from the structure).
     #[inline(always)]
     fn structured_dynamics_jacobian(
         &self,
@@ -155,6 +159,10 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
     /// order). Returns whether it wrote them; `false` (the default) makes the solvers sum
     /// the same terms from a list, the same numbers. The derive emits it as straight-line
     /// code.
+    ///
+    /// # Panics
+    /// As the derive emits it, if a slice is shorter than the structure's counts (the
+    /// solvers size theirs from the structure).
     #[inline(always)]
     fn structured_dynamics_entries(
         &self,
@@ -173,6 +181,10 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
     /// insertion terms at a controller's nodes use it where it is given; `None` (the
     /// default) makes them sum the same terms from a list, the same numbers. The derive
     /// emits it as straight-line code.
+    ///
+    /// # Panics
+    /// As the derive emits it, if a slice is shorter than the structure's counts (the
+    /// solvers size theirs from the structure).
     #[inline(always)]
     fn structured_rho_jacobian(
         &self,
@@ -192,6 +204,10 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
     /// zero, then + vᵢ·value for each field in order). Returns whether it wrote them;
     /// `false` (the default) makes the solvers sum the same terms from a list, the same
     /// numbers. The derive emits it as straight-line code.
+    ///
+    /// # Panics
+    /// As the derive emits it, if a slice is shorter than the structure's counts (the
+    /// solvers size theirs from the structure).
     #[inline(always)]
     fn structured_second_rows(
         &self,
@@ -207,6 +223,10 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
     /// [`structured_second_rows`](Self::structured_second_rows) wrote them (ascending
     /// c): `visit(i, j, value)`. Returns whether it visited them; `false` (the default)
     /// makes the solvers sum from a list, the same numbers. Emitted with it.
+    ///
+    /// # Panics
+    /// As the derive emits it, if a slice is shorter than the structure's counts (the
+    /// solvers size theirs from the structure).
     #[inline(always)]
     fn structured_weighted_pairs(
         &self,
