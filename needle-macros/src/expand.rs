@@ -385,6 +385,7 @@ fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream
     } else {
         &unused
     };
+    let dynamics = fused_dynamics(model, root, &emitter, &scalar, &state_arg);
     let structured = structured_derivatives(model, root, &state_arg);
     let state_names = model.states.iter().map(|s| s.to_string());
     let input_names = model.inputs.iter().map(|s| s.to_string());
@@ -397,6 +398,8 @@ fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream
             const INPUT_NAMES: [&'static str; #nu] = [#(#input_names),*];
 
             #structured
+
+            #dynamics
 
             #[inline]
             fn drift<#scalar: #root::Scalar>(
@@ -415,6 +418,67 @@ fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream
                 #field_lets
                 #root::__private::SMatrix::<#scalar, #nx, #nu>::from([#(#field_columns),*])
             }
+        }
+    }
+}
+
+/// `dynamics` as one straight-line body: the drift's and the fields' expressions share
+/// their bindings (so a sin or cos that both use is computed once), and f = g + h·u adds
+/// only the fields' entries that exist, input by input as the default `dynamics` sums
+/// (the same values, except that a structural zero adds no ±0 and no 0·u).
+fn fused_dynamics(
+    model: &Model,
+    root: &TokenStream,
+    emitter: &Emitter<'_>,
+    scalar: &Ident,
+    state_arg: &Ident,
+) -> TokenStream {
+    let nx = model.states.len();
+    let nu = model.inputs.len();
+    let input_arg = Ident::new("needle_input", Span::mixed_site());
+    let rate = Ident::new("needle_rate", Span::mixed_site());
+    let roots: Vec<&Node> = model
+        .drift
+        .iter()
+        .flatten()
+        .chain(model.fields.iter().flatten().flatten())
+        .collect();
+    let (lets, uses_state) = emitter.bindings(state_arg, &model.defines, &roots);
+    let zero = quote!(#root::__private::constant::<#scalar>(0.0));
+    let drift = model.drift.iter().map(|slot| match slot {
+        Some(node) => emitter.to_scalar(emitter.emit(node)),
+        None => zero.clone(),
+    });
+    let mut additions = TokenStream::new();
+    for (i, column) in model.fields.iter().enumerate() {
+        for (k, slot) in column.iter().enumerate() {
+            if let Some(node) = slot {
+                let entry = emitter.to_scalar(emitter.emit(node));
+                additions.extend(quote!(#rate[#k] += #entry * #input_arg[#i];));
+            }
+        }
+    }
+    let unused = format_ident!("_needle_state", span = Span::mixed_site());
+    let state_arg = if uses_state { state_arg } else { &unused };
+    let input_used = model.fields.iter().flatten().any(Option::is_some);
+    let unused_input = format_ident!("_needle_input", span = Span::mixed_site());
+    let input_param = if input_used {
+        &input_arg
+    } else {
+        &unused_input
+    };
+    quote! {
+        #[inline]
+        fn dynamics<#scalar: #root::Scalar>(
+            &self,
+            #state_arg: &#root::__private::SVector<#scalar, #nx>,
+            #input_param: &#root::__private::SVector<#scalar, #nu>,
+        ) -> #root::__private::SVector<#scalar, #nx> {
+            #lets
+            #[allow(unused_mut)]
+            let mut #rate = #root::__private::SVector::<#scalar, #nx>::from([#(#drift),*]);
+            #additions
+            #rate
         }
     }
 }

@@ -31,10 +31,57 @@ fn generic_states<const NX: usize>() -> Vec<SVector<f64, NX>> {
         .collect()
 }
 
+/// f = g + h·u summed as `ControlAffine::dynamics`'s default does (input by input, every
+/// entry of h), from the model's own `drift` and `fields`.
+fn default_dynamics<M: ControlAffine<NX, NU>, S: Scalar, const NX: usize, const NU: usize>(
+    model: &M,
+    x: &SVector<S, NX>,
+    u: &SVector<S, NU>,
+) -> SVector<S, NX> {
+    let mut f = model.drift(x);
+    let h = model.fields(x);
+    for i in 0..NU {
+        for k in 0..NX {
+            f[k] += h[(k, i)] * u[i];
+        }
+    }
+    f
+}
+
+/// The emitted straight-line `dynamics` (drift and fields sharing their bindings, only
+/// the fields' existing entries added) is the default sum, in f64 and in dual numbers
+/// (value and derivative along a direction), at generic states and inputs.
+fn emitted_dynamics_is_the_default_sum<
+    M: ControlAffine<NX, NU>,
+    const NX: usize,
+    const NU: usize,
+>(
+    model: &M,
+    name: &str,
+    x: &SVector<f64, NX>,
+) {
+    use needle::num_dual::Dual64;
+    let u = SVector::<f64, NU>::from_fn(|i, _| 0.9 * (i as f64 * 1.7 + x[0]).cos() - 0.2);
+    assert_eq!(
+        model.dynamics(x, &u),
+        default_dynamics(model, x, &u),
+        "{name} at {x:?}"
+    );
+    let xd =
+        SVector::<Dual64, NX>::from_fn(|k, _| Dual64::new(x[k], 0.3 + (k as f64 * 0.61).sin()));
+    let ud = SVector::<Dual64, NU>::from_fn(|i, _| Dual64::new(u[i], 1.0 - 0.4 * i as f64));
+    let (emitted, summed) = (model.dynamics(&xd, &ud), default_dynamics(model, &xd, &ud));
+    for k in 0..NX {
+        assert_eq!(emitted[k].re, summed[k].re, "{name}: f[{k}] at {x:?}");
+        assert_eq!(emitted[k].eps, summed[k].eps, "{name}: df[{k}] at {x:?}");
+    }
+}
+
 fn check<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(model: &M, name: &str) {
     let all_pairs: Vec<(usize, usize)> =
         (0..NX).flat_map(|i| (i..NX).map(move |j| (i, j))).collect();
     for x in generic_states::<NX>() {
+        emitted_dynamics_is_the_default_sum(model, name, &x);
         assert_eq!(
             model.derivatives_at(&x),
             point_derivatives_by_ad(model, &x),
