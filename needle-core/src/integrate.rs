@@ -458,22 +458,26 @@ fn hermite_midpoint<const NX: usize>(
 }
 
 impl<M, C> Simulator<'_, M, C> {
-    /// ∇ℓ at (t, x) and, if `with_hessian`, ∇²ℓ (zero otherwise).
+    /// ∇ℓ at (t, x), and ∇²ℓ into `hessian` unless the pass has a fixed one (a
+    /// constant ∇²ℓ, or none needed).
     #[inline(always)]
     fn running_derivatives<const NX: usize, const NU: usize>(
         &self,
         t: f64,
         x: &SVector<f64, NX>,
-        with_hessian: bool,
-    ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>)
+        fixed_hessian: bool,
+        hessian: &mut SMatrix<f64, NX, NX>,
+    ) -> SVector<f64, NX>
     where
         M: ControlAffine<NX, NU>,
         C: Cost<NX, NU>,
     {
-        if with_hessian {
-            self.cost.state_cost_gradient_hessian(t, x)
+        if fixed_hessian {
+            self.cost.state_cost_gradient(t, x)
         } else {
-            (self.cost.state_cost_gradient(t, x), SMatrix::zeros())
+            let (gradient, h) = self.cost.state_cost_gradient_hessian(t, x);
+            *hessian = h;
+            gradient
         }
     }
 
@@ -534,9 +538,17 @@ impl<M, C> Simulator<'_, M, C> {
         if with_omega {
             layout.evaluate_second(model, &states[n], second_next);
         }
-        let (gradient_n, mut next_hessian) =
-            self.running_derivatives(t_final, &states[n], with_omega);
-        node_gradients[n] = gradient_n;
+        // ∇²ℓ read in place where the pass needs none (ρ only) or the cost's is constant.
+        let no_hessian = SMatrix::<f64, NX, NX>::zeros();
+        let fixed_hessian = if with_omega {
+            cost.constant_state_cost_hessian()
+        } else {
+            Some(&no_hessian)
+        };
+        let fixed = fixed_hessian.is_some();
+        let (mut next_hessian, mut k_hessian, mut mid_hessian) =
+            (SMatrix::zeros(), SMatrix::zeros(), SMatrix::zeros());
+        node_gradients[n] = self.running_derivatives(t_final, &states[n], fixed, &mut next_hessian);
         if let Some(omega) = omega.as_deref_mut() {
             let (terminal_gradient, terminal_hessian) =
                 cost.terminal_cost_gradient_hessian(t_final, &states[n]);
@@ -567,8 +579,8 @@ impl<M, C> Simulator<'_, M, C> {
             if with_omega {
                 layout.evaluate_second(model, &x_mid, second_mid);
             }
-            let (k_gradient, k_hessian) = self.running_derivatives(t_k, x_k, with_omega);
-            let (mid_gradient, mid_hessian) = self.running_derivatives(t_mid, &x_mid, with_omega);
+            let k_gradient = self.running_derivatives(t_k, x_k, fixed, &mut k_hessian);
+            let mid_gradient = self.running_derivatives(t_mid, &x_mid, fixed, &mut mid_hessian);
             // Dense, the model's straight-line sums where it has them (the same numbers).
             let dense = matches!(dynamics_entries, DynamicsEntries::Dense);
             let listed = layout.dynamics_values();
@@ -604,19 +616,19 @@ impl<M, C> Simulator<'_, M, C> {
             let next = StagePoint {
                 a: dynamics_next,
                 running_gradient: node_gradients[k + 1],
-                running_hessian: &next_hessian,
+                running_hessian: fixed_hessian.unwrap_or(&next_hessian),
                 second_rows: rows_next,
             };
             let mid = StagePoint {
                 a: dynamics_mid,
                 running_gradient: mid_gradient,
-                running_hessian: &mid_hessian,
+                running_hessian: fixed_hessian.unwrap_or(&mid_hessian),
                 second_rows: rows_mid,
             };
             let here = StagePoint {
                 a: dynamics_here,
                 running_gradient: k_gradient,
-                running_hessian: &k_hessian,
+                running_hessian: fixed_hessian.unwrap_or(&k_hessian),
                 second_rows: rows_here,
             };
             let rho1 = rho[k + 1];
@@ -684,7 +696,9 @@ impl<M, C> Simulator<'_, M, C> {
             }
             rho[k] = rho_k;
             node_gradients[k] = k_gradient;
-            next_hessian = k_hessian;
+            if !fixed {
+                next_hessian = k_hessian;
+            }
             std::mem::swap(second_next, second_here);
         }
         Ok(())

@@ -424,6 +424,52 @@ fn a_quadratic_cost_through_the_generic_path_matches_its_closed_forms() {
     assert!(worst < 1e-12, "{worst:e}");
 }
 
+/// The Hessian a `QuadraticCost` lends the adjoint pass in place
+/// (`constant_state_cost_hessian`) is num-dual's Hessian of its ℓ, bit for bit, and the
+/// one it returns with its gradient, whose gradient alone is that gradient — at states whose angle errors
+/// wrap and at times of a moving reference (the quadrotor's circle), and for a cost
+/// with an off-diagonal Q.
+#[test]
+fn the_constant_state_hessian_of_a_quadratic_cost_is_its_hessian_everywhere() {
+    fn check<C: Cost<NX, NU> + Clone, const NX: usize, const NU: usize>(cost: &C) {
+        let q = *cost
+            .constant_state_cost_hessian()
+            .expect("a quadratic ℓ has one");
+        for j in 0..9 {
+            let t = 0.37 * j as f64;
+            let x = SVector::<f64, NX>::from_fn(|k, _| {
+                4.0 * ((k as f64 + 1.0) * 0.913 + j as f64 * 1.37).sin()
+            });
+            let (_, by_ad) = ThroughAd(cost.clone()).state_cost_gradient_hessian(t, &x);
+            assert_eq!(q, by_ad, "t = {t}, x = {x:?}");
+            let (gradient, hessian) = cost.state_cost_gradient_hessian(t, &x);
+            assert_eq!(hessian, q);
+            assert_eq!(cost.state_cost_gradient(t, &x), gradient);
+        }
+        assert!(
+            ThroughAd(cost.clone())
+                .constant_state_cost_hessian()
+                .is_none()
+        );
+    }
+    let quadrotor = needle::models::Quadrotor::default();
+    check(&needle::paper::quadrotor_cost(
+        &quadrotor,
+        Some(needle::paper::quadrotor_circle),
+    ));
+    check(&needle::paper::cart_pendulum_swing_up_cost(0.3));
+    let coupled = QuadraticCost::new(
+        needle::nalgebra::Matrix2::new(3.0, 0.5, 0.5, 1.0),
+        SMatrix::from_element(0.2),
+        needle::nalgebra::Matrix2::identity(),
+        SVector::zeros(),
+    )
+    .unwrap()
+    .with_angles(&[1])
+    .unwrap();
+    check::<_, 2, 1>(&coupled);
+}
+
 /// iLQR's adjoint gradient of its discretized objective, with a general cost and a
 /// control reference, against central differences of that objective computed here.
 #[test]

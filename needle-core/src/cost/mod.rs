@@ -122,6 +122,19 @@ pub trait Cost<const NX: usize, const NU: usize> {
         derivatives::gradient_hessian_by_ad(|y| self.state_cost(t, y), x)
     }
 
+    /// ∇²ℓ if it is the same matrix at every (t, x), as for a quadratic ℓ: the adjoint
+    /// pass then reads it in place and asks only for [`state_cost_gradient`] at each
+    /// point, instead of copying a Hessian out of
+    /// [`state_cost_gradient_hessian`](Self::state_cost_gradient_hessian) at every node
+    /// and midpoint. It must equal the Hessian that method returns, bit for bit, and
+    /// that method's gradient must equal [`state_cost_gradient`]'s. The default is
+    /// `None` (the Hessian is asked for at every point).
+    ///
+    /// [`state_cost_gradient`]: Self::state_cost_gradient
+    fn constant_state_cost_hessian(&self) -> Option<&SMatrix<f64, NX, NX>> {
+        None
+    }
+
     /// ∇m(x) at t_final, by one forward-mode num-dual pass.
     fn terminal_cost_gradient(&self, t_final: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
         derivatives::gradient_by_ad(|y| self.terminal_cost(t_final, y), x)
