@@ -41,10 +41,6 @@ pub struct QuadraticCost<const NX: usize, const NU: usize> {
     /// u_ref, the control the effort is measured from (zero unless set).
     control_reference: SVector<f64, NU>,
     angles: [bool; NX],
-    /// The angle components' indices in increasing order, the first `angle_count`
-    /// entries: the error wraps only these, without a test per component.
-    angle_indices: [usize; NX],
-    angle_count: usize,
     /// Q's diagonal when Q is diagonal: Q·e is then an elementwise product (the same
     /// values, a quarter of the work for four states).
     q_diagonal: Option<SVector<f64, NX>>,
@@ -109,8 +105,6 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
             reference: None,
             control_reference: SVector::zeros(),
             angles: [false; NX],
-            angle_indices: [0; NX],
-            angle_count: 0,
             q_diagonal: off_diagonal_zero.then(|| q.diagonal()),
             nonnegative_terms,
             symmetric_state_weights: q == q.transpose() && p1 == p1.transpose(),
@@ -130,11 +124,6 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
                 });
             }
             self.angles[i] = true;
-        }
-        self.angle_count = 0;
-        for i in (0..NX).filter(|&i| self.angles[i]) {
-            self.angle_indices[self.angle_count] = i;
-            self.angle_count += 1;
         }
         Ok(self)
     }
@@ -200,8 +189,10 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     #[inline(always)]
     pub fn state_error(&self, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
         let mut e = x - self.reference(t);
-        for &k in &self.angle_indices[..self.angle_count] {
-            e[k] = wrap_angle(e[k]);
+        for (ek, is_angle) in e.as_mut_slice().iter_mut().zip(&self.angles) {
+            if *is_angle {
+                *ek = wrap_angle(*ek);
+            }
         }
         e
     }
