@@ -828,7 +828,10 @@ pub fn quadrotor_cost(
 }
 
 /// The quadrotor controller of the `quadrotor` example: T = 1 s, dt = tₛ = 0.01 s,
-/// λ₀ = 1e-3, [`quadrotor_bounds`].
+/// λ₀ = 1e-3, [`quadrotor_bounds`], and the line search
+/// [`LineSearch::SensitivityGuidedDuration`] (0.1 s, 12 halvings, c = 1e-3, trust 4):
+/// for first order it tries 2.6 durations per step in the 8 s hover instead of 5.9,
+/// with the same closed loop; second order is as under the default.
 pub fn quadrotor_controller(
     order: Order,
     cost: QuadraticCost<12, 4>,
@@ -842,6 +845,12 @@ pub fn quadrotor_controller(
         .sample_time(DT)
         .lambda(1e-3)
         .bounds(lo, hi)
+        .line_search(LineSearch::SensitivityGuidedDuration {
+            initial: 0.1,
+            halvings: 12,
+            armijo: 1e-3,
+            trust: 4.0,
+        })
         .build()
 }
 

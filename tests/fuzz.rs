@@ -173,7 +173,8 @@ proptest! {
             .bounds(SVector::from([lo]), SVector::from([hi]))
             .line_search(match trust {
                 None => LineSearch::Duration { initial, halvings, armijo },
-                Some(trust) => LineSearch::ModelGuidedDuration { initial, halvings, armijo, trust },
+                Some(trust) if halvings % 2 == 0 => LineSearch::ModelGuidedDuration { initial, halvings, armijo, trust },
+                Some(trust) => LineSearch::SensitivityGuidedDuration { initial, halvings, armijo, trust },
             })
             .on_failure(if fallback { FailurePolicy::KeepDefaultControl } else { FailurePolicy::Error });
         if let Some(tau) = tau {

@@ -457,7 +457,111 @@ fn hermite_midpoint<const NX: usize>(
     (x0 + x1) * 0.5 + (f0 - f1) * (dt / 8.0)
 }
 
+/// A·w for Dₓf₁ stored as [`DerivativeLayout::dynamics_jacobian`] writes it (densely,
+/// or one value per listed position).
+#[inline(always)]
+fn dynamics_times<const NX: usize>(
+    a: &SMatrix<f64, NX, NX>,
+    entries: DynamicsEntries<'_>,
+    w: &SVector<f64, NX>,
+) -> SVector<f64, NX> {
+    match entries {
+        DynamicsEntries::Dense => a * w,
+        DynamicsEntries::Listed(positions) => {
+            let mut out = SVector::<f64, NX>::zeros();
+            for (&a_ki, &(k, i)) in a.as_slice().iter().zip(positions) {
+                out[k] += a_ki * w[i];
+            }
+            out
+        }
+    }
+}
+
 impl<M, C> Simulator<'_, M, C> {
+    /// δxᵀΩ(t_k)δx without Ω's Σᵢ ρᵢ·D²ₓf₁ⁱ term, for δx(t_k) = `delta`:
+    /// δx(t_f)ᵀ∇²m·δx(t_f) + ∫ δxᵀ∇²ℓ·δx dt along δẋ = Dₓf₁·δx, by Heun's method on the
+    /// grid (Dₓf₁ at the nodes from the stored Jacobian entries, with each step's own
+    /// control; the last node with the last step's) and the trapezoid rule. Node 0 is
+    /// at absolute time `t0`. Allocates nothing.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn gauss_newton_omega<const NX: usize, const NU: usize>(
+        &self,
+        t0: f64,
+        k: usize,
+        delta: &SVector<f64, NX>,
+        controls: &[SVector<f64, NU>],
+        states: &[SVector<f64, NX>],
+        node_jacobians: &[f64],
+        layout: &DerivativeLayout,
+    ) -> f64
+    where
+        M: ControlAffine<NX, NU>,
+        C: Cost<NX, NU>,
+    {
+        let (cost, dt) = (self.cost, self.dt);
+        let n = controls.len();
+        let entries =
+            layout.dynamics_entries(const { crate::layout::dense_dynamics::<M, NX, NU>() });
+        let len = layout.jacobian_len();
+        let constant = cost.constant_state_cost_hessian();
+        // A constant diagonal ∇²ℓ (a diagonal Q) weighs entry by entry.
+        let diagonal = constant
+            .filter(|h| (0..NX).all(|c| (0..NX).all(|r| r == c || h[(r, c)] == 0.0)))
+            .map(|h| h.diagonal());
+        let weighted = |j: usize, w: &SVector<f64, NX>| match (diagonal, constant) {
+            (Some(d), _) => w.dot(&d.component_mul(w)),
+            (None, Some(h)) => w.dot(&(h * w)),
+            (None, None) => {
+                let (_, h) = cost.state_cost_gradient_hessian(t0 + j as f64 * dt, &states[j]);
+                w.dot(&(h * w))
+            }
+        };
+        // Dₓf₁ as the backward pass forms it: the model's straight-line sums where it
+        // has them, the layout's term lists otherwise (the same numbers).
+        let dense = matches!(entries, DynamicsEntries::Dense);
+        let listed = layout.dynamics_values();
+        let model = self.model;
+        let jacobian_at = |j: usize, a: &mut SMatrix<f64, NX, NX>| {
+            let v = &controls[j.min(n - 1)];
+            let jacobian = &node_jacobians[j * len..(j + 1) * len];
+            if dense {
+                match model.structured_dynamics_jacobian(jacobian, v) {
+                    Some(structured) => *a = structured,
+                    None => layout.dynamics_jacobian(jacobian, v, a),
+                }
+            } else if !model.structured_dynamics_entries(
+                jacobian,
+                v,
+                &mut a.as_mut_slice()[..listed],
+            ) {
+                layout.dynamics_jacobian(jacobian, v, a);
+            }
+        };
+        // Dₓf₁ at node j is `a[j % 2]` (no copy from one step to the next).
+        let mut a = [SMatrix::<f64, NX, NX>::zeros(); 2];
+        jacobian_at(k, &mut a[k % 2]);
+        let mut w = *delta;
+        let mut integral = 0.0;
+        let mut here = weighted(k, &w);
+        for j in k..n {
+            let [even, odd] = &mut a;
+            let (a_here, a_next) = if j % 2 == 0 {
+                (&*even, odd)
+            } else {
+                (&*odd, even)
+            };
+            let r1 = dynamics_times(a_here, entries, &w);
+            jacobian_at(j + 1, a_next);
+            let r2 = dynamics_times(a_next, entries, &(w + r1 * dt));
+            w += (r1 + r2) * (dt / 2.0);
+            let next = weighted(j + 1, &w);
+            integral += (here + next) * (dt / 2.0);
+            here = next;
+        }
+        let (_, terminal) = cost.terminal_cost_gradient_hessian(t0 + n as f64 * dt, &states[n]);
+        integral + w.dot(&(terminal * w))
+    }
+
     /// ∇ℓ at (t, x), and ∇²ℓ into `hessian` unless the pass has a fixed one (a
     /// constant ∇²ℓ, or none needed).
     #[inline(always)]

@@ -85,6 +85,24 @@ pub enum LineSearch {
         /// How far (a factor ≥ 1) beyond the model's d̂ a duration is still tried.
         trust: f64,
     },
+    /// As [`ModelGuidedDuration`](Self::ModelGuidedDuration), and for first order too:
+    /// where the step computes no Ω, the MIH of the chosen action is estimated by one
+    /// forward sensitivity instead — δẋ = Dₓf₁·δx from δx(τ) = f₂ − f₁ along the nominal
+    /// trajectory (Heun's method on the grid, Dₓf₁ at the nodes), so that
+    /// (f₂ − f₁)ᵀΩ(τ)(f₂ − f₁) ≈ δx(t_f)ᵀ∇²m·δx(t_f) + ∫ δxᵀ∇²ℓ·δx dt (the trapezoid
+    /// rule): Ω without its Σᵢ ρᵢ·D²ₓf₁ⁱ term, a Gauss–Newton curvature, at the cost of
+    /// a fraction of one simulation. The other terms of eq. (5) are exact. Second order
+    /// uses its MIH, as `ModelGuidedDuration` does.
+    SensitivityGuidedDuration {
+        /// The longest duration considered (s).
+        initial: f64,
+        /// How many times the duration is halved at most (skipped halvings count).
+        halvings: u32,
+        /// The Armijo constant c.
+        armijo: f64,
+        /// How far (a factor ≥ 1) beyond the model's d̂ a duration is still tried.
+        trust: f64,
+    },
     /// Over the magnitude u = v + γ(u* − v), γ = ½ʲ, for a window of duration λ₀ (the
     /// paper's near-equilibrium examples); same acceptance test with d = λ₀.
     Magnitude {

@@ -216,6 +216,12 @@ where
                 halvings,
                 armijo,
                 trust,
+            }
+            | LineSearch::SensitivityGuidedDuration {
+                initial,
+                halvings,
+                armijo,
+                trust,
             } => (initial, trust, halvings, armijo),
             LineSearch::Magnitude { halvings, armijo } => (1.0, 1.0, halvings, armijo),
         };

@@ -380,6 +380,59 @@ where
         })
     }
 
+    /// The MIH that guides the line search (J₀ + d·MIG + ½d²·MIH): second order's own;
+    /// under [`LineSearch::SensitivityGuidedDuration`] first order's estimate (its
+    /// Ω term by a forward sensitivity); otherwise 0, which guides nothing.
+    fn duration_curvature(
+        &self,
+        t0: f64,
+        k: usize,
+        u: &SVector<f64, NU>,
+        report: &StepReport<NU>,
+    ) -> f64 {
+        match (
+            self.settings.options.order,
+            self.settings.options.line_search,
+        ) {
+            (Order::Second, _) => report.mih,
+            (Order::First, LineSearch::SensitivityGuidedDuration { .. }) => {
+                let estimate = self.estimated_mih(t0, k, u);
+                if estimate.is_finite() { estimate } else { 0.0 }
+            }
+            (Order::First, _) => 0.0,
+        }
+    }
+
+    /// First order's estimate of MIH(u) at node `k`: eq. (5) with (f₂ − f₁)ᵀΩ(f₂ − f₁)
+    /// replaced by its forward-sensitivity (Gauss–Newton) value.
+    fn estimated_mih(&self, t0: f64, k: usize, u: &SVector<f64, NU>) -> f64 {
+        let horizon = &self.settings.horizon;
+        let tau = horizon.time(k);
+        let no_omega = nalgebra::SMatrix::<f64, NX, NX>::zeros();
+        let insertion = InsertionTerms {
+            omega: &no_omega,
+            ..self.insertion_at_node(k, self.control_reference_at(t0 + tau))
+        };
+        let point = self.node_view(k);
+        use crate::mode_insertion::PointJacobians;
+        let delta = point.dynamics(u) - point.dynamics(&self.controls[k]);
+        let along = Simulator {
+            model: &self.model,
+            cost: &self.cost,
+            dt: horizon.dt(),
+        }
+        .gauss_newton_omega(
+            t0,
+            k,
+            &delta,
+            &self.controls,
+            &self.states,
+            &self.node_jacobians,
+            &self.adjoint_workspace.layout,
+        );
+        insertion.mih(u) + along
+    }
+
     /// Step 4: the line search over the duration (or magnitude) of `u` stored around
     /// node `k`, each candidate simulated from its window on; the best candidate stays
     /// in `best_candidate` (and its trajectory in `best_candidate_states`).
@@ -396,7 +449,8 @@ where
         let horizon = self.settings.horizon;
         let (dt, n) = (horizon.dt(), horizon.steps());
         let (tau, length) = (horizon.time(k), horizon.length());
-        let (j0, mig, mih) = (report.cost_before, report.mig, report.mih);
+        let (j0, mig) = (report.cost_before, report.mig);
+        let curvature = self.duration_curvature(t0, k, u, report);
         let window = |d: f64| match self.settings.options.window {
             Window::Centered => ((tau - d / 2.0).max(0.0), (tau + d / 2.0).min(length)),
             Window::Forward => (tau, (tau + d).min(length)),
@@ -412,6 +466,12 @@ where
                 halvings,
                 armijo,
                 ..
+            }
+            | LineSearch::SensitivityGuidedDuration {
+                initial,
+                halvings,
+                armijo,
+                ..
             } => (initial, false, armijo, halvings),
             LineSearch::Magnitude { halvings, armijo } => {
                 (self.settings.options.lambda, true, armijo, halvings)
@@ -423,10 +483,12 @@ where
             first: 0,
             accepted: false,
         };
-        // Candidates the second-order model rules out by more than `trust` are skipped.
+        // Candidates the model J₀ + d·MIG + ½d²·MIH (first order: its estimated MIH)
+        // rules out by more than `trust` are skipped.
         let skipped = match self.settings.options.line_search {
-            LineSearch::ModelGuidedDuration { trust, .. } => {
-                first_plausible_halving(durations, halvings, armijo, mig, mih, trust)
+            LineSearch::ModelGuidedDuration { trust, .. }
+            | LineSearch::SensitivityGuidedDuration { trust, .. } => {
+                first_plausible_halving(durations, halvings, armijo, mig, curvature, trust)
             }
             _ => 0,
         };
@@ -627,6 +689,91 @@ mod tests {
         }
         assert!(traces[0].contains("accepted: true"), "the steps did work");
         assert_eq!(traces[0], traces[1]);
+    }
+
+    /// ẋᵢ = xᵢ₊₁ − 0.2·xᵢ (the last: −x₀ − 0.2·x_{N−1}), u on the last and half of it on
+    /// the first: linear, so D²f = 0 and Ω has no ρᵀD²f term.
+    #[derive(Clone, Debug)]
+    struct LinearChain<const N: usize>;
+
+    impl<const N: usize> ControlAffine<N, 1> for LinearChain<N> {
+        const STATE_NAMES: [&'static str; N] = ["x"; N];
+        const INPUT_NAMES: [&'static str; 1] = ["u"];
+        fn drift<S: crate::system::Scalar>(&self, x: &SVector<S, N>) -> SVector<S, N> {
+            SVector::from_fn(|i, _| {
+                let next = if i + 1 < N { x[i + 1] } else { -x[0] };
+                next - x[i] * 0.2
+            })
+        }
+        fn fields<S: crate::system::Scalar>(
+            &self,
+            _x: &SVector<S, N>,
+        ) -> nalgebra::SMatrix<S, N, 1> {
+            nalgebra::SMatrix::from_fn(|i, _| {
+                S::from(match i {
+                    0 => 0.5,
+                    i if i + 1 == N => 1.0,
+                    _ => 0.0,
+                })
+            })
+        }
+    }
+
+    /// For a linear model the first-order estimate of the MIH (eq. 5 with Ω's term from a
+    /// forward sensitivity) is the MIH itself up to the two discretizations (Heun and the
+    /// trapezoid rule forward, against RK4 for Ω backward): compared with the public
+    /// `Rollout`'s MIH (whose Ω the tests of `mode_insertion` check against finite
+    /// differences of J), to 2e-4 relative (seen: ≤ 5e-5), at several τ and u — on 2
+    /// states (a dense Dₓf₁) and 8 (the listed visit).
+    #[test]
+    fn the_first_order_mih_estimate_is_the_mih_of_a_linear_model() {
+        fn check<const N: usize>() {
+            let cost = crate::cost::QuadraticCost::new(
+                nalgebra::SMatrix::<f64, N, N>::from_fn(
+                    |i, j| if i == j { 1.0 + i as f64 } else { 0.0 },
+                ),
+                nalgebra::SMatrix::from_element(0.1),
+                nalgebra::SMatrix::<f64, N, N>::identity() * 2.0,
+                SVector::zeros(),
+            )
+            .unwrap();
+            let mut controller = NeedleController::builder(LinearChain::<N>, cost.clone())
+                .order(Order::First)
+                .horizon(1.0)
+                .reuse_rollout(false)
+                .line_search(LineSearch::SensitivityGuidedDuration {
+                    initial: 0.1,
+                    halvings: 12,
+                    armijo: 1e-3,
+                    trust: 4.0,
+                })
+                .build()
+                .unwrap();
+            let x0 = SVector::<f64, N>::from_fn(|i, _| (1.0 + i as f64 * 0.7).sin());
+            controller.simulate_nominal(0.0, &x0, false).unwrap();
+            controller.integrate_adjoints(0.0).unwrap();
+            let horizon = controller.settings.horizon;
+            let nominal =
+                crate::horizon::Nominal::from_samples(&horizon, controller.controls.clone())
+                    .unwrap();
+            let rollout =
+                crate::rollout::Rollout::new(&LinearChain::<N>, &cost, &horizon, x0, &nominal)
+                    .unwrap();
+            for k in [0, 17, 50, 93] {
+                for u in [-3.0, 0.4, 2.5] {
+                    let u = SVector::from([u]);
+                    let estimate = controller.estimated_mih(0.0, k, &u);
+                    let exact = rollout.insertion_at(horizon.time(k)).unwrap().mih(&u);
+                    let relative = (estimate - exact).abs() / exact.abs().max(1e-9);
+                    assert!(
+                        relative < 2e-4,
+                        "N = {N}, node {k}, u = {u}: estimate {estimate}, MIH {exact}"
+                    );
+                }
+            }
+        }
+        check::<2>();
+        check::<8>();
     }
 
     #[test]
