@@ -457,6 +457,31 @@ fn hermite_midpoint<const NX: usize>(
     (x0 + x1) * 0.5 + (f0 - f1) * (dt / 8.0)
 }
 
+/// Dₓf₁ = Dₓg + Σᵢ vᵢ·Dₓhᵢ from a point's stored Jacobian entries into `out`, densely or
+/// on the listed positions as `entries` says: the model's straight-line sums where it has
+/// them, the layout's term lists otherwise (the same numbers).
+#[inline(always)]
+fn dynamics_jacobian<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+    model: &M,
+    layout: &DerivativeLayout,
+    entries: DynamicsEntries<'_>,
+    jacobian: &[f64],
+    v: &SVector<f64, NU>,
+    out: &mut SMatrix<f64, NX, NX>,
+) {
+    if matches!(entries, DynamicsEntries::Dense) {
+        match model.structured_dynamics_jacobian(jacobian, v) {
+            Some(a) => *out = a,
+            None => layout.dynamics_jacobian(jacobian, v, out),
+        }
+    } else {
+        let listed = layout.dynamics_values();
+        if !model.structured_dynamics_entries(jacobian, v, &mut out.as_mut_slice()[..listed]) {
+            layout.dynamics_jacobian(jacobian, v, out);
+        }
+    }
+}
+
 /// A·w for Dₓf₁ stored as [`DerivativeLayout::dynamics_jacobian`] writes it (densely,
 /// or one value per listed position).
 #[inline(always)]
@@ -516,26 +541,16 @@ impl<M, C> Simulator<'_, M, C> {
                 w.dot(&(h * w))
             }
         };
-        // Dₓf₁ as the backward pass forms it: the model's straight-line sums where it
-        // has them, the layout's term lists otherwise (the same numbers).
-        let dense = matches!(entries, DynamicsEntries::Dense);
-        let listed = layout.dynamics_values();
-        let model = self.model;
         let jacobian_at = |j: usize, a: &mut SMatrix<f64, NX, NX>| {
-            let v = &controls[j.min(n - 1)];
             let jacobian = &node_jacobians[j * len..(j + 1) * len];
-            if dense {
-                match model.structured_dynamics_jacobian(jacobian, v) {
-                    Some(structured) => *a = structured,
-                    None => layout.dynamics_jacobian(jacobian, v, a),
-                }
-            } else if !model.structured_dynamics_entries(
+            dynamics_jacobian(
+                self.model,
+                layout,
+                entries,
                 jacobian,
-                v,
-                &mut a.as_mut_slice()[..listed],
-            ) {
-                layout.dynamics_jacobian(jacobian, v, a);
-            }
+                &controls[j.min(n - 1)],
+                a,
+            );
         };
         // Dₓf₁ at node j is `a[j % 2]` (no copy from one step to the next).
         let mut a = [SMatrix::<f64, NX, NX>::zeros(); 2];
@@ -685,22 +700,8 @@ impl<M, C> Simulator<'_, M, C> {
             }
             let k_gradient = self.running_derivatives(t_k, x_k, fixed, &mut k_hessian);
             let mid_gradient = self.running_derivatives(t_mid, &x_mid, fixed, &mut mid_hessian);
-            // Dense, the model's straight-line sums where it has them (the same numbers).
-            let dense = matches!(dynamics_entries, DynamicsEntries::Dense);
-            let listed = layout.dynamics_values();
             let dynamics_jacobian = |jacobian: &[f64], out: &mut SMatrix<f64, NX, NX>| {
-                if dense {
-                    match model.structured_dynamics_jacobian(jacobian, v) {
-                        Some(a) => *out = a,
-                        None => layout.dynamics_jacobian(jacobian, v, out),
-                    }
-                } else if !model.structured_dynamics_entries(
-                    jacobian,
-                    v,
-                    &mut out.as_mut_slice()[..listed],
-                ) {
-                    layout.dynamics_jacobian(jacobian, v, out);
-                }
+                dynamics_jacobian(model, layout, dynamics_entries, jacobian, v, out)
             };
             dynamics_jacobian(jacobians_next, dynamics_next);
             dynamics_jacobian(jacobian_mid, dynamics_mid);
