@@ -10,7 +10,7 @@ use crate::cost::Cost;
 use crate::error::Error;
 use crate::integrate::{AdjointTrajectory, Record, Simulator};
 use crate::layout::StructuredPoint;
-use crate::mode_insertion::InsertionTerms;
+use crate::mode_insertion::{InsertionTerms, PointJacobians};
 use crate::system::ControlAffine;
 use nalgebra::SVector;
 
@@ -414,7 +414,6 @@ where
             ..self.insertion_at_node(k, self.control_reference_at(t0 + tau))
         };
         let point = self.node_view(k);
-        use crate::mode_insertion::PointJacobians;
         let delta = point.dynamics(u) - point.dynamics(&self.controls[k]);
         let along = Simulator {
             model: &self.model,
