@@ -296,7 +296,9 @@ impl<const NU: usize> QuadraticModel<NU> {
     /// faces) is tried: where the model restricted to the face is strictly convex, its
     /// stationary point is a candidate if it lies in the face; the best candidate wins.
     /// A minimum over a compact box is attained at such a point of some face (a
-    /// vertex being a face with no free input), so the result is exact.
+    /// vertex being a face with no free input), so the result is exact. Faces with the
+    /// same free inputs share one Cholesky factor (2^NU factorizations instead of one
+    /// per face, up to 6 inputs); the faces are tried in the same order either way.
     pub fn minimize_in_box_by_enumeration(
         &self,
         u_min: &SVector<f64, NU>,
@@ -307,6 +309,13 @@ impl<const NU: usize> QuadraticModel<NU> {
         let mut best = self.v.sup(u_min).inf(u_max);
         let mut best_value = self.value(&best);
         let faces = 3usize.pow(NU as u32);
+        // The masked system depends only on which inputs are free: its Cholesky factor
+        // is computed once per free set (2^NU of them, against 3^NU faces) and reused,
+        // up to 6 inputs (beyond, once per face). `None` not yet computed, `Some(None)`
+        // not positive definite.
+        const CACHED_FREE_SETS: usize = 1 << ENUMERATED_NONCONVEX_INPUTS;
+        let mut factors: [Option<Option<nalgebra::linalg::Cholesky<f64, nalgebra::Const<NU>>>>;
+            CACHED_FREE_SETS] = std::array::from_fn(|_| None);
         for face in 0..faces {
             // Role of each input: 0 free, 1 at lower bound, 2 at upper bound.
             let mut code = face;
@@ -330,7 +339,19 @@ impl<const NU: usize> QuadraticModel<NU> {
                 }
             }
             // Masked system: K on the free block, identity on fixed rows.
-            let mut p = SMatrix::<f64, NU, NU>::identity();
+            let masked = || {
+                let mut p = SMatrix::<f64, NU, NU>::identity();
+                for i in (0..NU).filter(|&i| fixed[i] == 0) {
+                    for j in 0..NU {
+                        p[(i, j)] = if fixed[j] == 0 {
+                            self.hessian[(i, j)]
+                        } else {
+                            0.0
+                        };
+                    }
+                }
+                p
+            };
             let mut rhs = delta;
             for i in 0..NU {
                 if fixed[i] != 0 {
@@ -338,10 +359,7 @@ impl<const NU: usize> QuadraticModel<NU> {
                 }
                 let mut r = -self.gradient[i];
                 for j in 0..NU {
-                    if fixed[j] == 0 {
-                        p[(i, j)] = self.hessian[(i, j)];
-                    } else {
-                        p[(i, j)] = 0.0;
+                    if fixed[j] != 0 {
                         r -= self.hessian[(i, j)] * delta[j];
                     }
                 }
@@ -351,10 +369,22 @@ impl<const NU: usize> QuadraticModel<NU> {
             let delta = if fixed.iter().all(|&f| f != 0) {
                 delta
             } else {
-                let Some(chol) = p.cholesky() else {
+                let free_set = (0..NU)
+                    .filter(|&i| fixed[i] == 0)
+                    .fold(0, |m, i| m | 1 << i);
+                let factor = match factors.get_mut(free_set) {
+                    Some(cached) => cached.get_or_insert_with(|| masked().cholesky()).as_ref(),
+                    None => None,
+                };
+                let solved = match factor {
+                    Some(chol) => Some(chol.solve(&rhs)),
+                    None if free_set < CACHED_FREE_SETS => None,
+                    None => masked().cholesky().map(|chol| chol.solve(&rhs)),
+                };
+                let Some(solved) = solved else {
                     continue;
                 };
-                chol.solve(&rhs)
+                solved
             };
             let inside = (0..NU).all(|i| {
                 let slack = 1e-12 * (1.0 + lo[i].abs().max(hi[i].abs()));

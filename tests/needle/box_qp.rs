@@ -134,3 +134,45 @@ fn the_enumeration_is_used_for_small_indefinite_models_and_the_local_method_is_s
         );
     }
 }
+
+/// The enumeration against an independent search: on random indefinite and convex
+/// models its value is never above the best point of a grid over the box (41 points per
+/// input, the corners included) and its point lies in the box. A face solved with the
+/// wrong factor, or skipped, would lose to the grid.
+fn enumeration_beats_the_grid<const NU: usize>(seed: u64, models: usize) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let points = 41usize;
+    for case in 0..models {
+        let shift = if case % 2 == 0 {
+            rng.random_range(-4.0..-0.05)
+        } else {
+            0.3
+        };
+        let (model, lo, hi) = random_model::<NU>(&mut rng, shift);
+        let (lo, hi) = (lo.map(|l| l.max(-10.0)), hi);
+        let exact = model.minimize_in_box_by_enumeration(&lo, &hi);
+        assert!((0..NU).all(|i| exact[i] >= lo[i] && exact[i] <= hi[i]));
+        let mut best = f64::INFINITY;
+        for index in 0..points.pow(NU as u32) {
+            let mut code = index;
+            let u = SVector::<f64, NU>::from_fn(|i, _| {
+                let step = code % points;
+                code /= points;
+                lo[i] + (hi[i] - lo[i]) * step as f64 / (points - 1) as f64
+            });
+            best = best.min(model.value(&u));
+        }
+        let value = model.value(&exact);
+        assert!(
+            value <= best + 1e-12 * best.abs().max(1.0),
+            "NU = {NU}, model {case}: enumeration {value}, grid {best}"
+        );
+    }
+}
+
+#[test]
+fn the_enumeration_is_never_beaten_by_a_grid_over_the_box() {
+    enumeration_beats_the_grid::<1>(21, 400);
+    enumeration_beats_the_grid::<2>(22, 400);
+    enumeration_beats_the_grid::<3>(23, 100);
+}
