@@ -349,6 +349,28 @@ fn every_error_is_reachable() {
             })
         ));
     }
+    for (initial, trust, armijo) in [
+        (0.1, 0.5, 1e-3),
+        (0.1, f64::NAN, 1e-3),
+        (f64::INFINITY, 4.0, 1e-3),
+        (0.1, 4.0, 1.0),
+    ] {
+        assert!(matches!(
+            builder()
+                .order(Order::First)
+                .line_search(LineSearch::SensitivityGuidedDuration {
+                    initial,
+                    halvings: 3,
+                    armijo,
+                    trust,
+                })
+                .build(),
+            Err(Error::InvalidArgument {
+                what: "line search",
+                ..
+            })
+        ));
+    }
     let mut controller = builder().build().unwrap();
     assert!(matches!(
         controller.run(Vector4::zeros(), 0.015),
