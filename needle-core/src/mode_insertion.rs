@@ -372,13 +372,11 @@ impl<const NU: usize> QuadraticModel<NU> {
                 let free_set = (0..NU)
                     .filter(|&i| fixed[i] == 0)
                     .fold(0, |m, i| m | 1 << i);
-                let factor = match factors.get_mut(free_set) {
-                    Some(cached) => cached.get_or_insert_with(|| masked().cholesky()).as_ref(),
-                    None => None,
-                };
-                let solved = match factor {
-                    Some(chol) => Some(chol.solve(&rhs)),
-                    None if free_set < CACHED_FREE_SETS => None,
+                let solved = match factors.get_mut(free_set) {
+                    Some(cached) => cached
+                        .get_or_insert_with(|| masked().cholesky())
+                        .as_ref()
+                        .map(|chol| chol.solve(&rhs)),
                     None => masked().cholesky().map(|chol| chol.solve(&rhs)),
                 };
                 let Some(solved) = solved else {

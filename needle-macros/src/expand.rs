@@ -385,7 +385,7 @@ fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream
     } else {
         &unused
     };
-    let dynamics = fused_dynamics(model, root, &emitter, &scalar, &state_arg);
+    let dynamics = fused_dynamics(model, root, &emitter, &drift_components, &state_arg);
     let structured = structured_derivatives(model, root, &state_arg);
     let state_names = model.states.iter().map(|s| s.to_string());
     let input_names = model.inputs.iter().map(|s| s.to_string());
@@ -422,7 +422,8 @@ fn expand(input: &DeriveInput, model: &Model, root: &TokenStream) -> TokenStream
     }
 }
 
-/// `dynamics` as one straight-line body: the drift's and the fields' expressions share
+/// `dynamics` as one straight-line body from the drift's components (as `drift` emits
+/// them) and the fields' entries: the two share
 /// their bindings (so a sin or cos that both use is computed once), and f = g + h·u adds
 /// only the fields' entries that exist, input by input as the default `dynamics` sums
 /// (the same values, except that a structural zero adds no ±0 and no 0·u).
@@ -430,9 +431,10 @@ fn fused_dynamics(
     model: &Model,
     root: &TokenStream,
     emitter: &Emitter<'_>,
-    scalar: &Ident,
+    drift: &[TokenStream],
     state_arg: &Ident,
 ) -> TokenStream {
+    let scalar = emitter.scalar;
     let nx = model.states.len();
     let nu = model.inputs.len();
     let input_arg = Ident::new("needle_input", Span::mixed_site());
@@ -444,11 +446,6 @@ fn fused_dynamics(
         .chain(model.fields.iter().flatten().flatten())
         .collect();
     let (lets, uses_state) = emitter.bindings(state_arg, &model.defines, &roots);
-    let zero = quote!(#root::__private::constant::<#scalar>(0.0));
-    let drift = model.drift.iter().map(|slot| match slot {
-        Some(node) => emitter.to_scalar(emitter.emit(node)),
-        None => zero.clone(),
-    });
     let mut additions = TokenStream::new();
     for (i, column) in model.fields.iter().enumerate() {
         for (k, slot) in column.iter().enumerate() {
