@@ -127,6 +127,108 @@ impl<const NU: usize> QuadraticModel<NU> {
         self.local_minimum_in_box(u_min, u_max)
     }
 
+    /// A lower bound on J̃(u) − J₀ over the box [u_min, u_max], convex or not, far cheaper
+    /// than [`minimize_in_box`](Self::minimize_in_box): no computed minimizer's
+    /// [`value`](Self::value) falls below it, rounding included.
+    ///
+    /// With δ = u − v confined to [lo, hi] = [u_min − v, u_max − v], each term of
+    /// gᵀδ + ½δᵀKδ is bounded on its own: gᵢδᵢ and a pair's ½(Kᵢⱼ + Kⱼᵢ)δᵢδⱼ at a corner
+    /// of their interval or rectangle, a square ½Kᵢᵢδᵢ² at the interval's point nearest
+    /// 0 (Kᵢᵢ ≥ 0) or farthest from it (Kᵢᵢ < 0). For a strictly convex model the
+    /// unconstrained minimum −½gᵀK̄⁻¹g = −½‖L⁻¹g‖² (K̄ = (K + Kᵀ)/2 = LLᵀ) bounds it
+    /// too, and the larger of the two is returned. Both are lowered by a margin that
+    /// covers the rounding of either bound and of a value computed in the box (10⁻¹² of
+    /// the largest magnitude the terms reach in the box, plus 10⁻⁹ of the unconstrained
+    /// minimum).
+    ///
+    /// −∞ where a bound of the box is infinite or the model is not finite: no bound then.
+    pub fn lower_bound_in_box(&self, u_min: &SVector<f64, NU>, u_max: &SVector<f64, NU>) -> f64 {
+        let Some((separable, rounding)) = self.separable_bound_in_box(u_min, u_max) else {
+            return f64::NEG_INFINITY;
+        };
+        match self.unconstrained_bound() {
+            Some(minimum) => separable.max(minimum) - rounding,
+            None => separable - rounding,
+        }
+    }
+
+    /// Whether the model's minimum over the box is certainly above `level`:
+    /// [`lower_bound_in_box`](Self::lower_bound_in_box) > `level`, with the separable
+    /// bound tried before the unconstrained one (which needs a factorization). The test
+    /// by which the controller skips minimizing a node that cannot beat an earlier one.
+    pub fn exceeds_in_box(
+        &self,
+        u_min: &SVector<f64, NU>,
+        u_max: &SVector<f64, NU>,
+        level: f64,
+    ) -> bool {
+        let Some((separable, rounding)) = self.separable_bound_in_box(u_min, u_max) else {
+            return false;
+        };
+        separable - rounding > level
+            || self
+                .unconstrained_bound()
+                .is_some_and(|minimum| minimum - rounding > level)
+    }
+
+    /// The separable bound of [`lower_bound_in_box`](Self::lower_bound_in_box) and the
+    /// rounding margin (10⁻¹² of the largest magnitude the terms reach in the box);
+    /// `None` where either is not finite.
+    #[inline(always)]
+    fn separable_bound_in_box(
+        &self,
+        u_min: &SVector<f64, NU>,
+        u_max: &SVector<f64, NU>,
+    ) -> Option<(f64, f64)> {
+        let (lo, hi) = (u_min - self.v, u_max - self.v);
+        let reach: [f64; NU] = std::array::from_fn(|i| lo[i].abs().max(hi[i].abs()));
+        let mut separable = 0.0;
+        // The largest magnitude any term reaches in the box: the rounding's scale.
+        let mut magnitude = 0.0;
+        for i in 0..NU {
+            let (l, h) = (lo[i], hi[i]);
+            let g = self.gradient[i];
+            separable += (g * l).min(g * h);
+            magnitude += g.abs() * reach[i];
+            let k = self.hessian[(i, i)];
+            let square = if k < 0.0 {
+                reach[i] * reach[i]
+            } else if l <= 0.0 && h >= 0.0 {
+                0.0
+            } else {
+                (l * l).min(h * h)
+            };
+            separable += 0.5 * (k * square);
+            magnitude += 0.5 * k.abs() * reach[i] * reach[i];
+            // Kᵢⱼ and Kⱼᵢ multiply the same δᵢδⱼ: one bilinear term per pair.
+            for j in i + 1..NU {
+                let k = 0.5 * (self.hessian[(i, j)] + self.hessian[(j, i)]);
+                let (lj, hj) = (lo[j], hi[j]);
+                separable += (k * (l * lj))
+                    .min(k * (l * hj))
+                    .min(k * (h * lj))
+                    .min(k * (h * hj));
+                magnitude += k.abs() * reach[i] * reach[j];
+            }
+        }
+        (separable.is_finite() && magnitude.is_finite()).then_some((separable, 1e-12 * magnitude))
+    }
+
+    /// The unconstrained minimum −½‖L⁻¹g‖² (LLᵀ = (K + Kᵀ)/2) of a strictly convex model, lowered by 10⁻⁹ of
+    /// itself for rounding; `None` if K is not positive definite or it is not finite.
+    #[inline(always)]
+    fn unconstrained_bound(&self) -> Option<f64> {
+        // The quadratic form's own matrix, (K + Kᵀ)/2: a factorization reads one triangle.
+        let symmetric = (self.hessian + self.hessian.transpose()) * 0.5;
+        let chol = symmetric.cholesky()?;
+        let scaled = chol
+            .l_dirty()
+            .solve_lower_triangular_unchecked(&self.gradient);
+        let minimum = -0.5 * scaled.norm_squared();
+        let bound = minimum - 1e-9 * minimum.abs();
+        bound.is_finite().then_some(bound)
+    }
+
     /// The exact minimizer over the box of a strictly convex model (K ≻ 0) by projected
     /// Newton (Tassa, Mansard & Todorov, *Control-limited differential dynamic
     /// programming*, ICRA 2014): at each iterate, the inputs at a bound whose gradient

@@ -176,3 +176,96 @@ fn the_enumeration_is_never_beaten_by_a_grid_over_the_box() {
     enumeration_beats_the_grid::<2>(22, 400);
     enumeration_beats_the_grid::<3>(23, 100);
 }
+
+/// The lower bound that lets the controller skip a node: never above the exact
+/// minimum over the box (the enumeration's value), convex or not, for NU = 1…4 and
+/// models of every scale; equal to it for a single bilinear or square term (a corner
+/// minimum) and, up to its margin, where the unconstrained
+/// minimizer of a convex model lies inside the box; and `exceeds_in_box` is exactly
+/// "the bound is above the level".
+fn lower_bound_cases<const NU: usize>(seed: u64) -> usize {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut tight = 0;
+    for case in 0..2000 {
+        let shift = if case % 3 == 0 {
+            rng.random_range(-4.0..-0.05)
+        } else {
+            rng.random_range(0.05..3.0)
+        };
+        let (mut model, lo, hi) = random_model::<NU>(&mut rng, shift);
+        let scale = [1.0, 1e-150, 1e150, 1e-3][case % 4];
+        model.gradient *= scale;
+        model.hessian *= scale;
+        // An asymmetric K (the same quadratic form): the bound must still hold.
+        let asymmetric = case % 5 == 0 && NU > 1;
+        if asymmetric {
+            model.hessian[(0, 1)] += 0.25 * scale;
+            model.hessian[(1, 0)] -= 0.25 * scale;
+        }
+        // A bilinear model kδᵢδⱼ (or a square kδᵢ², g = 0): its minimum is at a corner
+        // of the box, and the bound is exact.
+        let bilinear = case % 7 == 0;
+        let (lo, hi) = if bilinear {
+            let (i, j) = (case % NU, (case / 7) % NU);
+            model.gradient = SVector::zeros();
+            model.hessian = SMatrix::zeros();
+            model.hessian[(i, j)] = rng.random_range(-3.0..3.0);
+            model.hessian[(j, i)] = model.hessian[(i, j)];
+            (lo.map(|l| l.max(-3.0)), hi)
+        } else {
+            (lo, hi)
+        };
+        let minimum = model.value(&model.minimize_in_box_by_enumeration(&lo, &hi));
+        let bound = model.lower_bound_in_box(&lo, &hi);
+        // The bound's margin (1e-9 of the minimum and 1e-12 of the largest magnitude a
+        // term of the model reaches in the box), with room.
+        let reach = (lo - model.v).abs().sup(&(hi - model.v).abs());
+        let magnitude =
+            model.gradient.abs().dot(&reach) + 0.5 * reach.dot(&(model.hessian.abs() * reach));
+        let margin = 2e-9 * minimum.abs() + 1e-11 * magnitude;
+        if bilinear {
+            assert!(
+                minimum - bound <= margin,
+                "NU = {NU}, model {case}: bilinear bound {bound:e}, minimum {minimum:e}"
+            );
+        }
+        assert!(
+            bound <= minimum,
+            "NU = {NU}, model {case}: bound {bound:e} above the minimum {minimum:e}"
+        );
+        if lo.iter().any(|l| !l.is_finite()) {
+            assert_eq!(bound, f64::NEG_INFINITY);
+        }
+        if let Some(inside) = model.minimizer() {
+            let interior = (0..NU).all(|i| inside[i] > lo[i] && inside[i] < hi[i]);
+            if interior && shift > 0.0 && !asymmetric {
+                assert!(
+                    minimum - bound <= margin,
+                    "NU = {NU}, model {case}: bound {bound:e}, minimum {minimum:e}"
+                );
+                tight += 1;
+            }
+        }
+        for level in [
+            minimum,
+            bound,
+            0.5 * (bound + minimum),
+            minimum - 1e-3 * minimum.abs(),
+        ] {
+            assert_eq!(model.exceeds_in_box(&lo, &hi, level), bound > level);
+        }
+    }
+    tight
+}
+
+#[test]
+fn the_lower_bound_in_the_box_never_exceeds_the_minimum() {
+    let tight = [
+        lower_bound_cases::<1>(31),
+        lower_bound_cases::<2>(32),
+        lower_bound_cases::<3>(33),
+        lower_bound_cases::<4>(34),
+    ];
+    // Every NU met convex models whose bound is their minimum.
+    assert!(tight.iter().all(|&t| t > 50), "{tight:?}");
+}

@@ -96,23 +96,27 @@ where
         }
     }
 
-    /// The action at one node (application time `tau`).
+    /// The action at one node (application time `tau`), or `None` where a second-order
+    /// model minimized over the input box cannot predict less than `incumbent` (the
+    /// best prediction at an earlier node): its lower bound over the box is above it, so
+    /// the minimization is skipped.
     #[inline(always)]
     fn action_at(
         &self,
         insertion: &InsertionTerms<'_, StructuredPoint<'_, S, NX, NU>, NX, NU>,
         tau: f64,
-    ) -> Result<NodeAction<NU>, Error> {
+        incumbent: f64,
+    ) -> Result<Option<NodeAction<NU>>, Error> {
         let lambda = self.settings.options.lambda;
         match self.settings.options.order {
             Order::First => {
                 let u = self.saturate(insertion.first_order_action());
-                Ok(NodeAction {
+                Ok(Some(NodeAction {
                     u,
                     kind: ActionKind::FirstOrder,
                     predicted: insertion.mig(&u),
                     gradient: insertion.mig_gradient_at_default() * lambda,
-                })
+                }))
             }
             Order::Second => {
                 let model = insertion.quadratic_model(lambda);
@@ -120,7 +124,12 @@ where
                     &self.settings.options.bounds,
                     self.settings.options.clipped_newton,
                 ) {
-                    (Some((lo, hi)), false) => Some(model.minimize_in_box(lo, hi)),
+                    (Some((lo, hi)), false) => {
+                        if model.exceeds_in_box(lo, hi, incumbent) {
+                            return Ok(None);
+                        }
+                        Some(model.minimize_in_box(lo, hi))
+                    }
                     _ => None,
                 };
                 let (u, kind) = match boxed {
@@ -144,12 +153,12 @@ where
                         },
                     },
                 };
-                Ok(NodeAction {
+                Ok(Some(NodeAction {
                     u,
                     kind,
                     predicted: model.value(&u),
                     gradient: model.gradient,
-                })
+                }))
             }
         }
     }
@@ -296,7 +305,9 @@ where
     }
 
     /// Step 3: the order's action at every candidate node and the node where its model
-    /// predicts the largest decrease.
+    /// predicts the largest decrease (the first such node). A node whose box-constrained
+    /// model is bounded below by an earlier node's prediction is not minimized: it could
+    /// neither win nor tie, so the choice is the one every node's minimization makes.
     #[inline(always)]
     fn choose_application_time(&self, t0: f64) -> Result<(usize, NodeAction<NU>), Error> {
         let horizon = &self.settings.horizon;
@@ -317,7 +328,10 @@ where
             let reference =
                 constant.unwrap_or_else(|| self.control_reference_at(t0 + horizon.time(k)));
             let insertion = self.insertion_at_node(k, reference);
-            let action = self.action_at(&insertion, horizon.time(k))?;
+            let incumbent = best.as_ref().map_or(f64::INFINITY, |(_, b)| b.predicted);
+            let Some(action) = self.action_at(&insertion, horizon.time(k), incumbent)? else {
+                continue;
+            };
             if !action.predicted.is_finite() || action.u.as_slice().iter().any(|v| !v.is_finite()) {
                 return Err(Error::Diverged {
                     what: "action",
