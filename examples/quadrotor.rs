@@ -10,6 +10,7 @@ mod support;
 use support::quadrotor_by_hand::forward_by_hand;
 
 use clap::{Parser, Subcommand};
+use cpu_time::ThreadTime;
 use needle::core::baselines::Ilqr;
 use needle::core::derivatives::rk4_step;
 use needle::models::Quadrotor;
@@ -43,12 +44,46 @@ type Reference = Option<fn(f64) -> SVector<f64, 12>>;
 const DURATION: f64 = 8.0;
 const STEPS: usize = (DURATION / paper::DT) as usize;
 
-/// One closed loop: the plant's states, the applied controls and every step's time.
+/// One closed loop: the plant's states, the applied controls and every step's time,
+/// on the wall clock and in CPU time of the thread (which leaves out the time the
+/// operating system gave to other processes in the middle of a step).
 struct Run {
     name: &'static str,
     states: Vec<SVector<f64, 12>>,
     controls: Vec<SVector<f64, 4>>,
     step_us: Vec<f64>,
+    step_cpu_us: Vec<f64>,
+    /// One hand-written forward simulation of the horizon timed after every step: the
+    /// unit, measured side by side with the steps (the machine's speed drifts).
+    forward_us: Vec<f64>,
+}
+
+impl Run {
+    fn new(name: &'static str, x0: SVector<f64, 12>) -> Self {
+        Run {
+            name,
+            states: vec![x0],
+            controls: Vec::with_capacity(STEPS),
+            step_us: Vec::with_capacity(STEPS),
+            step_cpu_us: Vec::with_capacity(STEPS),
+            forward_us: Vec::with_capacity(STEPS),
+        }
+    }
+
+    /// Runs and times one step: wall clock and thread CPU time (NaN where the thread's
+    /// CPU clock cannot be read).
+    fn timed<T>(&mut self, step: impl FnOnce() -> T) -> T {
+        let cpu = ThreadTime::try_now().ok();
+        let start = Instant::now();
+        let result = step();
+        self.step_us.push(start.elapsed().as_secs_f64() * 1e6);
+        let cpu_us = cpu
+            .and_then(|c| c.try_elapsed().ok())
+            .map_or(f64::NAN, |d| d.as_secs_f64() * 1e6);
+        self.step_cpu_us.push(cpu_us);
+        self.forward_us.push(time_forward_once());
+        result
+    }
 }
 
 /// The loop a robot runs with a needle controller: measure (here: the simulated
@@ -62,18 +97,11 @@ fn needle_loop(
     let model = Quadrotor::default();
     let mut controller =
         paper::quadrotor_controller(order, paper::quadrotor_cost(&model, reference))?;
-    let mut run = Run {
-        name,
-        states: vec![x0],
-        controls: Vec::with_capacity(STEPS),
-        step_us: Vec::with_capacity(STEPS),
-    };
+    let mut run = Run::new(name, x0);
     let mut x = x0;
     for i in 0..STEPS {
         let t = i as f64 * paper::DT;
-        let start = Instant::now();
-        controller.step(t, &x)?;
-        run.step_us.push(start.elapsed().as_secs_f64() * 1e6);
+        run.timed(|| controller.step(t, &x))?;
         let u = controller.controls()[0];
         x = rk4_step(&model, &x, &u, paper::DT);
         controller.advance();
@@ -95,18 +123,11 @@ fn ilqr_loop(x0: SVector<f64, 12>, reference: Reference) -> Result<Run, needle::
         Some(bounds),
     )?;
     let mut log = Vec::with_capacity(paper::ILQR_MPC_ITERATIONS);
-    let mut run = Run {
-        name: "ilqr_mpc",
-        states: vec![x0],
-        controls: Vec::with_capacity(STEPS),
-        step_us: Vec::with_capacity(STEPS),
-    };
+    let mut run = Run::new("ilqr_mpc", x0);
     let mut x = x0;
     for i in 0..STEPS {
         let t = i as f64 * paper::DT;
-        let start = Instant::now();
-        ilqr.mpc_step(t, &x, paper::ILQR_MPC_ITERATIONS, &mut log)?;
-        run.step_us.push(start.elapsed().as_secs_f64() * 1e6);
+        run.timed(|| ilqr.mpc_step(t, &x, paper::ILQR_MPC_ITERATIONS, &mut log))?;
         let u = ilqr.controls()[0];
         x = rk4_step(&model, &x, &u, paper::DT);
         ilqr.shift(1);
@@ -116,13 +137,29 @@ fn ilqr_loop(x0: SVector<f64, 12>, reference: Reference) -> Result<Run, needle::
     Ok(run)
 }
 
+/// The time of one [`forward_by_hand`] from a fixed state (µs).
+fn time_forward_once() -> f64 {
+    let m = Quadrotor::default();
+    let (x0, u) = forward_start(&m);
+    let start = Instant::now();
+    std::hint::black_box(forward_by_hand(&m, std::hint::black_box(&x0), &u));
+    start.elapsed().as_secs_f64() * 1e6
+}
+
+/// The state and input the unit simulates from.
+fn forward_start(m: &Quadrotor) -> ([f64; 12], [f64; 4]) {
+    (
+        [
+            0.1, -0.2, 0.3, 0.05, -0.04, 0.3, 0.1, 0.0, -0.1, 0.2, -0.1, 0.05,
+        ],
+        [m.hover_thrust(), 0.001, -0.001, 0.0005],
+    )
+}
+
 /// The median time of [`forward_by_hand`] (µs), over 301 batches of 20 runs.
 fn forward_simulation_us() -> f64 {
     let m = Quadrotor::default();
-    let x0 = [
-        0.1, -0.2, 0.3, 0.05, -0.04, 0.3, 0.1, 0.0, -0.1, 0.2, -0.1, 0.05,
-    ];
-    let u = [m.hover_thrust(), 0.001, -0.001, 0.0005];
+    let (x0, u) = forward_start(&m);
     time_us(301, 20, || {
         std::hint::black_box(forward_by_hand(&m, std::hint::black_box(&x0), &u));
     })
@@ -157,10 +194,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         (x.fixed_rows::<3>(0) - target(k as f64 * paper::DT).fixed_rows::<3>(0)).norm()
     };
     out.say(format!(
-        "quadrotor {scenario}: T = 1 s, dt = tₛ = 0.01 s, λ₀ = 1e-3, {DURATION} s; one hand-written forward RK4 simulation of the horizon: {forward:.1} µs"
+        "quadrotor {scenario}: T = 1 s, dt = tₛ = 0.01 s, λ₀ = 1e-3, {DURATION} s; one hand-written forward RK4 simulation of the horizon: {forward:.1} µs before the runs (× forward: to the same simulation timed after every step of the run)"
     ));
     out.say(format!(
-        "{:<14} {:>14} {:>16} {:>13} {:>14} {:>12} {:>10} {:>10}",
+        "{:<14} {:>14} {:>16} {:>13} {:>14} {:>12} {:>10} {:>10} {:>13}",
         "method",
         "final dist (m)",
         "within 5 cm (s)",
@@ -168,7 +205,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "rms error (m)",
         "median µs",
         "max µs",
-        "× forward"
+        "× forward",
+        "max/median"
     ));
     let mut report = serde_json::Map::new();
     let mut top = Vec::new();
@@ -195,12 +233,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut times = run.step_us.clone();
         let step_median = median(&mut times);
         let step_max = times.iter().copied().fold(0.0, f64::max);
+        let mut forward_times = run.forward_us.clone();
+        let run_forward = median(&mut forward_times);
+        let mut cpu_times = run.step_cpu_us.clone();
+        let cpu_median = median(&mut cpu_times);
+        let cpu_max = cpu_times.iter().copied().fold(0.0, f64::max);
         let final_distance = *distances.last().expect("states");
         out.say(format!(
-            "{:<14} {final_distance:>14.4} {:>16} {tilt:>13.3} {rms:>14.4} {step_median:>12.1} {step_max:>10.1} {:>10.1}",
+            "{:<14} {final_distance:>14.4} {:>16} {tilt:>13.3} {rms:>14.4} {step_median:>12.1} {step_max:>10.1} {:>10.1} {:>13}",
             run.name,
             within.map_or("-".to_owned(), |t| format!("{t:.2}")),
-            step_median / forward
+            step_median / run_forward,
+            format!("{:.2} ({:.2} cpu)", step_max / step_median, cpu_max / cpu_median),
         ));
         report.insert(
             run.name.to_owned(),
@@ -211,14 +255,36 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 "rms_tracking_error_m": rms,
                 "step_us_median": step_median,
                 "step_us_max": step_max,
-                "step_over_forward": step_median / forward,
+                "step_over_forward": step_median / run_forward,
+                "forward_us_median": run_forward,
+                "worst_over_median": step_max / step_median,
+                "step_cpu_us_median": cpu_median,
+                "step_cpu_us_max": cpu_max,
+                "cpu_worst_over_median": cpu_max / cpu_median,
             }),
         );
         out.csv(
             &format!("trajectory_{}", run.name),
             &[
-                "t", "px", "py", "pz", "phi", "theta", "psi", "vx", "vy", "vz", "p", "q", "r",
-                "thrust", "tau_x", "tau_y", "tau_z", "step_us",
+                "t",
+                "px",
+                "py",
+                "pz",
+                "phi",
+                "theta",
+                "psi",
+                "vx",
+                "vy",
+                "vz",
+                "p",
+                "q",
+                "r",
+                "thrust",
+                "tau_x",
+                "tau_y",
+                "tau_z",
+                "step_us",
+                "step_cpu_us",
             ],
             run.states.iter().enumerate().map(|(k, x)| {
                 let mut row = vec![k as f64 * paper::DT];
@@ -230,6 +296,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     .unwrap_or(SVector::from([f64::NAN; 4]));
                 row.extend(u.iter());
                 row.push(run.step_us.get(k).copied().unwrap_or(f64::NAN));
+                row.push(run.step_cpu_us.get(k).copied().unwrap_or(f64::NAN));
                 row
             }),
         )?;
