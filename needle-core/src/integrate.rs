@@ -10,17 +10,13 @@ use crate::layout::{DerivativeLayout, DriftAndFields, DynamicsEntries, SMALL_MOD
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
-/// Whether every entry of `m` is finite. Beyond a few entries as one pass without a
-/// branch per entry, which the compiler vectorizes: v·0 is ±0 for a finite v and NaN
-/// otherwise, so the sum of those products is zero exactly when all are finite.
+/// Whether every entry of `m` is finite, as one pass without a branch per entry (and
+/// without a chain of dependent additions), which the compiler vectorizes.
 #[inline(always)]
 fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
-    let entries = m.as_slice();
-    if R * C <= 8 {
-        entries.iter().all(|v| v.is_finite())
-    } else {
-        entries.iter().map(|v| v * 0.0).sum::<f64>() == 0.0
-    }
+    m.as_slice()
+        .iter()
+        .fold(true, |finite, v| finite & v.is_finite())
 }
 
 /// The model, the cost and the integration step that every pass here shares.

@@ -575,6 +575,7 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
             derivatives: &self.derivatives,
             running_gradient: &self.running_gradient,
             r: &self.r,
+            r_factor: None,
             control_reference: self.control_reference,
             control_reference_rate: self.control_reference_rate,
         }
@@ -728,6 +729,9 @@ pub(crate) struct InsertionTerms<'a, D, const NX: usize, const NU: usize> {
     pub(crate) running_gradient: &'a SVector<f64, NX>,
     /// R.
     pub(crate) r: &'a SMatrix<f64, NU, NU>,
+    /// R's Cholesky factor, where the caller keeps one; `None`: R is factored where
+    /// needed.
+    pub(crate) r_factor: Option<&'a nalgebra::Cholesky<f64, nalgebra::Const<NU>>>,
     /// u_ref(τ).
     pub(crate) control_reference: SVector<f64, NU>,
     /// u̇_ref(τ).
@@ -947,7 +951,15 @@ impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms
     /// −R⁻¹hᵀρ, the first-order action for u_ref = 0.
     fn action_from_zero_reference(&self) -> SVector<f64, NU> {
         let htrho = self.derivatives.fields().tr_mul(self.rho);
-        match self.r.cholesky() {
+        let factored_here;
+        let factor = match self.r_factor {
+            Some(factor) => Some(factor),
+            None => {
+                factored_here = self.r.cholesky();
+                factored_here.as_ref()
+            }
+        };
+        match factor {
             Some(chol) => -chol.solve(&htrho),
             None => {
                 let r = DMatrix::from_column_slice(NU, NU, self.r.as_slice());

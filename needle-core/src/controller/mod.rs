@@ -273,6 +273,9 @@ pub struct NeedleController<S, const NX: usize, const NU: usize, C = QuadraticCo
     cost: C,
     /// R, read from the cost once.
     control_weight: SMatrix<f64, NU, NU>,
+    /// R's Cholesky factor, computed once for the first-order action at every node
+    /// (`None` where R is not positive definite).
+    control_weight_factor: Option<nalgebra::Cholesky<f64, nalgebra::Const<NU>>>,
     settings: Settings<NU>,
     controls: Vec<SVector<f64, NU>>,
     candidate: Vec<SVector<f64, NU>>,

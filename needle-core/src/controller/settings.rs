@@ -268,6 +268,7 @@ where
             },
             model: self.model,
             control_weight: self.cost.control_weight(),
+            control_weight_factor: self.cost.control_weight().cholesky(),
             cost: self.cost,
             controls: vec![SVector::zeros(); n],
             candidate: vec![SVector::zeros(); n],

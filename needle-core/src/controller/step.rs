@@ -634,6 +634,7 @@ where
             derivatives: self.node_view(k),
             running_gradient: &self.node_gradients[k],
             r: &self.control_weight,
+            r_factor: self.control_weight_factor.as_ref(),
             control_reference: reference.value,
             control_reference_rate: reference.rate,
         }

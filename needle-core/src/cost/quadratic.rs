@@ -5,6 +5,7 @@ use super::{Cost, validate_weight, wrap, wrap_angle};
 use crate::error::Error;
 use crate::system::Scalar;
 use nalgebra::{SMatrix, SVector};
+use std::f64::consts::PI;
 use std::fmt;
 use std::sync::Arc;
 
@@ -189,9 +190,20 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     #[inline(always)]
     pub fn state_error(&self, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
         let mut e = x - self.reference(t);
-        for (ek, is_angle) in e.as_mut_slice().iter_mut().zip(&self.angles) {
-            if *is_angle {
-                *ek = wrap_angle(*ek);
+        // One branch-free pass finds whether any angle error lies outside (−π, π], where
+        // `wrap_angle` would change it; only then are they wrapped one by one.
+        let outside = e
+            .as_slice()
+            .iter()
+            .zip(&self.angles)
+            .fold(false, |outside, (ek, &is_angle)| {
+                outside | (is_angle & !(*ek > -PI && *ek <= PI))
+            });
+        if outside {
+            for (ek, is_angle) in e.as_mut_slice().iter_mut().zip(&self.angles) {
+                if *is_angle {
+                    *ek = wrap_angle(*ek);
+                }
             }
         }
         e
