@@ -190,15 +190,16 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     #[inline(always)]
     pub fn state_error(&self, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
         let mut e = x - self.reference(t);
-        // One branch-free pass finds whether any angle error lies outside (−π, π], where
-        // `wrap_angle` would change it; only then are they wrapped one by one.
-        let outside = e
-            .as_slice()
-            .iter()
-            .zip(&self.angles)
-            .fold(false, |outside, (ek, &is_angle)| {
-                outside | (is_angle & !(*ek > -PI && *ek <= PI))
-            });
+        // For a larger state, one branch-free pass finds whether any angle error lies
+        // outside (−π, π], where `wrap_angle` would change it, and only then are they
+        // wrapped one by one (for a small one the direct loop costs less).
+        let outside = NX <= crate::layout::SMALL_MODEL_STATES
+            || e.as_slice()
+                .iter()
+                .zip(&self.angles)
+                .fold(false, |outside, (ek, &is_angle)| {
+                    outside | (is_angle & !((*ek > -PI) & (*ek <= PI)))
+                });
         if outside {
             for (ek, is_angle) in e.as_mut_slice().iter_mut().zip(&self.angles) {
                 if *is_angle {
