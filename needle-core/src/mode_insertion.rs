@@ -875,7 +875,12 @@ impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms
 
     /// hᵀρ + R·(v − u_ref): ∇ᵤMIG at u = v.
     pub(crate) fn mig_gradient_at_default(&self) -> SVector<f64, NU> {
-        self.derivatives.fields().tr_mul(self.rho) + self.r * (self.v - self.control_reference)
+        self.gradient_from(&self.derivatives.fields().tr_mul(self.rho))
+    }
+
+    /// hᵀρ + R·(v − u_ref) from hᵀρ.
+    fn gradient_from(&self, htrho: &SVector<f64, NU>) -> SVector<f64, NU> {
+        htrho + self.r * (self.v - self.control_reference)
     }
 
     /// H₂ = hᵀ(Ω + Ωᵀ)h + S + Sᵀ with S_kj = ρᵀ(Dₓh_k)h_j, and
@@ -941,7 +946,22 @@ impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms
     /// The first-order action, eq. (10): u = u_ref − R⁻¹hᵀρ (independent of v),
     /// unsaturated; with the pseudo-inverse where R is singular.
     pub(crate) fn first_order_action(&self) -> SVector<f64, NU> {
-        let mut u = self.action_from_zero_reference();
+        self.first_order_action_from(&self.derivatives.fields().tr_mul(self.rho))
+    }
+
+    /// The first-order action and ∇ᵤMIG at u = v
+    /// ([`mig_gradient_at_default`](Self::mig_gradient_at_default)), hᵀρ computed once.
+    pub(crate) fn first_order_action_and_gradient(&self) -> (SVector<f64, NU>, SVector<f64, NU>) {
+        let htrho = self.derivatives.fields().tr_mul(self.rho);
+        (
+            self.first_order_action_from(&htrho),
+            self.gradient_from(&htrho),
+        )
+    }
+
+    /// The first-order action from hᵀρ.
+    fn first_order_action_from(&self, htrho: &SVector<f64, NU>) -> SVector<f64, NU> {
+        let mut u = self.action_from_zero_reference(htrho);
         if !is_zero(&self.control_reference) {
             u += self.control_reference;
         }
@@ -949,8 +969,7 @@ impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms
     }
 
     /// −R⁻¹hᵀρ, the first-order action for u_ref = 0.
-    fn action_from_zero_reference(&self) -> SVector<f64, NU> {
-        let htrho = self.derivatives.fields().tr_mul(self.rho);
+    fn action_from_zero_reference(&self, htrho: &SVector<f64, NU>) -> SVector<f64, NU> {
         let factored_here;
         let factor = match self.r_factor {
             Some(factor) => Some(factor),
@@ -960,7 +979,7 @@ impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms
             }
         };
         match factor {
-            Some(chol) => -chol.solve(&htrho),
+            Some(chol) => -chol.solve(htrho),
             None => {
                 let r = DMatrix::from_column_slice(NU, NU, self.r.as_slice());
                 let eps = 1e-12 * self.r.abs().max().max(f64::MIN_POSITIVE);

@@ -110,12 +110,13 @@ where
         let lambda = self.settings.options.lambda;
         match self.settings.options.order {
             Order::First => {
-                let u = self.saturate(insertion.first_order_action());
+                let (action, gradient) = insertion.first_order_action_and_gradient();
+                let u = self.saturate(action);
                 Ok(Some(NodeAction {
                     u,
                     kind: ActionKind::FirstOrder,
                     predicted: insertion.mig(&u),
-                    gradient: insertion.mig_gradient_at_default() * lambda,
+                    gradient: gradient * lambda,
                 }))
             }
             Order::Second => {
