@@ -173,7 +173,7 @@ impl<const NU: usize> QuadraticModel<NU> {
 
     /// The separable bound of [`lower_bound_in_box`](Self::lower_bound_in_box) and the
     /// rounding margin (10⁻¹² of the largest magnitude the terms reach in the box);
-    /// `None` where either is not finite.
+    /// `None` where the model, the box or either result is not finite.
     #[inline(always)]
     fn separable_bound_in_box(
         &self,
@@ -181,6 +181,16 @@ impl<const NU: usize> QuadraticModel<NU> {
         u_max: &SVector<f64, NU>,
     ) -> Option<(f64, f64)> {
         let (lo, hi) = (u_min - self.v, u_max - self.v);
+        // `min` and `max` pass a NaN over, so a NaN anywhere must be caught here: a node
+        // with a NaN model is then minimized (and reported), never skipped.
+        let finite = |entries: &[f64]| entries.iter().fold(true, |f, e| f & e.is_finite());
+        if !(finite(lo.as_slice())
+            && finite(hi.as_slice())
+            && finite(self.gradient.as_slice())
+            && finite(self.hessian.as_slice()))
+        {
+            return None;
+        }
         let reach: [f64; NU] = std::array::from_fn(|i| lo[i].abs().max(hi[i].abs()));
         let mut separable = 0.0;
         // The largest magnitude any term reaches in the box: the rounding's scale.

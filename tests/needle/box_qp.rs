@@ -268,4 +268,19 @@ fn the_lower_bound_in_the_box_never_exceeds_the_minimum() {
     ];
     // Every NU met convex models whose bound is their minimum.
     assert!(tight.iter().all(|&t| t > 50), "{tight:?}");
+    // A model or a box that is not finite has no bound (and no panic): −∞, never
+    // "exceeds".
+    let mut rng = ChaCha8Rng::seed_from_u64(35);
+    let (model, lo, hi) = random_model::<3>(&mut rng, 1.0);
+    let mut broken = model;
+    broken.gradient[1] = f64::NAN;
+    let nan_box = lo.map(|_| f64::NAN);
+    for (m, l, h) in [
+        (&broken, &lo, &hi),
+        (&model, &nan_box, &hi),
+        (&model, &lo, &nan_box),
+    ] {
+        assert_eq!(m.lower_bound_in_box(l, h), f64::NEG_INFINITY);
+        assert!(!m.exceeds_in_box(l, h, f64::NEG_INFINITY));
+    }
 }
