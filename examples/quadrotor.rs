@@ -70,8 +70,8 @@ impl Run {
         }
     }
 
-    /// Runs and times one step: wall clock and thread CPU time (NaN where the thread's
-    /// CPU clock cannot be read).
+    /// Runs and times one step — wall clock and thread CPU time (NaN where the thread's
+    /// CPU clock cannot be read) — then times one run of the unit beside it.
     fn timed<T>(&mut self, step: impl FnOnce() -> T) -> T {
         let cpu = ThreadTime::try_now().ok();
         let start = Instant::now();

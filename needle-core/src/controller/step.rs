@@ -706,6 +706,54 @@ mod tests {
         assert_eq!(traces[0], traces[1]);
     }
 
+    /// The node choice with the box-bound skip is the choice of minimizing the model
+    /// over the box at every node (the first lowest prediction), bit for bit, over 300
+    /// steps of a bounded pendulum swing-up — and the skip did skip nodes.
+    #[test]
+    fn skipping_bounded_nodes_chooses_what_minimizing_every_node_chooses() {
+        let (lo, hi) = (SVector::from([-2.0]), SVector::from([2.0]));
+        let mut c = NeedleController::builder(Pendulum, pendulum_swing_up_cost())
+            .order(Order::Second)
+            .horizon(1.0)
+            .bounds(lo, hi)
+            .build()
+            .unwrap();
+        let mut x = Vector2::new(0.0, 0.0);
+        let mut skipped = 0;
+        for i in 0..300 {
+            let t = i as f64 * 0.01;
+            c.simulate_nominal(t, &x, false).unwrap();
+            c.integrate_adjoints(t).unwrap();
+            let (k, action) = c.choose_application_time(t).unwrap();
+            let lambda = c.settings.options.lambda;
+            let mut every: Option<(usize, SVector<f64, 1>, f64)> = None;
+            for node in 0..c.settings.horizon.steps() {
+                let insertion = c.insertion_at_node(node, c.control_reference_at(t));
+                let model = insertion.quadratic_model(lambda);
+                let u = model.minimize_in_box(&lo, &hi);
+                let predicted = model.value(&u);
+                if let Some((_, _, best)) = every
+                    && model.exceeds_in_box(&lo, &hi, best)
+                {
+                    skipped += 1;
+                }
+                if every.is_none_or(|(_, _, best)| predicted < best) {
+                    every = Some((node, u, predicted));
+                }
+            }
+            let (k_every, u_every, predicted_every) = every.unwrap();
+            assert_eq!(
+                (k, action.u, action.predicted.to_bits()),
+                (k_every, u_every, predicted_every.to_bits()),
+                "step {i}"
+            );
+            c.step(t, &x).unwrap();
+            x = crate::derivatives::rk4_step(&Pendulum, &x, &c.controls()[0], 0.01);
+            c.advance();
+        }
+        assert!(skipped > 1000, "{skipped} nodes skipped");
+    }
+
     /// ẋᵢ = xᵢ₊₁ − 0.2·xᵢ (the last: −x₀ − 0.2·x_{N−1}), u on the last and half of it on
     /// the first: linear, so D²f = 0 and Ω has no ρᵀD²f term.
     #[derive(Clone, Debug)]
