@@ -4,7 +4,7 @@
 //! then: one run in a dozen saw 4 foreign allocations when all threads were counted).
 
 use needle::models::CartPendulum;
-use needle::nalgebra::{SVector, Vector4};
+use needle::nalgebra::{SMatrix, SVector, Vector4};
 use needle::prelude::*;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -191,4 +191,106 @@ fn an_mppi_plan_and_a_single_shooting_gradient_do_not_allocate() {
         "{allocations} allocations in 50 plans and gradients"
     );
     assert!(gradient.iter().any(|g| *g != 0.0));
+}
+
+/// With a feedback default policy the step allocates nothing either: the pendubot
+/// swing-up with an LQR at upright (affine) and the cart pendulum with a nonlinear,
+/// time-varying law (its Hessian by num-dual), both orders.
+#[test]
+fn a_step_with_a_default_policy_does_not_allocate() {
+    use needle::core::policy::{DefaultPolicy, Lqr};
+    use needle::models::Pendubot;
+
+    struct Swing;
+    impl DefaultPolicy<4, 1> for Swing {
+        fn control<S: Scalar>(&self, t: f64, x: &SVector<S, 4>) -> SVector<S, 1> {
+            SVector::from([x[0].sin() * (-2.0 * (1.0 + 0.1 * t.sin())) - x[1] * x[3] * 0.1])
+        }
+    }
+
+    fn count_steps<C>(
+        mut controller: C,
+        model: &impl ControlAffine<4, 1>,
+        x0: Vector4<f64>,
+    ) -> (usize, usize)
+    where
+        C: FnMut(f64, &Vector4<f64>) -> (bool, SVector<f64, 1>),
+    {
+        let mut x = x0;
+        let (mut accepted, mut before) = (0, 0);
+        for i in 0..210 {
+            if i == 10 {
+                before = ALLOCATIONS.load(Ordering::Relaxed);
+                COUNTED.set(true);
+            }
+            let (was_accepted, u) = controller(i as f64 * 0.01, &x);
+            accepted += usize::from(was_accepted && i >= 10);
+            x = needle::core::derivatives::rk4_step(model, &x, &u, 0.01);
+        }
+        COUNTED.set(false);
+        (ALLOCATIONS.load(Ordering::Relaxed) - before, accepted)
+    }
+
+    let weights = SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 10.0, 1.0, 1.0));
+    let upright = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let cost = QuadraticCost::new(weights, SMatrix::<f64, 1, 1>::new(0.1), weights, upright)
+        .unwrap()
+        .with_angles(&[0, 1])
+        .unwrap();
+    let lqr = Lqr::at_equilibrium(&Pendubot::default(), &cost, upright, SVector::zeros()).unwrap();
+    for order in [Order::First, Order::Second] {
+        let mut pendubot = NeedleController::builder(Pendubot::default(), cost.clone())
+            .order(order)
+            .horizon(1.0)
+            .bounds(SVector::from([-15.0]), SVector::from([15.0]))
+            .default_policy(lqr.clone())
+            .build()
+            .unwrap();
+        let (allocations, accepted) = count_steps(
+            |t, x| {
+                let report = pendubot.step(t, x).unwrap();
+                let u = pendubot.controls()[0];
+                pendubot.advance();
+                (report.accepted, u)
+            },
+            &Pendubot::default(),
+            Vector4::new(0.1, 0.0, 0.0, 0.0),
+        );
+        assert_eq!(
+            allocations, 0,
+            "pendubot, {order:?}: {allocations} allocations in 200 steps"
+        );
+        assert!(
+            accepted > 20,
+            "pendubot, {order:?}: the steps did real work ({accepted})"
+        );
+
+        let mut cart = NeedleController::builder(
+            CartPendulum::default(),
+            needle::paper::cart_pendulum_swing_up_cost(0.3),
+        )
+        .order(order)
+        .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+        .default_policy(Swing)
+        .build()
+        .unwrap();
+        let (allocations, accepted) = count_steps(
+            |t, x| {
+                let report = cart.step(t, x).unwrap();
+                let u = cart.controls()[0];
+                cart.advance();
+                (report.accepted, u)
+            },
+            &CartPendulum::default(),
+            Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0),
+        );
+        assert_eq!(
+            allocations, 0,
+            "cart, {order:?}: {allocations} allocations in 200 steps"
+        );
+        assert!(
+            accepted > 20,
+            "cart, {order:?}: the steps did real work ({accepted})"
+        );
+    }
 }

@@ -549,6 +549,41 @@ pub(crate) fn gradient_by_ad<const NX: usize>(
     gradient
 }
 
+/// μ(x) and Dₓμ(x) of a vector function written over any scalar (a default policy), by
+/// one forward-mode pass with dual numbers of NX directions.
+pub(crate) fn policy_jacobian_by_ad<const NX: usize, const NU: usize>(
+    mu: impl Fn(&SVector<DualSVec64<NX>, NX>) -> SVector<DualSVec64<NX>, NU>,
+    x: &SVector<f64, NX>,
+) -> (SVector<f64, NU>, SMatrix<f64, NU, NX>) {
+    let seeded: SVector<DualSVec64<NX>, NX> = SVector::from_fn(|k, _| {
+        DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NX>, U1, k))
+    });
+    let u = mu(&seeded);
+    let entry = |d: &DualSVec64<NX>, c: usize| d.eps.0.as_ref().map_or(0.0, |eps| eps[c]);
+    (u.map(|d| d.re), SMatrix::from_fn(|i, c| entry(&u[i], c)))
+}
+
+/// Σⱼ wⱼ·D²ₓμⱼ(x) of a vector function written over any scalar, by one second-order
+/// forward-mode pass on the scalar w·μ (made exactly symmetric).
+pub(crate) fn policy_weighted_hessian_by_ad<const NX: usize, const NU: usize>(
+    mu: impl Fn(&SVector<Dual2SVec64<NX>, NX>) -> SVector<Dual2SVec64<NX>, NU>,
+    x: &SVector<f64, NX>,
+    weights: &SVector<f64, NU>,
+) -> SMatrix<f64, NX, NX> {
+    let (_, h) = gradient_hessian_by_ad(
+        |y| {
+            let u = mu(y);
+            let mut s = Dual2SVec64::<NX>::from(0.0);
+            for j in 0..NU {
+                s += u[j] * weights[j];
+            }
+            s
+        },
+        x,
+    );
+    h
+}
+
 /// ∇φ(x) and ∇²φ(x) by one second-order forward-mode pass; the Hessian is made exactly
 /// symmetric, (H + Hᵀ)/2, so that the Ω equation keeps Ω symmetric bit for bit.
 pub(crate) fn gradient_hessian_by_ad<const NX: usize>(

@@ -78,4 +78,27 @@ pub enum Error {
         /// The smallest eigenvalue of R + λ/2·H₂.
         min_eigenvalue: f64,
     },
+    /// An LQR's goal is not an equilibrium of the model under its goal control.
+    #[error(
+        "the goal is not an equilibrium: ‖f(x_goal, u_goal)‖∞ = {residual} exceeds {tolerance}"
+    )]
+    NotEquilibrium {
+        /// ‖f(x_goal, u_goal)‖∞.
+        residual: f64,
+        /// The largest ‖f‖∞ accepted.
+        tolerance: f64,
+    },
+    /// The Riccati equation has no stabilizing solution: (A, B) is not stabilizable or
+    /// (Q, A) not detectable at the goal.
+    #[error("no stabilizing LQR: {reason}")]
+    NotStabilizable {
+        /// What the solver found.
+        reason: String,
+    },
+    /// A default policy returned a non-finite control.
+    #[error("the default policy returned a non-finite control at t = {time} s")]
+    PolicyNotFinite {
+        /// The time at which it did.
+        time: f64,
+    },
 }

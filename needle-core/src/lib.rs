@@ -14,6 +14,7 @@
 #![deny(missing_docs)]
 
 pub mod baselines;
+mod control_law;
 pub mod controller;
 pub mod cost;
 pub mod derivatives;
@@ -22,6 +23,7 @@ pub mod horizon;
 mod integrate;
 mod layout;
 pub mod mode_insertion;
+pub mod policy;
 pub mod rollout;
 pub mod system;
 #[cfg(test)]
@@ -37,6 +39,7 @@ pub use derivatives::{Derivatives, PointDerivatives};
 pub use error::Error;
 pub use horizon::{Horizon, Nominal};
 pub use mode_insertion::{ModeInsertion, QuadraticModel};
+pub use policy::{DefaultPolicy, Lqr, OpenLoop};
 pub use rollout::Rollout;
 pub use system::{ControlAffine, Scalar};
 
@@ -56,6 +59,7 @@ pub mod prelude {
     pub use crate::error::Error;
     pub use crate::horizon::{Horizon, Nominal};
     pub use crate::mode_insertion::{ModeInsertion, QuadraticModel};
+    pub use crate::policy::{DefaultPolicy, Lqr, OpenLoop};
     pub use crate::rollout::Rollout;
     pub use crate::system::{ControlAffine, Scalar};
 }

@@ -1,6 +1,7 @@
 //! The mode insertion gradient (MIG, eq. 4) and Hessian (MIH, eq. 5) at one
 //! application time, and the actions built on them (eqs. 9, 10).
 
+use crate::control_law::LawPoint;
 use crate::derivatives::PointDerivatives;
 use crate::error::Error;
 use nalgebra::{DMatrix, SMatrix, SVector};
@@ -29,6 +30,7 @@ pub struct ModeInsertion<const NX: usize, const NU: usize> {
     r: SMatrix<f64, NU, NU>,
     control_reference: SVector<f64, NU>,
     control_reference_rate: SVector<f64, NU>,
+    policy: Option<LawPoint<NX, NU>>,
 }
 
 /// Up to this many inputs [`QuadraticModel::minimize_in_box`] enumerates the 3^NU faces
@@ -538,7 +540,35 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
             r,
             control_reference: SVector::zeros(),
             control_reference_rate: SVector::zeros(),
+            policy: None,
         }
+    }
+
+    /// The same insertion into a feedback default v = μ(t, x) (a
+    /// [`DefaultPolicy`](crate::policy::DefaultPolicy)) whose Jacobian Dₓv and rate ∂ₜv at
+    /// τ are given (zero rows where μ is clamped). `rho` and `omega` must then be the
+    /// closed loop's, as a [`Rollout::closed_loop`](crate::Rollout::closed_loop) gives
+    /// them. MIG keeps its form; MIH gains σᵀ(Dₓv·(f₁ − 2f₂) − ∂ₜv) with
+    /// σ = hᵀρ + R(v − u_ref).
+    pub fn with_default_policy(
+        mut self,
+        jacobian: SMatrix<f64, NU, NX>,
+        rate: SVector<f64, NU>,
+    ) -> Self {
+        self.policy = Some(LawPoint {
+            control: self.v,
+            jacobian,
+            rate,
+        });
+        self
+    }
+
+    /// MIH(v), the second derivative for inserting the default's own value v(τ): zero
+    /// for an open-loop default, −σᵀ(Dₓv·f₁ + ∂ₜv) for a feedback one (holding v(τ)
+    /// constant is not following the policy). The quadratic model's value at u is
+    /// [`QuadraticModel::value`] plus λ²/2 times this.
+    pub fn default_control_mih(&self) -> f64 {
+        self.terms().mih_at_default()
     }
 
     /// The same insertion for a cost that measures the control effort from u_ref(t):
@@ -588,6 +618,7 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
             r_factor: None,
             control_reference: self.control_reference,
             control_reference_rate: self.control_reference_rate,
+            policy: self.policy.as_ref(),
         }
     }
 
@@ -746,6 +777,8 @@ pub(crate) struct InsertionTerms<'a, D, const NX: usize, const NU: usize> {
     pub(crate) control_reference: SVector<f64, NU>,
     /// u̇_ref(τ).
     pub(crate) control_reference_rate: SVector<f64, NU>,
+    /// Dₓv and ∂ₜv of a feedback default at τ (`None` for an open-loop default).
+    pub(crate) policy: Option<&'a LawPoint<NX, NU>>,
 }
 
 /// Whether a vector is zero: the control-reference terms are skipped then, so that a
@@ -876,10 +909,31 @@ impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms
         let mih = df.dot(&(self.omega * df))
             + (dot_in_order(&rho_a2, &f2) + dot_in_order(&rho_a1, &(f1 - f2 * 2.0)))
             - self.running_gradient.dot(&df);
-        if is_zero(&self.control_reference_rate) {
+        let mih = if is_zero(&self.control_reference_rate) {
             mih
         } else {
             mih - self.control_reference_rate.dot(&(self.r * (u - self.v)))
+        };
+        match self.policy {
+            // σᵀ(Dₓv·(f₁ − 2f₂) − ∂ₜv), σ = hᵀρ + R(v − u_ref).
+            Some(policy) => {
+                let sigma = self.mig_gradient_at_default();
+                mih + sigma.dot(&(policy.jacobian * (f1 - f2 * 2.0) - policy.rate))
+            }
+            None => mih,
+        }
+    }
+
+    /// MIH(v): zero for an open-loop default; −σᵀ(Dₓv·f₁ + ∂ₜv) for a feedback one
+    /// (holding v(τ) constant is not following the policy).
+    pub(crate) fn mih_at_default(&self) -> f64 {
+        match self.policy {
+            Some(policy) => {
+                let sigma = self.mig_gradient_at_default();
+                let f1 = self.derivatives.dynamics(self.v);
+                -sigma.dot(&(policy.jacobian * f1 + policy.rate))
+            }
+            None => 0.0,
         }
     }
 
@@ -939,6 +993,11 @@ impl<D: PointJacobians<NX, NU>, const NX: usize, const NU: usize> InsertionTerms
         let h2 = m + m.transpose() + s + s.transpose();
         if !is_zero(&self.control_reference_rate) {
             b -= self.r * self.control_reference_rate;
+        }
+        if let Some(policy) = self.policy {
+            // −2σᵀDₓv·h·δ.
+            let sigma = self.gradient_from(&d.fields().tr_mul(self.rho));
+            b -= (policy.jacobian * d.fields()).tr_mul(&sigma) * 2.0;
         }
         (h2, b)
     }

@@ -1,5 +1,6 @@
 //! A rollout: x forward, ρ and Ω backward, under a default control.
 
+use crate::control_law::{ClosedLoopLaw, LawPoint};
 use crate::cost::{Cost, QuadraticCost, check_cost_for_model};
 use crate::derivatives::{Derivatives, PointDerivatives};
 use crate::error::Error;
@@ -7,6 +8,7 @@ use crate::horizon::{Horizon, Nominal};
 use crate::integrate::{self, AdjointTrajectory, Record, Simulator};
 use crate::layout::DriftAndFields;
 use crate::mode_insertion::ModeInsertion;
+use crate::policy::DefaultPolicy;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
@@ -56,6 +58,9 @@ pub struct Rollout<'a, S, const NX: usize, const NU: usize, C = QuadraticCost<NX
     rho: Vec<SVector<f64, NX>>,
     omega: Vec<SMatrix<f64, NX, NX>>,
     total_cost: f64,
+    /// A closed-loop rollout's default control and its derivatives at every node
+    /// (empty for an open-loop one).
+    node_laws: Vec<LawPoint<NX, NU>>,
 }
 
 impl<'a, S, C, const NX: usize, const NU: usize> Rollout<'a, S, NX, NU, C>
@@ -100,7 +105,7 @@ where
             dt: horizon.dt(),
         };
         let mut states = vec![x0; n + 1];
-        let total_cost = simulator.simulate(0.0, &controls, &mut states, Record::default())?;
+        let total_cost = simulator.simulate(0.0, &controls[..], &mut states, Record::default())?;
         let mut rho = vec![SVector::zeros(); n + 1];
         let mut omega = vec![SMatrix::zeros(); n + 1];
         let mut workspace = integrate::AdjointWorkspace::new(model);
@@ -129,6 +134,82 @@ where
             rho,
             omega,
             total_cost,
+            node_laws: Vec::new(),
+        })
+    }
+
+    /// Simulates the closed loop of a feedback default `policy` (clamped to `bounds`
+    /// where given) forward from `x0`, then ρ and Ω backward along it with the
+    /// policy's terms (`policy` module): the rollout that a controller with
+    /// [`default_policy`](crate::NeedleControllerBuilder::default_policy) makes before
+    /// any action is stored. [`insertion_at`](Self::insertion_at) then gives the MIG
+    /// and MIH of inserting a constant action into that closed loop, at grid nodes.
+    ///
+    /// # Errors
+    /// As [`new`](Self::new); [`Error::PolicyNotFinite`] where the policy returns a
+    /// non-finite control; [`Error::InvalidBounds`] for bad bounds.
+    pub fn closed_loop<P: DefaultPolicy<NX, NU>>(
+        model: &'a S,
+        cost: &'a C,
+        horizon: &Horizon,
+        x0: SVector<f64, NX>,
+        policy: &P,
+        bounds: Option<(SVector<f64, NU>, SVector<f64, NU>)>,
+    ) -> Result<Self, Error> {
+        if x0.iter().any(|v| !v.is_finite()) {
+            return Err(Error::NonFinite {
+                what: "initial state",
+            });
+        }
+        check_cost_for_model::<S, C, NX, NU>(cost)?;
+        crate::system::validate_input_bounds(bounds.as_ref())?;
+        let n = horizon.steps();
+        let stored = vec![SVector::<f64, NU>::zeros(); n];
+        let shares = vec![1.0; n];
+        let law = ClosedLoopLaw {
+            policy,
+            stored: &stored,
+            shares: &shares,
+            bounds: bounds.as_ref(),
+        };
+        let simulator = Simulator {
+            model,
+            cost,
+            dt: horizon.dt(),
+        };
+        let mut states = vec![x0; n + 1];
+        let total_cost = simulator.simulate(0.0, &law, &mut states, Record::default())?;
+        let mut rho = vec![SVector::zeros(); n + 1];
+        let mut omega = vec![SMatrix::zeros(); n + 1];
+        let mut workspace = integrate::AdjointWorkspace::new(model);
+        let mut node_points = vec![DriftAndFields::zeros(); n + 1];
+        let mut node_jacobians = vec![0.0; (n + 1) * workspace.layout.jacobian_len()];
+        let mut node_gradients = vec![SVector::zeros(); n + 1];
+        let mut node_laws = vec![LawPoint::constant(SVector::zeros()); n + 1];
+        simulator.closed_loop_adjoints(
+            0.0,
+            &law,
+            &states,
+            AdjointTrajectory {
+                node_points: &mut node_points,
+                node_jacobians: &mut node_jacobians,
+                node_gradients: &mut node_gradients,
+                rho: &mut rho,
+                omega: Some(&mut omega),
+            },
+            &mut node_laws,
+            &mut workspace,
+        )?;
+        Ok(Rollout {
+            model,
+            cost,
+            horizon: *horizon,
+            controls: node_laws[..n].iter().map(|l| l.control).collect(),
+            states,
+            rho,
+            omega,
+            total_cost,
+            node_laws,
         })
     }
 
@@ -160,7 +241,9 @@ where
     /// cubic Hermite interpolants and Ω is linear.
     ///
     /// # Errors
-    /// [`Error::OutsideHorizon`] for τ outside [0, T) or not finite.
+    /// [`Error::OutsideHorizon`] for τ outside [0, T) or not finite;
+    /// [`Error::InvalidArgument`] for a τ between grid nodes of a
+    /// [`closed_loop`](Self::closed_loop) rollout (its insertions are at the nodes).
     pub fn insertion_at(&self, tau: f64) -> Result<ModeInsertion<NX, NU>, Error> {
         if !tau.is_finite() || tau < 0.0 || tau >= self.horizon.length() {
             return Err(Error::OutsideHorizon {
@@ -172,6 +255,26 @@ where
         let k = self.horizon.step_at(tau);
         let v = self.controls[k];
         let s = (tau - self.horizon.time(k)) / dt;
+        if let Some(law) = self.node_laws.get(k) {
+            if s.abs() >= 1e-9 {
+                return Err(Error::InvalidArgument {
+                    what: "application time",
+                    reason: format!("{tau} lies between grid nodes of a closed-loop rollout"),
+                });
+            }
+            return Ok(self
+                .with_reference(ModeInsertion::new(
+                    tau,
+                    self.states[k],
+                    self.rho[k],
+                    self.omega[k],
+                    law.control,
+                    self.model.point_derivatives(&self.states[k]),
+                    self.cost.state_cost_gradient(tau, &self.states[k]),
+                    self.cost.control_weight(),
+                ))
+                .with_default_policy(law.jacobian, law.rate));
+        }
         if s.abs() < 1e-9 {
             return Ok(self.with_reference(ModeInsertion::new(
                 tau,

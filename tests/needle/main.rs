@@ -12,6 +12,7 @@ mod mode_insertion;
 mod paper_claims;
 mod peers;
 mod physics;
+mod policy;
 mod reproducibility;
 mod rollout_reuse;
 mod shards;

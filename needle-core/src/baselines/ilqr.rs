@@ -268,7 +268,7 @@ where
         let mut states = self.states.clone();
         let total_cost =
             self.simulator()
-                .simulate(0.0, &self.controls, &mut states, Record::default())?;
+                .simulate(0.0, &self.controls[..], &mut states, Record::default())?;
         Ok(IlqrSolution {
             controls: self.controls.clone(),
             states: self.states[..=n].to_vec(),

@@ -7,16 +7,19 @@ use super::{
     ClosedLoop, FailurePolicy, FixedHorizonRun, IterationRecord, NeedleController, Observer,
     StepReport,
 };
+use crate::control_law::ClosedLoopLaw;
 use crate::cost::Cost;
 use crate::error::Error;
 use crate::integrate::{Record, Simulator};
+use crate::policy::DefaultPolicy;
 use crate::system::ControlAffine;
 use nalgebra::SVector;
 
-impl<S, C, const NX: usize, const NU: usize> NeedleController<S, NX, NU, C>
+impl<S, C, P, const NX: usize, const NU: usize> NeedleController<S, NX, NU, C, P>
 where
     S: ControlAffine<NX, NU>,
     C: Cost<NX, NU>,
+    P: DefaultPolicy<NX, NU>,
 {
     /// The fixed-horizon mode (section IV.A): iterates on one horizon from `x0`, each
     /// accepted action becoming part of the default control, for at most `iterations`
@@ -65,17 +68,30 @@ where
             increments: Some(&mut self.running_increments),
             ..Record::default()
         };
-        let final_cost = Simulator {
+        let simulator = Simulator {
             model: &self.model,
             cost: &self.cost,
             dt: self.settings.horizon.dt(),
-        }
-        .simulate(0.0, &self.controls, &mut self.states, record)?;
-        self.prediction =
-            (self.settings.options.reuse_rollout && self.cost.is_time_invariant()).then_some(0);
+        };
+        let final_cost = if P::IS_FEEDBACK {
+            let law = ClosedLoopLaw {
+                policy: &self.policy,
+                stored: &self.controls,
+                shares: &self.shares,
+                bounds: self.settings.options.bounds.as_ref(),
+            };
+            simulator.simulate(0.0, &law, &mut self.states, record)?
+        } else {
+            simulator.simulate(0.0, &self.controls[..], &mut self.states, record)?
+        };
+        self.apply_policy(0.0);
+        self.prediction = (self.settings.options.reuse_rollout
+            && self.cost.is_time_invariant()
+            && (!P::IS_FEEDBACK || self.policy.is_time_invariant()))
+        .then_some(0);
         Ok(FixedHorizonRun {
             iterations: records,
-            controls: self.controls.clone(),
+            controls: self.controls().to_vec(),
             final_cost,
         })
     }
@@ -101,14 +117,14 @@ where
     /// of sample times; [`Error::NonFinite`] for a non-finite `x0`;
     /// [`Error::Diverged`] if the plant's state becomes non-finite (with the time);
     /// any error of [`step`](Self::step).
-    pub fn run_with_plant<P>(
+    pub fn run_with_plant<Plant>(
         &mut self,
-        plant: &P,
+        plant: &Plant,
         x0: SVector<f64, NX>,
         duration: f64,
     ) -> Result<ClosedLoop<NX, NU>, Error>
     where
-        P: ControlAffine<NX, NU>,
+        Plant: ControlAffine<NX, NU>,
     {
         self.run_observed(plant, x0, duration, &mut ())
     }
@@ -117,15 +133,15 @@ where
     ///
     /// # Errors
     /// As [`run_with_plant`](Self::run_with_plant).
-    pub fn run_observed<P>(
+    pub fn run_observed<Plant>(
         &mut self,
-        plant: &P,
+        plant: &Plant,
         x0: SVector<f64, NX>,
         duration: f64,
         observer: &mut impl Observer<NU>,
     ) -> Result<ClosedLoop<NX, NU>, Error>
     where
-        P: ControlAffine<NX, NU>,
+        Plant: ControlAffine<NX, NU>,
     {
         self.run_measured(plant, x0, duration, |_, x| *x, 0, observer)
     }
@@ -145,9 +161,9 @@ where
     /// As [`run_with_plant`](Self::run_with_plant); with [`FailurePolicy::Error`], the
     /// first failed step's error.
     #[allow(clippy::too_many_arguments)]
-    pub fn run_measured<P>(
+    pub fn run_measured<Plant>(
         &mut self,
-        plant: &P,
+        plant: &Plant,
         x0: SVector<f64, NX>,
         duration: f64,
         measure: impl FnMut(f64, &SVector<f64, NX>) -> SVector<f64, NX>,
@@ -155,7 +171,7 @@ where
         observer: &mut impl Observer<NU>,
     ) -> Result<ClosedLoop<NX, NU>, Error>
     where
-        P: ControlAffine<NX, NU>,
+        Plant: ControlAffine<NX, NU>,
     {
         // One report per sample, as the loop's own vectors are sized.
         let samples = duration / self.settings.sample_time;
@@ -187,6 +203,12 @@ where
         self.controls.rotate_left(cells);
         let n = self.controls.len();
         self.controls[n - cells..].fill(SVector::zeros());
+        if P::IS_FEEDBACK {
+            // The cells that enter the horizon are the policy's.
+            self.shares.rotate_left(cells);
+            self.shares[n - cells..].fill(1.0);
+            self.applied.rotate_left(cells);
+        }
         self.prediction = self
             .prediction
             .map(|shift| shift + cells)
@@ -199,11 +221,12 @@ where
     }
 }
 
-impl<S, C, const NX: usize, const NU: usize> RecedingHorizon<NX, NU>
-    for NeedleController<S, NX, NU, C>
+impl<S, C, P, const NX: usize, const NU: usize> RecedingHorizon<NX, NU>
+    for NeedleController<S, NX, NU, C, P>
 where
     S: ControlAffine<NX, NU>,
     C: Cost<NX, NU>,
+    P: DefaultPolicy<NX, NU>,
 {
     type Report = StepReport<NU>;
     type Cost = C;
@@ -248,11 +271,14 @@ where
     /// value (a NaN measurement, a diverging rollout).
     fn falls_back_on(&self, error: &Error) -> bool {
         self.settings.options.failure == FailurePolicy::KeepDefaultControl
-            && matches!(error, Error::Diverged { .. } | Error::NonFinite { .. })
+            && matches!(
+                error,
+                Error::Diverged { .. } | Error::NonFinite { .. } | Error::PolicyNotFinite { .. }
+            )
     }
 
     fn planned_controls(&self) -> &[SVector<f64, NU>] {
-        &self.controls
+        self.controls()
     }
 
     fn recede(&mut self) {

@@ -18,11 +18,13 @@ pub use observer::{CsvObserver, Observer};
 pub use receding::{RecedingHorizon, run_receding_horizon};
 pub use settings::NeedleControllerBuilder;
 
+use crate::control_law::LawPoint;
 use crate::cost::{Cost, QuadraticCost};
 use crate::error::Error;
 use crate::horizon::Horizon;
 use crate::integrate;
 use crate::layout::DriftAndFields;
+use crate::policy::{DefaultPolicy, OpenLoop};
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 use settings::{Options, Settings};
@@ -268,9 +270,27 @@ pub const MAX_SAMPLES: usize = 100_000_000;
 /// # Ok::<(), needle_core::Error>(())
 /// ```
 #[derive(Clone, Debug)]
-pub struct NeedleController<S, const NX: usize, const NU: usize, C = QuadraticCost<NX, NU>> {
+pub struct NeedleController<
+    S,
+    const NX: usize,
+    const NU: usize,
+    C = QuadraticCost<NX, NU>,
+    P = OpenLoop,
+> {
     model: S,
     cost: C,
+    /// The default policy that actions are inserted into ([`OpenLoop`]: the paper's).
+    policy: P,
+    /// The policy's share of each cell's control (1 where no action is stored, 0 where
+    /// one covers the cell); all 0 and unused for an open-loop default.
+    shares: Vec<f64>,
+    candidate_shares: Vec<f64>,
+    best_candidate_shares: Vec<f64>,
+    /// What the plant receives under a feedback default: each cell's control along the
+    /// predicted closed loop (the stored `controls` hold only the actions' share).
+    applied: Vec<SVector<f64, NU>>,
+    /// A feedback default's control and derivatives at every node of the last rollout.
+    node_laws: Vec<LawPoint<NX, NU>>,
     /// R, read from the cost once.
     control_weight: SMatrix<f64, NU, NU>,
     /// R's Cholesky factor, computed once for the first-order action at every node
@@ -319,6 +339,7 @@ where
         NeedleControllerBuilder {
             model,
             cost,
+            policy: OpenLoop,
             horizon: 1.2,
             dt: 0.01,
             sample_time: None,
@@ -344,7 +365,14 @@ where
             },
         }
     }
+}
 
+impl<S, C, P, const NX: usize, const NU: usize> NeedleController<S, NX, NU, C, P>
+where
+    S: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
+    P: DefaultPolicy<NX, NU>,
+{
     /// The model.
     pub fn model(&self) -> &S {
         &self.model
@@ -357,13 +385,30 @@ where
     pub fn horizon(&self) -> &Horizon {
         &self.settings.horizon
     }
-    /// The stored default control, one sample per step of the horizon.
-    pub fn controls(&self) -> &[SVector<f64, NU>] {
-        &self.controls
+    /// The default policy.
+    pub fn policy(&self) -> &P {
+        &self.policy
     }
-    /// Forgets every stored action (the default control becomes 0).
+    /// The default control, one sample per step of the horizon, the first sample's
+    /// cells first: what the plant receives. Under a feedback
+    /// [`default_policy`](NeedleControllerBuilder::default_policy) each cell's control
+    /// along the predicted closed loop (the stored actions, and the policy where none
+    /// covers the cell), from the last step's state; cell 0 is μ at that state.
+    pub fn controls(&self) -> &[SVector<f64, NU>] {
+        if P::IS_FEEDBACK {
+            &self.applied
+        } else {
+            &self.controls
+        }
+    }
+    /// Forgets every stored action (the default control becomes the policy's, 0 for
+    /// the open-loop default).
     pub fn reset(&mut self) {
         self.controls.fill(SVector::zeros());
+        if P::IS_FEEDBACK {
+            self.shares.fill(1.0);
+            self.applied.fill(SVector::zeros());
+        }
         self.prediction = None;
     }
 }

@@ -3,11 +3,13 @@
 use super::{
     ApplicationTime, FailurePolicy, LineSearch, NeedleController, NonConvexPolicy, Order, Window,
 };
+use crate::control_law::LawPoint;
 use crate::cost::{Cost, QuadraticCost, check_cost_for_model};
 use crate::error::Error;
 use crate::horizon::Horizon;
 use crate::integrate;
 use crate::layout::DriftAndFields;
+use crate::policy::{DefaultPolicy, OpenLoop};
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
@@ -39,20 +41,55 @@ pub(super) struct Settings<const NU: usize> {
 
 /// Builds a [`NeedleController`], validating every setting in [`build`](Self::build).
 #[derive(Clone, Debug)]
-pub struct NeedleControllerBuilder<S, const NX: usize, const NU: usize, C = QuadraticCost<NX, NU>> {
+pub struct NeedleControllerBuilder<
+    S,
+    const NX: usize,
+    const NU: usize,
+    C = QuadraticCost<NX, NU>,
+    P = OpenLoop,
+> {
     pub(super) model: S,
     pub(super) cost: C,
+    pub(super) policy: P,
     pub(super) horizon: f64,
     pub(super) dt: f64,
     pub(super) sample_time: Option<f64>,
     pub(super) options: Options<NU>,
 }
 
-impl<S, C, const NX: usize, const NU: usize> NeedleControllerBuilder<S, NX, NU, C>
+impl<S, C, P, const NX: usize, const NU: usize> NeedleControllerBuilder<S, NX, NU, C, P>
 where
     S: ControlAffine<NX, NU>,
     C: Cost<NX, NU>,
+    P: DefaultPolicy<NX, NU>,
 {
+    /// The default control u₁ = μ(t, x) that actions are inserted into (default
+    /// [`OpenLoop`], the paper's: the stored actions, zero elsewhere). With a feedback
+    /// policy (an [`Lqr`](crate::policy::Lqr) at the goal, a PD law, your own) the
+    /// nominal rollout simulates the closed loop — in each cell the stored action where
+    /// one covers it, else μ(t, x) clamped to the box — the adjoints integrate along it
+    /// with the policy's terms, and the plant receives the policy's control where no
+    /// action is stored ([`controls`](NeedleController::controls)).
+    ///
+    /// Under a feedback policy, first order's
+    /// [`SensitivityGuidedDuration`](super::LineSearch::SensitivityGuidedDuration)
+    /// searches as [`Duration`](super::LineSearch::Duration) does (its forward
+    /// sensitivity is the open loop's).
+    pub fn default_policy<Q: DefaultPolicy<NX, NU>>(
+        self,
+        policy: Q,
+    ) -> NeedleControllerBuilder<S, NX, NU, C, Q> {
+        NeedleControllerBuilder {
+            model: self.model,
+            cost: self.cost,
+            policy,
+            horizon: self.horizon,
+            dt: self.dt,
+            sample_time: self.sample_time,
+            options: self.options,
+        }
+    }
+
     /// First or second order (default second).
     pub fn order(mut self, order: Order) -> Self {
         self.options.order = order;
@@ -171,7 +208,7 @@ where
     /// or NaN bounds; [`Error::InvalidWeight`] for a cost whose R is not finite,
     /// symmetric and positive semidefinite; [`Error::NamesMismatch`] for a cost that
     /// names states or inputs other than the model's.
-    pub fn build(self) -> Result<NeedleController<S, NX, NU, C>, Error> {
+    pub fn build(self) -> Result<NeedleController<S, NX, NU, C, P>, Error> {
         check_cost_for_model::<S, C, NX, NU>(&self.cost)?;
         let invalid = |what: &'static str, reason: String| Error::InvalidArgument { what, reason };
         let horizon = Horizon::new(self.horizon, self.dt)?;
@@ -205,6 +242,14 @@ where
             ));
         }
         crate::system::validate_input_bounds(self.options.bounds.as_ref())?;
+        if self.options.order == Order::First && self.cost.control_weight().cholesky().is_none() {
+            return Err(Error::InvalidWeight {
+                which: "R",
+                reason: "is not positive definite: the first-order action u = u_ref − R⁻¹hᵀρ \
+                         needs it (a singular R is meaningful only for second order in a box)"
+                    .into(),
+            });
+        }
         let (initial, trust, halvings, armijo) = match self.options.line_search {
             LineSearch::Duration {
                 initial,
@@ -267,6 +312,12 @@ where
                 sample_time: ts,
             },
             model: self.model,
+            policy: self.policy,
+            shares: vec![if P::IS_FEEDBACK { 1.0 } else { 0.0 }; n],
+            candidate_shares: vec![0.0; n],
+            best_candidate_shares: vec![0.0; n],
+            applied: vec![SVector::zeros(); n],
+            node_laws: vec![LawPoint::constant(SVector::zeros()); n + 1],
             control_weight: self.cost.control_weight(),
             control_weight_factor: self.cost.control_weight().cholesky(),
             cost: self.cost,

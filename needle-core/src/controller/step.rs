@@ -6,11 +6,13 @@ use super::{
     ActionKind, ApplicationTime, LineSearch, NeedleController, NonConvexPolicy, Order, StepReport,
     Window,
 };
+use crate::control_law::{ClosedLoopLaw, ControlLaw};
 use crate::cost::Cost;
 use crate::error::Error;
 use crate::integrate::{AdjointTrajectory, Record, Simulator};
 use crate::layout::StructuredPoint;
 use crate::mode_insertion::{InsertionTerms, PointJacobians};
+use crate::policy::DefaultPolicy;
 use crate::system::ControlAffine;
 use nalgebra::SVector;
 
@@ -84,10 +86,11 @@ pub(super) fn check_finite<const N: usize>(
     }
 }
 
-impl<S, C, const NX: usize, const NU: usize> NeedleController<S, NX, NU, C>
+impl<S, C, P, const NX: usize, const NU: usize> NeedleController<S, NX, NU, C, P>
 where
     S: ControlAffine<NX, NU>,
     C: Cost<NX, NU>,
+    P: DefaultPolicy<NX, NU>,
 {
     fn saturate(&self, u: SVector<f64, NU>) -> SVector<f64, NU> {
         match &self.settings.options.bounds {
@@ -121,12 +124,23 @@ where
             }
             Order::Second => {
                 let model = insertion.quadratic_model(lambda);
+                // A feedback default's MIH(v) ≠ 0: the model's value at δ = 0.
+                let offset = if P::IS_FEEDBACK {
+                    0.5 * lambda * lambda * insertion.mih_at_default()
+                } else {
+                    0.0
+                };
                 let boxed = match (
                     &self.settings.options.bounds,
                     self.settings.options.clipped_newton,
                 ) {
                     (Some((lo, hi)), false) => {
-                        if model.exceeds_in_box(lo, hi, incumbent) {
+                        let level = if P::IS_FEEDBACK {
+                            incumbent - offset
+                        } else {
+                            incumbent
+                        };
+                        if model.exceeds_in_box(lo, hi, level) {
                             return Ok(None);
                         }
                         Some(model.minimize_in_box(lo, hi))
@@ -154,10 +168,15 @@ where
                         },
                     },
                 };
+                let value = model.value(&u);
                 Ok(Some(NodeAction {
                     u,
                     kind,
-                    predicted: model.value(&u),
+                    predicted: if P::IS_FEEDBACK {
+                        value + offset
+                    } else {
+                        value
+                    },
                     gradient: model.gradient,
                 }))
             }
@@ -184,6 +203,21 @@ where
             let overlap = (b.min(c1) - a.max(c0)).max(0.0) / dt;
             if overlap > 0.0 {
                 out[k] = controls[k] + (u - controls[k]) * (overlap.min(1.0) * gamma);
+            }
+        }
+    }
+
+    /// The policy's shares after blending an action over [a, b] with scale `gamma`: a
+    /// cell covered by a fraction φ keeps (1 − φ·γ) of its share.
+    fn blend_shares(dt: f64, shares: &[f64], out: &mut [f64], a: f64, b: f64, gamma: f64) {
+        out.copy_from_slice(shares);
+        let first = ((a / dt).floor().max(0.0)) as usize;
+        let last = ((b / dt).ceil() as usize).min(shares.len());
+        for k in first..last {
+            let (c0, c1) = (k as f64 * dt, (k + 1) as f64 * dt);
+            let overlap = (b.min(c1) - a.max(c0)).max(0.0) / dt;
+            if overlap > 0.0 {
+                out[k] = shares[k] * (1.0 - overlap.min(1.0) * gamma);
             }
         }
     }
@@ -231,19 +265,42 @@ where
             return Err(Error::NonFinite { what: "time" });
         }
         // Whether this step keeps its trajectory for the next one to reuse.
-        let predicting = self.settings.options.reuse_rollout && self.cost.is_time_invariant();
+        let predicting = self.settings.options.reuse_rollout
+            && self.cost.is_time_invariant()
+            && (!P::IS_FEEDBACK || self.policy.is_time_invariant());
         let j0 = self.simulate_nominal(t0, x0, predicting)?;
         self.integrate_adjoints(t0)?;
         let (k, action) = self.choose_application_time(t0)?;
         let mut report = self.report_at(t0, j0, k, &action)?;
         if action.predicted >= 0.0 && report.mig >= 0.0 {
             self.prediction = predicting.then_some(0);
+            self.apply_policy(t0);
             return Ok(report);
         }
         let best = self.search_duration(t0, k, &action.u, predicting, deadline, &mut report);
         self.store(best, predicting, &mut report);
         self.prediction = predicting.then_some(0);
+        self.apply_policy(t0);
         Ok(report)
+    }
+
+    /// Under a feedback default: what the plant receives, each cell's control along
+    /// the stored trajectory of the new default (nothing to do for an open-loop one).
+    #[inline(always)]
+    pub(super) fn apply_policy(&mut self, t0: f64) {
+        if !P::IS_FEEDBACK {
+            return;
+        }
+        let dt = self.settings.horizon.dt();
+        let law = ClosedLoopLaw {
+            policy: &self.policy,
+            stored: &self.controls,
+            shares: &self.shares,
+            bounds: self.settings.options.bounds.as_ref(),
+        };
+        for (k, applied) in self.applied.iter_mut().enumerate() {
+            *applied = law.control(k, t0 + k as f64 * dt, &self.states[k]);
+        }
     }
 
     /// Step 1: x and the running cost under the default control from `x0`, reused from
@@ -267,12 +324,22 @@ where
                     cumulative: Some(&mut self.running_before),
                     increments: predicting.then_some(&mut self.running_increments[..]),
                 };
-                Simulator {
+                let simulator = Simulator {
                     model: &self.model,
                     cost: &self.cost,
                     dt: self.settings.horizon.dt(),
+                };
+                if P::IS_FEEDBACK {
+                    let law = ClosedLoopLaw {
+                        policy: &self.policy,
+                        stored: &self.controls,
+                        shares: &self.shares,
+                        bounds: self.settings.options.bounds.as_ref(),
+                    };
+                    simulator.simulate(t0, &law, &mut self.states, record)
+                } else {
+                    simulator.simulate(t0, &self.controls[..], &mut self.states, record)
                 }
-                .simulate(t0, &self.controls, &mut self.states, record)
             }
         }
     }
@@ -281,28 +348,46 @@ where
     #[inline(always)]
     fn integrate_adjoints(&mut self, t0: f64) -> Result<(), Error> {
         let with_omega = self.settings.options.order == Order::Second;
-        Simulator {
+        let simulator = Simulator {
             model: &self.model,
             cost: &self.cost,
             dt: self.settings.horizon.dt(),
-        }
-        .adjoints(
-            t0,
-            &self.controls,
-            &self.states,
-            AdjointTrajectory {
-                node_points: &mut self.node_points,
-                node_jacobians: &mut self.node_jacobians,
-                node_gradients: &mut self.node_gradients,
-                rho: &mut self.rho,
-                omega: if with_omega {
-                    Some(&mut self.omega)
-                } else {
-                    None
-                },
+        };
+        let trajectory = AdjointTrajectory {
+            node_points: &mut self.node_points,
+            node_jacobians: &mut self.node_jacobians,
+            node_gradients: &mut self.node_gradients,
+            rho: &mut self.rho,
+            omega: if with_omega {
+                Some(&mut self.omega)
+            } else {
+                None
             },
-            &mut self.adjoint_workspace,
-        )
+        };
+        if P::IS_FEEDBACK {
+            let law = ClosedLoopLaw {
+                policy: &self.policy,
+                stored: &self.controls,
+                shares: &self.shares,
+                bounds: self.settings.options.bounds.as_ref(),
+            };
+            simulator.closed_loop_adjoints(
+                t0,
+                &law,
+                &self.states,
+                trajectory,
+                &mut self.node_laws,
+                &mut self.adjoint_workspace,
+            )
+        } else {
+            simulator.adjoints(
+                t0,
+                &self.controls,
+                &self.states,
+                trajectory,
+                &mut self.adjoint_workspace,
+            )
+        }
     }
 
     /// Step 3: the order's action at every candidate node and the node where its model
@@ -410,7 +495,7 @@ where
             self.settings.options.line_search,
         ) {
             (Order::Second, _) => report.mih,
-            (Order::First, LineSearch::SensitivityGuidedDuration { .. }) => {
+            (Order::First, LineSearch::SensitivityGuidedDuration { .. }) if !P::IS_FEEDBACK => {
                 let estimate = self.estimated_mih(t0, k, u);
                 if estimate.is_finite() { estimate } else { 0.0 }
             }
@@ -522,6 +607,9 @@ where
             };
             let (a, b) = window(d);
             Self::blend(dt, &self.controls, &mut self.candidate, a, b, u, gamma);
+            if P::IS_FEEDBACK {
+                Self::blend_shares(dt, &self.shares, &mut self.candidate_shares, a, b, gamma);
+            }
             // Cells before the window are the default control's: start from its state
             // and running cost there.
             let first = ((a / dt).floor().max(0.0) as usize).min(n - 1);
@@ -531,25 +619,46 @@ where
             // tests fail for every larger J, so the simulation may stop early.
             let best_j = best.cost;
             let wanted = |j: f64| j < best_j || (j < j0 && j - j0 <= sufficient_change);
-            let trial = Simulator {
+            let simulator = Simulator {
                 model: &self.model,
                 cost: &self.cost,
                 dt,
-            }
-            .simulate_candidate(
-                t0 + first as f64 * dt,
-                &self.candidate[first..],
-                &mut self.candidate_states[first..],
-                self.running_before[first],
-                predicting.then_some(&mut self.candidate_increments[first..]),
-                wanted,
-            );
+            };
+            let increments = predicting.then_some(&mut self.candidate_increments[first..]);
+            let trial = if P::IS_FEEDBACK {
+                let law = ClosedLoopLaw {
+                    policy: &self.policy,
+                    stored: &self.candidate[first..],
+                    shares: &self.candidate_shares[first..],
+                    bounds: self.settings.options.bounds.as_ref(),
+                };
+                simulator.simulate_candidate(
+                    t0 + first as f64 * dt,
+                    &law,
+                    &mut self.candidate_states[first..],
+                    self.running_before[first],
+                    increments,
+                    wanted,
+                )
+            } else {
+                simulator.simulate_candidate(
+                    t0 + first as f64 * dt,
+                    &self.candidate[first..],
+                    &mut self.candidate_states[first..],
+                    self.running_before[first],
+                    increments,
+                    wanted,
+                )
+            };
             if let Ok(Some(j)) = trial {
                 if j < best.cost {
                     best.cost = j;
                     best.duration = b - a;
                     best.first = first;
                     std::mem::swap(&mut self.best_candidate, &mut self.candidate);
+                    if P::IS_FEEDBACK {
+                        std::mem::swap(&mut self.best_candidate_shares, &mut self.candidate_shares);
+                    }
                     std::mem::swap(&mut self.best_candidate_states, &mut self.candidate_states);
                     std::mem::swap(
                         &mut self.best_candidate_increments,
@@ -573,11 +682,17 @@ where
         let accepted = best.accepted || best.cost < report.cost_before;
         if best.cost < report.cost_before {
             std::mem::swap(&mut self.controls, &mut self.best_candidate);
-            if predicting {
-                // The new default control's trajectory: the nominal one up to the
-                // candidate's first cell, the candidate's from there.
-                let first = best.first;
+            if P::IS_FEEDBACK {
+                std::mem::swap(&mut self.shares, &mut self.best_candidate_shares);
+            }
+            // The new default control's trajectory: the nominal one up to the
+            // candidate's first cell, the candidate's from there (a feedback default's
+            // applied controls are read off it).
+            let first = best.first;
+            if predicting || P::IS_FEEDBACK {
                 self.states[first..].copy_from_slice(&self.best_candidate_states[first..]);
+            }
+            if predicting {
                 self.running_increments[first..]
                     .copy_from_slice(&self.best_candidate_increments[first..]);
             }
@@ -608,17 +723,32 @@ where
             cumulative: Some(&mut self.running_before[kept..]),
             increments: Some(&mut self.running_increments[kept..]),
         };
-        Simulator {
+        let simulator = Simulator {
             model: &self.model,
             cost: &self.cost,
             dt,
+        };
+        if P::IS_FEEDBACK {
+            let law = ClosedLoopLaw {
+                policy: &self.policy,
+                stored: &self.controls[kept..],
+                shares: &self.shares[kept..],
+                bounds: self.settings.options.bounds.as_ref(),
+            };
+            simulator.simulate(
+                t0 + kept as f64 * dt,
+                &law,
+                &mut self.states[kept..],
+                record,
+            )
+        } else {
+            simulator.simulate(
+                t0 + kept as f64 * dt,
+                &self.controls[kept..],
+                &mut self.states[kept..],
+                record,
+            )
         }
-        .simulate(
-            t0 + kept as f64 * dt,
-            &self.controls[kept..],
-            &mut self.states[kept..],
-            record,
-        )
     }
 
     /// The mode insertion at node `k` of the last rollout (of the horizon that starts
@@ -628,10 +758,16 @@ where
         k: usize,
         reference: ControlReference<NU>,
     ) -> InsertionTerms<'_, StructuredPoint<'_, S, NX, NU>, NX, NU> {
+        let (v, policy) = if P::IS_FEEDBACK {
+            (&self.node_laws[k].control, Some(&self.node_laws[k]))
+        } else {
+            (&self.controls[k], None)
+        };
         InsertionTerms {
+            policy,
             rho: &self.rho[k],
             omega: &self.omega[k],
-            v: &self.controls[k],
+            v,
             derivatives: self.node_view(k),
             running_gradient: &self.node_gradients[k],
             r: &self.control_weight,

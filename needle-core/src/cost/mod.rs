@@ -80,6 +80,14 @@ pub trait Cost<const NX: usize, const NU: usize> {
         SVector::zeros()
     }
 
+    /// Which state components the cost treats as angles, whose error it wraps to
+    /// (−π, π] (default none; a [`QuadraticCost`]'s
+    /// [`with_angles`](QuadraticCost::with_angles)). An [`Lqr`](crate::policy::Lqr)
+    /// built from the cost wraps the same components.
+    fn angle_states(&self) -> [bool; NX] {
+        [false; NX]
+    }
+
     /// Whether ℓ and u_ref do not depend on t (default false).
     fn is_time_invariant(&self) -> bool {
         false

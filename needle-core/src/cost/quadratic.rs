@@ -313,6 +313,9 @@ impl<const NX: usize, const NU: usize> Cost<NX, NU> for QuadraticCost<NX, NU> {
     fn control_reference(&self, _t: f64) -> SVector<f64, NU> {
         self.control_reference
     }
+    fn angle_states(&self) -> [bool; NX] {
+        self.angles
+    }
     fn is_time_invariant(&self) -> bool {
         QuadraticCost::is_time_invariant(self)
     }

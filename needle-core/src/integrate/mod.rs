@@ -4,6 +4,9 @@
 //! performs no allocation. A [`Simulator`] carries what every pass shares: the model,
 //! the cost and the step dt.
 
+mod closed_loop;
+
+use crate::control_law::ControlLaw;
 use crate::cost::Cost;
 use crate::error::Error;
 use crate::layout::{DerivativeLayout, DriftAndFields, DynamicsEntries, SMALL_MODEL_STATES};
@@ -58,22 +61,23 @@ impl<M, C> Simulator<'_, M, C> {
     ///
     /// `states` has one more entry than `controls`.
     #[inline(always)]
-    pub(crate) fn simulate<const NX: usize, const NU: usize>(
+    pub(crate) fn simulate<L, const NX: usize, const NU: usize>(
         &self,
         t0: f64,
-        controls: &[SVector<f64, NU>],
+        controls: &L,
         states: &mut [SVector<f64, NX>],
         record: Record<'_>,
     ) -> Result<f64, Error>
     where
         M: ControlAffine<NX, NU>,
         C: Cost<NX, NU>,
+        L: ControlLaw<NX, NU> + ?Sized,
     {
         let never = |_| false;
         let running = self
             .running_until(t0, controls, states, record, never)?
             .expect("a rollout that never gives up runs to the end");
-        let n = controls.len();
+        let n = controls.cells();
         self.plus_terminal(t0 + n as f64 * self.dt, running, &states[n], "cost")
     }
 
@@ -112,10 +116,10 @@ impl<M, C> Simulator<'_, M, C> {
     /// too. For other costs this simulates to the end and applies `wanted` only to the
     /// result. `increments`, if given, receives each step's running cost.
     #[inline(always)]
-    pub(crate) fn simulate_candidate<const NX: usize, const NU: usize>(
+    pub(crate) fn simulate_candidate<L, const NX: usize, const NU: usize>(
         &self,
         t0: f64,
-        controls: &[SVector<f64, NU>],
+        controls: &L,
         states: &mut [SVector<f64, NX>],
         prefix: f64,
         increments: Option<&mut [f64]>,
@@ -124,6 +128,7 @@ impl<M, C> Simulator<'_, M, C> {
     where
         M: ControlAffine<NX, NU>,
         C: Cost<NX, NU>,
+        L: ControlLaw<NX, NU> + ?Sized,
     {
         let give_up_early = self.cost.has_nonnegative_terms();
         let give_up = |running: f64| give_up_early && !wanted(prefix + running);
@@ -134,7 +139,7 @@ impl<M, C> Simulator<'_, M, C> {
         let Some(running) = self.running_until(t0, controls, states, record, give_up)? else {
             return Ok(None);
         };
-        let n = controls.len();
+        let n = controls.cells();
         let j = self.plus_terminal(t0 + n as f64 * self.dt, running, &states[n], "cost")?;
         let total = prefix + j;
         Ok(wanted(total).then_some(total))
@@ -147,10 +152,10 @@ impl<M, C> Simulator<'_, M, C> {
     /// Each step adds the RK4 quadrature of ℓ at the stage points and the control cost
     /// at the step's midpoint times dt (exact for a constant u_ref).
     #[inline(always)]
-    fn running_until<const NX: usize, const NU: usize>(
+    fn running_until<L, const NX: usize, const NU: usize>(
         &self,
         t0: f64,
-        controls: &[SVector<f64, NU>],
+        controls: &L,
         states: &mut [SVector<f64, NX>],
         record: Record<'_>,
         give_up: impl Fn(f64) -> bool,
@@ -158,6 +163,7 @@ impl<M, C> Simulator<'_, M, C> {
     where
         M: ControlAffine<NX, NU>,
         C: Cost<NX, NU>,
+        L: ControlLaw<NX, NU> + ?Sized,
     {
         let (model, cost, dt) = (self.model, self.cost, self.dt);
         let Record {
@@ -166,26 +172,33 @@ impl<M, C> Simulator<'_, M, C> {
             mut increments,
         } = record;
         let mut running = running_start;
-        for (k, u) in controls.iter().enumerate() {
+        let n = controls.cells();
+        for k in 0..n {
             if let Some(c) = cumulative.as_deref_mut() {
                 c[k] = running;
             }
             let t = t0 + k as f64 * dt;
             let x = states[k];
-            let k1 = model.dynamics(&x, u);
-            let x2 = x + k1 * (dt / 2.0);
-            let k2 = model.dynamics(&x2, u);
-            let x3 = x + k2 * (dt / 2.0);
-            let k3 = model.dynamics(&x3, u);
-            let x4 = x + k3 * dt;
-            let k4 = model.dynamics(&x4, u);
-            let next = x + (k1 + (k2 + k3) * 2.0 + k4) * (dt / 6.0);
-            let l1 = cost.state_cost_at(t, &x);
-            let l2 = cost.state_cost_at(t + dt / 2.0, &x2);
-            let l3 = cost.state_cost_at(t + dt / 2.0, &x3);
-            let l4 = cost.state_cost_at(t + dt, &x4);
-            let increment = (l1 + 2.0 * (l2 + l3) + l4) * (dt / 6.0)
-                + cost.control_cost_at(t + dt / 2.0, u) * dt;
+            let (next, increment) = if L::FEEDBACK {
+                closed_loop_step(model, cost, controls, k, t, dt, &x)?
+            } else {
+                let u = controls.stored(k);
+                let k1 = model.dynamics(&x, u);
+                let x2 = x + k1 * (dt / 2.0);
+                let k2 = model.dynamics(&x2, u);
+                let x3 = x + k2 * (dt / 2.0);
+                let k3 = model.dynamics(&x3, u);
+                let x4 = x + k3 * dt;
+                let k4 = model.dynamics(&x4, u);
+                let next = x + (k1 + (k2 + k3) * 2.0 + k4) * (dt / 6.0);
+                let l1 = cost.state_cost_at(t, &x);
+                let l2 = cost.state_cost_at(t + dt / 2.0, &x2);
+                let l3 = cost.state_cost_at(t + dt / 2.0, &x3);
+                let l4 = cost.state_cost_at(t + dt, &x4);
+                let increment = (l1 + 2.0 * (l2 + l3) + l4) * (dt / 6.0)
+                    + cost.control_cost_at(t + dt / 2.0, u) * dt;
+                (next, increment)
+            };
             if let Some(record) = increments.as_deref_mut() {
                 record[k] = increment;
             }
@@ -202,16 +215,62 @@ impl<M, C> Simulator<'_, M, C> {
             }
         }
         if let Some(c) = cumulative {
-            c[controls.len()] = running;
+            c[n] = running;
         }
         if !running.is_finite() {
             return Err(Error::Diverged {
                 what: "running cost",
-                time: t0 + controls.len() as f64 * dt,
+                time: t0 + n as f64 * dt,
             });
         }
         Ok(Some(running))
     }
+}
+
+/// One RK4 step of the closed loop of cell `k` of a feedback law from (t, x): the law
+/// evaluated at every stage, the running cost ℓ + ½‖u − u_ref‖²_R by RK4 quadrature at
+/// the stages. A non-finite control is the policy's error.
+#[inline(always)]
+fn closed_loop_step<M, C, L, const NX: usize, const NU: usize>(
+    model: &M,
+    cost: &C,
+    law: &L,
+    k: usize,
+    t: f64,
+    dt: f64,
+    x: &SVector<f64, NX>,
+) -> Result<(SVector<f64, NX>, f64), Error>
+where
+    M: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
+    L: ControlLaw<NX, NU> + ?Sized,
+{
+    let control = |t: f64, x: &SVector<f64, NX>| {
+        let u = law.control(k, t, x);
+        if all_finite(&u) {
+            Ok(u)
+        } else {
+            Err(Error::PolicyNotFinite { time: t })
+        }
+    };
+    let (t_mid, t_end) = (t + dt / 2.0, t + dt);
+    let u1 = control(t, x)?;
+    let k1 = model.dynamics(x, &u1);
+    let x2 = x + k1 * (dt / 2.0);
+    let u2 = control(t_mid, &x2)?;
+    let k2 = model.dynamics(&x2, &u2);
+    let x3 = x + k2 * (dt / 2.0);
+    let u3 = control(t_mid, &x3)?;
+    let k3 = model.dynamics(&x3, &u3);
+    let x4 = x + k3 * dt;
+    let u4 = control(t_end, &x4)?;
+    let k4 = model.dynamics(&x4, &u4);
+    let next = x + (k1 + (k2 + k3) * 2.0 + k4) * (dt / 6.0);
+    let l1 = cost.running_cost_at(t, x, &u1);
+    let l2 = cost.running_cost_at(t_mid, &x2, &u2);
+    let l3 = cost.running_cost_at(t_mid, &x3, &u3);
+    let l4 = cost.running_cost_at(t_end, &x4, &u4);
+    Ok((next, (l1 + 2.0 * (l2 + l3) + l4) * (dt / 6.0)))
 }
 
 /// Advances a plant over one sample under `applied` (one control per dt), from
@@ -844,14 +903,14 @@ mod tests {
             };
             let mut states = vec![x0; 101];
             let full = simulator
-                .simulate(0.3, &controls, &mut states, Record::default())
+                .simulate(0.3, &controls[..], &mut states, Record::default())
                 .unwrap();
             for fraction in [0.0, 0.1, 0.5, 0.99, 1.0, 1.01, 2.0] {
                 let bound = prefix + full * fraction;
                 let mut trial = vec![Vector2::new(f64::NAN, f64::NAN); 101];
                 trial[0] = x0;
                 let got = simulator
-                    .simulate_candidate(0.3, &controls, &mut trial, prefix, None, |j| j < bound)
+                    .simulate_candidate(0.3, &controls[..], &mut trial, prefix, None, |j| j < bound)
                     .unwrap();
                 let expected = prefix + full;
                 assert_eq!(got, (expected < bound).then_some(expected), "bound {bound}");

@@ -1,0 +1,171 @@
+//! The default control of each cell of a rollout: a stored open-loop sample, or the
+//! stored share of an action plus the rest of a feedback policy clamped to the box.
+
+use crate::policy::DefaultPolicy;
+use nalgebra::{SMatrix, SVector};
+
+/// The default control u₁ on each cell [k·dt, (k+1)·dt) of a rollout, as the
+/// simulations and the adjoint passes evaluate it.
+pub(crate) trait ControlLaw<const NX: usize, const NU: usize> {
+    /// Whether a cell's control depends on the state: known at compile time, so that
+    /// an open-loop rollout compiles to the loops it always had.
+    const FEEDBACK: bool;
+
+    /// How many cells.
+    fn cells(&self) -> usize;
+
+    /// The stored sample of cell k: the whole control of an open-loop law, the
+    /// actions' share of a feedback law.
+    fn stored(&self, k: usize) -> &SVector<f64, NU>;
+
+    /// The control of cell k at (t, x).
+    fn control(&self, k: usize, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NU>;
+
+    /// The control of cell k at (t, x), its Jacobian in x (zero rows where clamped),
+    /// and its rate ∂ₜ.
+    fn linearize(&self, k: usize, t: f64, x: &SVector<f64, NX>) -> LawPoint<NX, NU>;
+
+    /// Σⱼ wⱼ·D²ₓu₁ⱼ of cell k at (t, x), or `None` where it is zero.
+    fn weighted_hessian(
+        &self,
+        k: usize,
+        t: f64,
+        x: &SVector<f64, NX>,
+        weights: &SVector<f64, NU>,
+    ) -> Option<SMatrix<f64, NX, NX>>;
+}
+
+/// A cell's control at one point and its first derivatives.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct LawPoint<const NX: usize, const NU: usize> {
+    /// u₁(t, x).
+    pub(crate) control: SVector<f64, NU>,
+    /// Dₓu₁(t, x).
+    pub(crate) jacobian: SMatrix<f64, NU, NX>,
+    /// ∂ₜu₁(t, x).
+    pub(crate) rate: SVector<f64, NU>,
+}
+
+impl<const NX: usize, const NU: usize> LawPoint<NX, NU> {
+    /// A constant control: no derivatives.
+    pub(crate) fn constant(control: SVector<f64, NU>) -> Self {
+        LawPoint {
+            control,
+            jacobian: SMatrix::zeros(),
+            rate: SVector::zeros(),
+        }
+    }
+}
+
+impl<const NX: usize, const NU: usize> ControlLaw<NX, NU> for [SVector<f64, NU>] {
+    const FEEDBACK: bool = false;
+    #[inline(always)]
+    fn cells(&self) -> usize {
+        self.len()
+    }
+    #[inline(always)]
+    fn stored(&self, k: usize) -> &SVector<f64, NU> {
+        &self[k]
+    }
+    #[inline(always)]
+    fn control(&self, k: usize, _t: f64, _x: &SVector<f64, NX>) -> SVector<f64, NU> {
+        self[k]
+    }
+    fn linearize(&self, k: usize, _t: f64, _x: &SVector<f64, NX>) -> LawPoint<NX, NU> {
+        LawPoint::constant(self[k])
+    }
+    fn weighted_hessian(
+        &self,
+        _k: usize,
+        _t: f64,
+        _x: &SVector<f64, NX>,
+        _weights: &SVector<f64, NU>,
+    ) -> Option<SMatrix<f64, NX, NX>> {
+        None
+    }
+}
+
+/// The closed loop of a feedback policy μ with stored actions: cell k's control is
+/// sₖ + pₖ·clamp(μ(t, x)), with sₖ the actions' share and pₖ ∈ [0, 1] the policy's
+/// share (1 where no action is stored, 0 where one covers the whole cell).
+pub(crate) struct ClosedLoopLaw<'a, P, const NU: usize> {
+    pub(crate) policy: &'a P,
+    pub(crate) stored: &'a [SVector<f64, NU>],
+    pub(crate) shares: &'a [f64],
+    pub(crate) bounds: Option<&'a (SVector<f64, NU>, SVector<f64, NU>)>,
+}
+
+impl<P, const NU: usize> ClosedLoopLaw<'_, P, NU> {
+    /// clamp(μ) and which components the box left free.
+    #[inline(always)]
+    fn clamp(&self, mu: SVector<f64, NU>) -> (SVector<f64, NU>, [bool; NU]) {
+        match self.bounds {
+            Some((lo, hi)) => {
+                let free = std::array::from_fn(|j| mu[j] > lo[j] && mu[j] < hi[j]);
+                (mu.sup(lo).inf(hi), free)
+            }
+            None => (mu, [true; NU]),
+        }
+    }
+}
+
+impl<P, const NX: usize, const NU: usize> ControlLaw<NX, NU> for ClosedLoopLaw<'_, P, NU>
+where
+    P: DefaultPolicy<NX, NU>,
+{
+    const FEEDBACK: bool = true;
+    #[inline(always)]
+    fn cells(&self) -> usize {
+        self.stored.len()
+    }
+    #[inline(always)]
+    fn stored(&self, k: usize) -> &SVector<f64, NU> {
+        &self.stored[k]
+    }
+    #[inline(always)]
+    fn control(&self, k: usize, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NU> {
+        let share = self.shares[k];
+        if share == 0.0 {
+            return self.stored[k];
+        }
+        let (mu, _) = self.clamp(self.policy.control(t, x));
+        self.stored[k] + mu * share
+    }
+    fn linearize(&self, k: usize, t: f64, x: &SVector<f64, NX>) -> LawPoint<NX, NU> {
+        let share = self.shares[k];
+        if share == 0.0 {
+            return LawPoint::constant(self.stored[k]);
+        }
+        let (mu, mut jacobian) = self.policy.control_and_jacobian(t, x);
+        let (clamped, free) = self.clamp(mu);
+        let mut rate = self.policy.control_rate(t, x);
+        for j in 0..NU {
+            if !free[j] {
+                jacobian.row_mut(j).fill(0.0);
+                rate[j] = 0.0;
+            }
+        }
+        LawPoint {
+            control: self.stored[k] + clamped * share,
+            jacobian: jacobian * share,
+            rate: rate * share,
+        }
+    }
+    fn weighted_hessian(
+        &self,
+        k: usize,
+        t: f64,
+        x: &SVector<f64, NX>,
+        weights: &SVector<f64, NU>,
+    ) -> Option<SMatrix<f64, NX, NX>> {
+        let share = self.shares[k];
+        if share == 0.0 || self.policy.is_affine() {
+            return None;
+        }
+        let (mu, free) = self.clamp(self.policy.control(t, x));
+        let _ = mu;
+        let masked =
+            SVector::<f64, NU>::from_fn(|j, _| if free[j] { weights[j] * share } else { 0.0 });
+        Some(self.policy.weighted_hessian(t, x, &masked))
+    }
+}

@@ -1,0 +1,151 @@
+//! The infinite-horizon LQR at an equilibrium, as a default policy.
+
+use super::DefaultPolicy;
+use super::riccati::solve_continuous_riccati;
+use crate::cost::{Cost, wrap};
+use crate::derivatives::Derivatives;
+use crate::error::Error;
+use crate::system::{ControlAffine, Scalar};
+use nalgebra::{SMatrix, SVector};
+
+/// How far from zero ‖f(x_goal, u_goal)‖∞ may be for the goal to count as an
+/// equilibrium.
+pub const EQUILIBRIUM_TOLERANCE: f64 = 1e-6;
+
+/// The continuous-time LQR at an equilibrium (x_goal, u_goal) of a model under a cost:
+/// μ(x) = u_goal − K·(x ⊖ x_goal), K = R⁻¹BᵀP, with P the stabilizing solution of the
+/// Riccati equation AᵀP + PA − PBR⁻¹BᵀP + Q = 0 for A = Dₓf, B = h at the goal,
+/// Q = ∇²ℓ(x_goal) and R the cost's control weight. x ⊖ x_goal wraps the components
+/// the cost treats as angles ([`Cost::angle_states`]).
+///
+/// As a [`DefaultPolicy`] it acts everywhere (clamped to the controller's input box);
+/// ½(x ⊖ x_goal)ᵀP(x ⊖ x_goal) is the infinite-horizon cost-to-go of the linearization,
+/// the terminal weight that makes a short horizon see past its end.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Lqr<const NX: usize, const NU: usize> {
+    gain: SMatrix<f64, NU, NX>,
+    cost_to_go: SMatrix<f64, NX, NX>,
+    x_goal: SVector<f64, NX>,
+    u_goal: SVector<f64, NU>,
+    angles: [bool; NX],
+}
+
+impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
+    /// The LQR of `model` under `cost` at the equilibrium (x_goal, u_goal), the
+    /// Jacobians by num-dual and Q = ∇²ℓ(0, x_goal).
+    ///
+    /// # Errors
+    /// [`Error::NonFinite`] for a non-finite goal; [`Error::NotEquilibrium`] when
+    /// ‖f(x_goal, u_goal)‖∞ > [`EQUILIBRIUM_TOLERANCE`]; [`Error::InvalidWeight`] for an
+    /// R that is not positive definite; [`Error::NotStabilizable`] when no stabilizing
+    /// solution exists (see [`solve_continuous_riccati`]).
+    pub fn at_equilibrium<M, C>(
+        model: &M,
+        cost: &C,
+        x_goal: SVector<f64, NX>,
+        u_goal: SVector<f64, NU>,
+    ) -> Result<Self, Error>
+    where
+        M: ControlAffine<NX, NU>,
+        C: Cost<NX, NU>,
+    {
+        if !(x_goal.iter().all(|v| v.is_finite()) && u_goal.iter().all(|v| v.is_finite())) {
+            return Err(Error::NonFinite { what: "LQR goal" });
+        }
+        let derivatives = model.point_derivatives(&x_goal);
+        let f = derivatives.dynamics(&u_goal);
+        let residual = f.amax();
+        if !(residual <= EQUILIBRIUM_TOLERANCE) {
+            return Err(Error::NotEquilibrium {
+                residual,
+                tolerance: EQUILIBRIUM_TOLERANCE,
+            });
+        }
+        let a = derivatives.dynamics_jacobian(&u_goal);
+        let b = derivatives.fields;
+        let (_, q) = cost.state_cost_gradient_hessian(0.0, &x_goal);
+        let r = cost.control_weight();
+        Self::from_linearization(&a, &b, &q, &r, x_goal, u_goal, cost.angle_states())
+    }
+
+    /// The LQR of the linearization ẋ ≈ A(x ⊖ x_goal) + B(u − u_goal) with weights Q, R;
+    /// `angles` marks the components whose error is wrapped.
+    ///
+    /// # Errors
+    /// As [`solve_continuous_riccati`]; [`Error::NonFinite`] for a non-finite goal.
+    pub fn from_linearization(
+        a: &SMatrix<f64, NX, NX>,
+        b: &SMatrix<f64, NX, NU>,
+        q: &SMatrix<f64, NX, NX>,
+        r: &SMatrix<f64, NU, NU>,
+        x_goal: SVector<f64, NX>,
+        u_goal: SVector<f64, NU>,
+        angles: [bool; NX],
+    ) -> Result<Self, Error> {
+        if !(x_goal.iter().all(|v| v.is_finite()) && u_goal.iter().all(|v| v.is_finite())) {
+            return Err(Error::NonFinite { what: "LQR goal" });
+        }
+        let cost_to_go = solve_continuous_riccati(a, b, q, r)?;
+        let gain = r
+            .cholesky()
+            .expect("the Riccati solver checked that R is positive definite")
+            .solve(&(b.transpose() * cost_to_go));
+        Ok(Lqr {
+            gain,
+            cost_to_go,
+            x_goal,
+            u_goal,
+            angles,
+        })
+    }
+
+    /// K, so that μ = u_goal − K·(x ⊖ x_goal).
+    pub fn gain(&self) -> &SMatrix<f64, NU, NX> {
+        &self.gain
+    }
+    /// P, the Riccati solution: ½(x ⊖ x_goal)ᵀP(x ⊖ x_goal) is the cost-to-go.
+    pub fn cost_to_go(&self) -> &SMatrix<f64, NX, NX> {
+        &self.cost_to_go
+    }
+    /// x_goal.
+    pub fn goal_state(&self) -> &SVector<f64, NX> {
+        &self.x_goal
+    }
+    /// u_goal.
+    pub fn goal_control(&self) -> &SVector<f64, NU> {
+        &self.u_goal
+    }
+    /// x ⊖ x_goal: the error, angle components wrapped to (−π, π].
+    pub fn error<S: Scalar>(&self, x: &SVector<S, NX>) -> SVector<S, NX> {
+        SVector::from_fn(|k, _| {
+            let e = x[k] - self.x_goal[k];
+            if self.angles[k] { wrap(e) } else { e }
+        })
+    }
+}
+
+impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for Lqr<NX, NU> {
+    fn control<S: Scalar>(&self, _t: f64, x: &SVector<S, NX>) -> SVector<S, NU> {
+        let e = self.error(x);
+        SVector::from_fn(|i, _| {
+            let mut u = S::from(self.u_goal[i]);
+            for k in 0..NX {
+                u -= e[k] * self.gain[(i, k)];
+            }
+            u
+        })
+    }
+    fn is_time_invariant(&self) -> bool {
+        true
+    }
+    fn is_affine(&self) -> bool {
+        true
+    }
+    fn control_and_jacobian(
+        &self,
+        t: f64,
+        x: &SVector<f64, NX>,
+    ) -> (SVector<f64, NU>, SMatrix<f64, NU, NX>) {
+        (self.control(t, x), -self.gain)
+    }
+}

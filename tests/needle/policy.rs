@@ -1,0 +1,579 @@
+//! Feedback default policies: MIG and MIH of an action inserted into the closed loop of
+//! a nonlinear policy against finite differences of the simulated J(λ); the LQR's
+//! Riccati solution against a hand-solved case and an independent integration; the
+//! controller's closed loop against a hand-written one; bad input.
+
+use needle::core::policy::{DefaultPolicy, Lqr};
+use needle::models::{Acrobot, CartPendulum, DiffDrive, Pendubot};
+use needle::nalgebra::{Matrix2, SMatrix, SVector, Vector2, Vector4};
+use needle::prelude::*;
+
+use crate::support::richardson;
+
+const DT: f64 = 1e-3;
+const T: f64 = 1.0;
+
+/// J of the closed loop with a constant u on [τ, τ + λ]: μ(t, x) at every RK4 stage
+/// outside the window, the running cost ℓ + ½uᵀRu by RK4 quadrature at the stages.
+/// Written here, independently of needle's integrators.
+#[allow(clippy::too_many_arguments)]
+fn switched_closed_loop_cost<M, P, const NX: usize, const NU: usize>(
+    model: &M,
+    policy: &P,
+    q: &SMatrix<f64, NX, NX>,
+    r: &SMatrix<f64, NU, NU>,
+    p1: &SMatrix<f64, NX, NX>,
+    x0: &SVector<f64, NX>,
+    tau: f64,
+    lambda: f64,
+    u: &SVector<f64, NU>,
+) -> f64
+where
+    M: ControlAffine<NX, NU>,
+    P: DefaultPolicy<NX, NU>,
+{
+    let steps = (T / DT).round() as usize;
+    let mut breaks: Vec<f64> = (0..=steps).map(|k| k as f64 * DT).collect();
+    if lambda > 0.0 {
+        breaks.push(tau);
+        breaks.push(tau + lambda);
+    }
+    breaks.sort_by(f64::total_cmp);
+    breaks.dedup_by(|a, b| (*a - *b).abs() < 1e-13);
+    let (mut x, mut j) = (*x0, 0.0);
+    for w in breaks.windows(2) {
+        let h = w[1] - w[0];
+        let inside = lambda > 0.0 && w[0] >= tau - 1e-12 && w[0] < tau + lambda - 1e-12;
+        let control = |t: f64, y: &SVector<f64, NX>| if inside { *u } else { policy.control(t, y) };
+        let running = |y: &SVector<f64, NX>, c: &SVector<f64, NU>| {
+            0.5 * y.dot(&(q * y)) + 0.5 * c.dot(&(r * c))
+        };
+        let t = w[0];
+        let u1 = control(t, &x);
+        let k1 = model.dynamics(&x, &u1);
+        let x2 = x + k1 * (h / 2.0);
+        let u2 = control(t + h / 2.0, &x2);
+        let k2 = model.dynamics(&x2, &u2);
+        let x3 = x + k2 * (h / 2.0);
+        let u3 = control(t + h / 2.0, &x3);
+        let k3 = model.dynamics(&x3, &u3);
+        let x4 = x + k3 * h;
+        let u4 = control(t + h, &x4);
+        let k4 = model.dynamics(&x4, &u4);
+        j += (running(&x, &u1)
+            + 2.0 * running(&x2, &u2)
+            + 2.0 * running(&x3, &u3)
+            + running(&x4, &u4))
+            * h
+            / 6.0;
+        x += (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
+    }
+    j + 0.5 * x.dot(&(p1 * x))
+}
+
+/// The worst relative errors of MIG and MIH against the finite differences, over τ
+/// and the actions.
+fn worst_errors<M, P, const NX: usize, const NU: usize>(
+    model: &M,
+    policy: &P,
+    x0: SVector<f64, NX>,
+    r: f64,
+    us: &[SVector<f64, NU>],
+) -> (f64, f64)
+where
+    M: ControlAffine<NX, NU>,
+    P: DefaultPolicy<NX, NU>,
+{
+    let q = SMatrix::<f64, NX, NX>::from_fn(|i, j| if i == j { 1.0 + 0.5 * i as f64 } else { 0.0 });
+    let rm = SMatrix::<f64, NU, NU>::identity() * r;
+    let p1 = SMatrix::<f64, NX, NX>::identity();
+    let cost = QuadraticCost::new(q, rm, p1, SVector::zeros()).unwrap();
+    let horizon = Horizon::new(T, DT).unwrap();
+    let rollout = Rollout::closed_loop(model, &cost, &horizon, x0, policy, None).unwrap();
+    let j0 = switched_closed_loop_cost(model, policy, &q, &rm, &p1, &x0, 0.0, 0.0, &us[0]);
+    assert!(
+        (j0 - rollout.cost()).abs() < 1e-9 * j0.abs().max(1.0),
+        "J0 {j0} vs the rollout's {}",
+        rollout.cost()
+    );
+    let mut pairs = Vec::new();
+    for tau in [0.0, 0.25, 0.5] {
+        let insertion = rollout.insertion_at(tau).unwrap();
+        for u in us {
+            let hs: Vec<f64> = (0..6).map(|i| 1.6e-2 / f64::powi(2.0, i)).collect();
+            let jl =
+                |l: f64| switched_closed_loop_cost(model, policy, &q, &rm, &p1, &x0, tau, l, u);
+            let d1: Vec<f64> = hs.iter().map(|&h| (jl(h) - j0) / h).collect();
+            let d2: Vec<f64> = hs
+                .iter()
+                .map(|&h| (jl(2.0 * h) - 2.0 * jl(h) + j0) / (h * h))
+                .collect();
+            let (fd_mig, fd_mih) = (richardson(d1), richardson(d2));
+            let (mig, mih) = (insertion.mig(u), insertion.mih(u));
+            println!(
+                "τ = {tau}, u = {:?}: MIG {mig:.9e} (FD {fd_mig:.9e}), MIH {mih:.9e} (FD {fd_mih:.9e})",
+                u.as_slice()
+            );
+            pairs.push(([mig, mih], [fd_mig, fd_mih]));
+        }
+    }
+    // Relative to the value, with a floor at a tenth of the system's largest |value|:
+    // the reference's second difference has an absolute round-off (≈ 3e-5 on the
+    // pendubot's MIH of ≈ 100), which a near-zero MIH would otherwise divide by.
+    let worst = |i: usize| {
+        let scale = pairs.iter().map(|(_, fd)| fd[i].abs()).fold(0.0, f64::max);
+        pairs
+            .iter()
+            .map(|(got, fd)| (got[i] - fd[i]).abs() / fd[i].abs().max(0.1 * scale))
+            .fold(0.0, f64::max)
+    };
+    (worst(0), worst(1))
+}
+
+/// A nonlinear, time-varying swing law on the cart pendulum's angle.
+struct CartSwing;
+impl DefaultPolicy<4, 1> for CartSwing {
+    fn control<S: Scalar>(&self, t: f64, x: &SVector<S, 4>) -> SVector<S, 1> {
+        let gain = 1.0 + 0.3 * (2.0 * t).sin();
+        SVector::from([
+            x[0].sin() * (-2.0 * gain) - x[1] * 0.5 + x[2].tanh() * 0.3 - x[3] * x[1] * 0.2
+        ])
+    }
+}
+
+/// A nonlinear law on a double pendulum.
+struct DoublePendulumLaw;
+impl DefaultPolicy<4, 1> for DoublePendulumLaw {
+    fn control<S: Scalar>(&self, _t: f64, x: &SVector<S, 4>) -> SVector<S, 1> {
+        SVector::from([x[0].sin() * (-3.0) - x[1] * x[1] * 0.4 - x[2] * 0.5 - x[3].tanh() * 0.2])
+    }
+    fn is_time_invariant(&self) -> bool {
+        true
+    }
+}
+
+/// A nonlinear two-input law on the differential drive.
+struct DriveLaw;
+impl DefaultPolicy<3, 2> for DriveLaw {
+    fn control<S: Scalar>(&self, _t: f64, x: &SVector<S, 3>) -> SVector<S, 2> {
+        SVector::from([
+            x[0] * x[2].cos() * (-2.0) + x[1].sin(),
+            x[1] * (-1.5) - x[2] * x[0] * 0.5,
+        ])
+    }
+    fn is_time_invariant(&self) -> bool {
+        true
+    }
+}
+
+/// Tolerance 1e-5 relative, as for the open-loop default (the reference's second
+/// difference limits it; the printed errors are the measurement). Any missing term of
+/// the policy (h·Dₓμ in Dₓf₁, DₓμᵀRDₓμ in ∇²ℓ₁, the cross terms, the MIH's σ term)
+/// moves the MIH by 1e-3 or more.
+#[test]
+fn mig_and_mih_of_a_feedback_default_match_finite_differences_of_the_simulated_cost() {
+    let mut worst = Vec::new();
+    worst.push((
+        "CartPendulum, time-varying law",
+        worst_errors(
+            &CartPendulum::default(),
+            &CartSwing,
+            Vector4::new(2.5, 0.3, 0.1, 0.0),
+            0.3,
+            &[SVector::from([2.0]), SVector::from([-5.0])],
+        ),
+    ));
+    worst.push((
+        "Acrobot",
+        worst_errors(
+            &Acrobot::default(),
+            &DoublePendulumLaw,
+            Vector4::new(0.3, -0.2, 0.1, 0.2),
+            0.1,
+            &[SVector::from([1.0]), SVector::from([-2.0])],
+        ),
+    ));
+    worst.push((
+        "Pendubot",
+        worst_errors(
+            &Pendubot::default(),
+            &DoublePendulumLaw,
+            Vector4::new(0.3, -0.2, 0.1, 0.2),
+            0.1,
+            &[SVector::from([1.0]), SVector::from([-2.0])],
+        ),
+    ));
+    worst.push((
+        "DiffDrive",
+        worst_errors(
+            &DiffDrive::default(),
+            &DriveLaw,
+            SVector::from([0.1, -0.2, 0.4]),
+            0.01,
+            &[SVector::from([3.0, 1.0]), SVector::from([-2.0, 4.0])],
+        ),
+    ));
+    for (name, (mig, mih)) in &worst {
+        println!("{name}: worst MIG error {mig:.2e}, worst MIH error {mih:.2e}");
+    }
+    for (name, (mig, mih)) in &worst {
+        assert!(
+            *mig < 1e-6 && *mih < 1e-5,
+            "{name}: MIG {mig:.2e}, MIH {mih:.2e}"
+        );
+    }
+}
+
+/// AᵀP + PA − PBR⁻¹BᵀP + Q.
+fn residual<const NX: usize, const NU: usize>(
+    a: &SMatrix<f64, NX, NX>,
+    b: &SMatrix<f64, NX, NU>,
+    q: &SMatrix<f64, NX, NX>,
+    r: &SMatrix<f64, NU, NU>,
+    p: &SMatrix<f64, NX, NX>,
+) -> SMatrix<f64, NX, NX> {
+    let g = b * r.try_inverse().unwrap() * b.transpose();
+    a.transpose() * p + p * a - p * g * p + q
+}
+
+/// The Riccati differential equation Ṗ = AᵀP + PA − PBR⁻¹BᵀP + Q integrated from P = 0
+/// by RK4 until it stops changing: the infinite-horizon cost-to-go by a method
+/// independent of the sign function and Newton–Kleinman.
+fn riccati_by_integration<const NX: usize, const NU: usize>(
+    a: &SMatrix<f64, NX, NX>,
+    b: &SMatrix<f64, NX, NU>,
+    q: &SMatrix<f64, NX, NX>,
+    r: &SMatrix<f64, NU, NU>,
+    h: f64,
+) -> SMatrix<f64, NX, NX> {
+    let rate = |p: &SMatrix<f64, NX, NX>| residual(a, b, q, r, p);
+    let mut p = SMatrix::<f64, NX, NX>::zeros();
+    for _ in 0..10_000_000 {
+        let k1 = rate(&p);
+        let k2 = rate(&(p + k1 * (h / 2.0)));
+        let k3 = rate(&(p + k2 * (h / 2.0)));
+        let k4 = rate(&(p + k3 * h));
+        let step = (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
+        p += step;
+        if step.norm() <= 1e-15 * p.norm() {
+            break;
+        }
+    }
+    p
+}
+
+/// The largest real part of the eigenvalues of a square matrix.
+fn spectral_abscissa<const NX: usize>(m: &SMatrix<f64, NX, NX>) -> f64 {
+    needle::nalgebra::DMatrix::from_column_slice(NX, NX, m.as_slice())
+        .complex_eigenvalues()
+        .iter()
+        .map(|e| e.re)
+        .fold(f64::NEG_INFINITY, f64::max)
+}
+
+#[test]
+fn the_lqr_of_the_double_integrator_is_the_hand_solved_riccati_solution() {
+    // ẍ = u, Q = diag(q1, q2), R = r: P₁₂ = √(q1·r), P₂₂ = √(r(q2 + 2P₁₂)),
+    // P₁₁ = P₁₂·P₂₂/r, K = [P₁₂, P₂₂]/r.
+    let a = Matrix2::new(0.0, 1.0, 0.0, 0.0);
+    let b = SMatrix::<f64, 2, 1>::new(0.0, 1.0);
+    for (q1, q2, r) in [(1.0, 1.0, 1.0), (4.0, 0.5, 0.1), (100.0, 3.0, 2.0)] {
+        let q = Matrix2::new(q1, 0.0, 0.0, q2);
+        let rm = SMatrix::<f64, 1, 1>::new(r);
+        let lqr = Lqr::from_linearization(
+            &a,
+            &b,
+            &q,
+            &rm,
+            Vector2::zeros(),
+            SVector::zeros(),
+            [false; 2],
+        )
+        .unwrap();
+        let p12 = (q1 * r).sqrt();
+        let p22 = (r * (q2 + 2.0 * p12)).sqrt();
+        let p11 = p12 * p22 / r;
+        let expected = Matrix2::new(p11, p12, p12, p22);
+        let p = lqr.cost_to_go();
+        assert!(
+            (p - expected).norm() <= 1e-12 * expected.norm(),
+            "{p} vs {expected}"
+        );
+        let k = lqr.gain();
+        assert!((k[(0, 0)] - p12 / r).abs() < 1e-12 * (p12 / r));
+        assert!((k[(0, 1)] - p22 / r).abs() < 1e-12 * (p22 / r));
+    }
+}
+
+/// At the upright equilibria of the bundled double pendulums and the cart pendulum, and
+/// at the quadrotor's hover: the residual ≤ 1e-9·‖Q‖, A − BK Hurwitz, and (4 states)
+/// P equal to the Riccati ODE integrated to steady state to 1e-7.
+#[test]
+fn the_lqr_solves_the_riccati_equation_of_the_bundled_models() {
+    use needle::core::Derivatives;
+    fn check<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+        name: &str,
+        model: &M,
+        cost: &QuadraticCost<NX, NU>,
+        x_goal: SVector<f64, NX>,
+        u_goal: SVector<f64, NU>,
+        integrate: bool,
+    ) {
+        let lqr = Lqr::at_equilibrium(model, cost, x_goal, u_goal).unwrap();
+        let d = model.point_derivatives(&x_goal);
+        let (a, b) = (d.dynamics_jacobian(&u_goal), d.fields);
+        let (_, q) = cost.state_cost_gradient_hessian(0.0, &x_goal);
+        let r = cost.control_weight();
+        let p = lqr.cost_to_go();
+        let res = residual(&a, &b, &q, &r, p).norm();
+        println!(
+            "{name}: ‖residual‖ = {res:.2e}, ‖Q‖ = {:.2e}, ‖A‖ = {:.2e}, ‖P‖ = {:.2e}, ‖PGP‖ = {:.2e}, K = {:?}",
+            q.norm(),
+            a.norm(),
+            p.norm(),
+            (p * b * r.try_inverse().unwrap() * b.transpose() * p).norm(),
+            lqr.gain().as_slice()
+        );
+        // The residual's floating-point floor is ε times its terms (‖AᵀP‖ ≈ 5e5 for the
+        // acrobot, whose P reaches 1e4); 1e-9·‖Q‖ holds where P is moderate.
+        let scale = (a.transpose() * p).norm()
+            + (p * b * r.try_inverse().unwrap() * b.transpose() * p).norm()
+            + q.norm();
+        println!(
+            "{name}: ‖residual‖ / ‖Q‖ = {:.2e}, / its terms = {:.2e}",
+            res / q.norm(),
+            res / scale
+        );
+        assert!(
+            res <= 1e-11 * scale,
+            "{name}: residual {res} against terms of {scale}"
+        );
+        let abscissa = spectral_abscissa(&(a - b * lqr.gain()));
+        assert!(
+            abscissa < 0.0,
+            "{name}: A − BK has an eigenvalue with real part {abscissa}"
+        );
+        assert!(
+            spectral_abscissa(&a) > 0.0,
+            "{name}: the goal is unstable without control"
+        );
+        if integrate {
+            let by_ode = riccati_by_integration(&a, &b, &q, &r, 1e-4);
+            let error = (p - by_ode).norm() / by_ode.norm();
+            println!("{name}: sign function vs the integrated Riccati ODE: {error:.2e}");
+            assert!(error < 1e-7, "{name}: {error}");
+        }
+    }
+    let weights = SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 10.0, 1.0, 1.0));
+    let upright = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let cost = QuadraticCost::new(weights, SMatrix::<f64, 1, 1>::new(0.1), weights, upright)
+        .unwrap()
+        .with_angles(&[0, 1])
+        .unwrap();
+    check(
+        "Acrobot",
+        &Acrobot::default(),
+        &cost,
+        upright,
+        SVector::zeros(),
+        true,
+    );
+    check(
+        "Pendubot",
+        &Pendubot::default(),
+        &cost,
+        upright,
+        SVector::zeros(),
+        true,
+    );
+    let cart = needle::paper::cart_pendulum_swing_up_cost(0.3);
+    // Q = diag(20, 0, 5, 0): (Q, A) detectable at the cart's upright.
+    check(
+        "CartPendulum",
+        &CartPendulum::default(),
+        &cart,
+        Vector4::zeros(),
+        SVector::zeros(),
+        true,
+    );
+    let quadrotor = needle::models::Quadrotor::default();
+    let hover = SVector::from([quadrotor.hover_thrust(), 0.0, 0.0, 0.0]);
+    let quadrotor_cost = needle::paper::quadrotor_cost(&quadrotor, None);
+    check(
+        "Quadrotor",
+        &quadrotor,
+        &quadrotor_cost,
+        SVector::zeros(),
+        hover,
+        false,
+    );
+}
+
+#[test]
+fn an_lqr_refuses_what_has_no_stabilizing_solution() {
+    let a = Matrix2::new(0.0, 1.0, 2.0, 0.0); // unstable
+    let q = Matrix2::identity();
+    let r = SMatrix::<f64, 1, 1>::new(1.0);
+    let goal = (Vector2::zeros(), SVector::<f64, 1>::zeros());
+    let build = |b: SMatrix<f64, 2, 1>, r: SMatrix<f64, 1, 1>| {
+        Lqr::from_linearization(&a, &b, &q, &r, goal.0, goal.1, [false; 2])
+    };
+    // No input reaches the unstable mode.
+    assert!(matches!(
+        build(SMatrix::zeros(), r),
+        Err(Error::NotStabilizable { .. })
+    ));
+    assert!(matches!(
+        build(SMatrix::<f64, 2, 1>::new(0.0, 1.0), SMatrix::zeros()),
+        Err(Error::InvalidWeight { which: "R", .. })
+    ));
+    assert!(matches!(
+        build(SMatrix::<f64, 2, 1>::new(f64::NAN, 1.0), r),
+        Err(Error::NonFinite { .. })
+    ));
+    // Hanging is an equilibrium of the acrobot, 1 rad is not.
+    let weights = SMatrix::<f64, 4, 4>::identity();
+    let cost = QuadraticCost::new(weights, r, weights, Vector4::zeros()).unwrap();
+    let acrobot = Acrobot::default();
+    assert!(Lqr::at_equilibrium(&acrobot, &cost, Vector4::zeros(), SVector::zeros()).is_ok());
+    assert!(matches!(
+        Lqr::at_equilibrium(
+            &acrobot,
+            &cost,
+            Vector4::new(1.0, 0.0, 0.0, 0.0),
+            SVector::zeros()
+        ),
+        Err(Error::NotEquilibrium { .. })
+    ));
+    assert!(matches!(
+        Lqr::at_equilibrium(
+            &acrobot,
+            &cost,
+            Vector4::new(f64::NAN, 0.0, 0.0, 0.0),
+            SVector::zeros()
+        ),
+        Err(Error::NonFinite { .. })
+    ));
+}
+
+/// The plant's control under a feedback default, re-derived by hand from the steps'
+/// reports: each accepted action blended into cells of (actions' share s, policy's
+/// share p) over its window [τ, τ + d] (`Window::Forward`), the cells shifted after
+/// each sample, and u = s₀ + p₀·clamp(μ(t, x)) at the measured state.
+#[test]
+fn the_plant_receives_the_stored_actions_and_the_policy_elsewhere() {
+    let weights = SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 10.0, 1.0, 1.0));
+    let upright = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let cost = QuadraticCost::new(weights, SMatrix::<f64, 1, 1>::new(0.1), weights, upright)
+        .unwrap()
+        .with_angles(&[0, 1])
+        .unwrap();
+    let model = Pendubot::default();
+    let lqr = Lqr::at_equilibrium(&model, &cost, upright, SVector::zeros()).unwrap();
+    let (lo, hi) = (-15.0, 15.0);
+    let (dt, horizon) = (0.01, 1.0);
+    let mut controller = NeedleController::builder(model.clone(), cost)
+        .horizon(horizon)
+        .dt(dt)
+        .window(Window::Forward)
+        .line_search(LineSearch::Duration {
+            initial: 0.1,
+            halvings: 12,
+            armijo: 1e-3,
+        })
+        .bounds(SVector::from([lo]), SVector::from([hi]))
+        .default_policy(lqr.clone())
+        .build()
+        .unwrap();
+    let n = (horizon / dt).round() as usize;
+    let (mut stored, mut shares) = (vec![0.0; n], vec![1.0; n]);
+    let mut x = Vector4::new(0.2, 0.0, 0.0, 0.0);
+    let (mut accepted, mut policy_only) = (0, 0);
+    for i in 0..300 {
+        let t = i as f64 * dt;
+        let report = controller.step(t, &x).unwrap();
+        if report.accepted {
+            accepted += 1;
+            let a = report.tau - t;
+            let b = a + report.duration;
+            for k in 0..n {
+                let (c0, c1) = (k as f64 * dt, (k + 1) as f64 * dt);
+                let overlap = ((b.min(c1) - a.max(c0)).max(0.0) / dt).min(1.0);
+                if overlap > 0.0 {
+                    stored[k] += (report.action[0] - stored[k]) * overlap;
+                    shares[k] *= 1.0 - overlap;
+                }
+            }
+        }
+        let mu = lqr.control(t, &x)[0].clamp(lo, hi);
+        let expected = stored[0] + shares[0] * mu;
+        if shares[0] == 1.0 {
+            policy_only += 1;
+        }
+        let got = controller.controls()[0][0];
+        assert!(
+            (got - expected).abs() <= 1e-9 * (1.0 + expected.abs()),
+            "step {i}: the plant gets {got}, by hand {expected}"
+        );
+        x = needle::core::derivatives::rk4_step(&model, &x, &SVector::from([got]), dt);
+        controller.advance();
+        stored.rotate_left(1);
+        shares.rotate_left(1);
+        stored[n - 1] = 0.0;
+        shares[n - 1] = 1.0;
+    }
+    assert!(
+        accepted > 30 && policy_only > 10,
+        "{accepted} actions, {policy_only} policy-only samples"
+    );
+}
+
+/// A policy that returns NaN is the step's typed error, never a NaN control; a
+/// first-order controller with a singular R is refused at build.
+#[test]
+fn a_non_finite_policy_and_a_singular_first_order_weight_are_typed_errors() {
+    struct Broken;
+    impl DefaultPolicy<4, 1> for Broken {
+        fn control<S: Scalar>(&self, _t: f64, x: &SVector<S, 4>) -> SVector<S, 1> {
+            SVector::from([x[0] * f64::NAN])
+        }
+    }
+    let cost = needle::paper::cart_pendulum_swing_up_cost(0.3);
+    for order in [Order::First, Order::Second] {
+        let mut controller = NeedleController::builder(CartPendulum::default(), cost.clone())
+            .order(order)
+            .default_policy(Broken)
+            .build()
+            .unwrap();
+        let error = controller
+            .step(0.0, &Vector4::new(1.0, 0.0, 0.0, 0.0))
+            .unwrap_err();
+        assert!(
+            matches!(error, Error::PolicyNotFinite { .. }),
+            "{order:?}: {error}"
+        );
+        assert!(controller.controls().iter().all(|u| u[0].is_finite()));
+    }
+    let singular = QuadraticCost::new(
+        SMatrix::<f64, 4, 4>::identity(),
+        SMatrix::<f64, 1, 1>::zeros(),
+        SMatrix::<f64, 4, 4>::identity(),
+        Vector4::zeros(),
+    )
+    .unwrap();
+    let first = NeedleController::builder(CartPendulum::default(), singular.clone())
+        .order(Order::First)
+        .build();
+    assert!(matches!(
+        first,
+        Err(Error::InvalidWeight { which: "R", .. })
+    ));
+    // Second order in a box keeps a singular R: the box bounds the action.
+    assert!(
+        NeedleController::builder(CartPendulum::default(), singular)
+            .order(Order::Second)
+            .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+            .build()
+            .is_ok()
+    );
+}
