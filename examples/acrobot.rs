@@ -24,17 +24,21 @@ enum Scenario {
         /// Simulated time (s)
         #[arg(long, default_value_t = 15.0)]
         duration: f64,
+        /// Seed of the random starts near hanging
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
     },
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cli = Cli::parse();
     match cli.scenario {
-        Scenario::SwingUp { duration } => support::double_pendulum::swing_up(
+        Scenario::SwingUp { duration, seed } => support::double_pendulum::swing_up(
             &Output::new("acrobot", "swing-up", &cli.output)?,
             "Acrobot",
             Acrobot::default(),
             duration,
+            seed,
         ),
     }
 }

@@ -15,6 +15,7 @@ pub use needle_models as models;
 pub use needle_core::Error;
 pub use needle_macros::{ControlAffine, Cost};
 
+pub mod balance;
 pub mod paper;
 
 /// Everything a user imports: `use needle::prelude::*;`.

@@ -44,7 +44,7 @@
 //! // The hand-solved Riccati solution: P = [[√3, 1], [1, √3]], K = [1, √3].
 //! assert!((lqr.cost_to_go()[(0, 0)] - 3f64.sqrt()).abs() < 1e-9);
 //! assert!((lqr.gain()[(0, 1)] - 3f64.sqrt()).abs() < 1e-9);
-//! let u = lqr.control(0.0, &Vector2::new(1.0, 0.0));
+//! let u = lqr.control(0.0, &Vector2::new(1.0f64, 0.0));
 //! assert!((u[0] + 1.0).abs() < 1e-9); // μ = −K x
 //! # Ok::<(), needle_core::Error>(())
 //! ```

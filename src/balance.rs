@@ -1,0 +1,129 @@
+//! Swing up *and hold*: the double pendulums (acrobot, pendubot) at their upright
+//! equilibrium, with needle actions inserted into an LQR default policy, and the
+//! one-iteration iLQR-MPC they are measured against. Not in the paper.
+//!
+//! The cost is the swing-up cost of [`paper::double_pendulum_swing_up`] (Q = diag(20,
+//! 10, 1, 1) on (θ₁ − π, θ₂, ω₁, ω₂), angles wrapped, R = 0.1, T = 2 s, |τ| ≤ 15) with
+//! the terminal weight P₁ = P, the LQR's cost-to-go at upright, so that the horizon
+//! sees past its end; the default policy is that LQR, acting everywhere (clamped to
+//! the box). Near upright no action beats the policy (MIG = ½‖u − μ‖²_R ≥ 0 on the
+//! linearization), so the LQR holds what the actions swung up.
+//!
+//! [`paper::double_pendulum_swing_up`]: crate::paper::double_pendulum_swing_up
+
+use crate::core::baselines::Ilqr;
+use crate::core::cost::wrap_angle;
+use crate::core::policy::Lqr;
+use crate::core::{
+    ControlAffine, Error, Horizon, LineSearch, NeedleController, NeedleControllerBuilder, Order,
+    QuadraticCost,
+};
+use crate::nalgebra::{SMatrix, SVector, Vector4};
+use std::f64::consts::PI;
+
+/// The control step and sample time (s).
+pub const DT: f64 = 0.01;
+/// The prediction horizon (s).
+pub const HORIZON: f64 = 2.0;
+/// The torque bound |τ| ≤ 15.
+pub const TORQUE_LIMIT: f64 = 15.0;
+/// How close to upright counts as balanced: max(|θ₁ − π|, |θ₂|) within this (rad).
+pub const BALANCED_WITHIN: f64 = 0.05;
+
+/// Upright: θ₁ = π, θ₂ = 0, at rest.
+pub fn upright() -> Vector4<f64> {
+    Vector4::new(PI, 0.0, 0.0, 0.0)
+}
+
+/// The swing-up cost with terminal weight `terminal`: Q = diag(20, 10, 1, 1), R = 0.1,
+/// the target upright, both angles wrapped.
+pub fn cost(terminal: SMatrix<f64, 4, 4>) -> QuadraticCost<4, 1> {
+    let q = SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 10.0, 1.0, 1.0));
+    QuadraticCost::new(q, SMatrix::<f64, 1, 1>::new(0.1), terminal, upright())
+        .and_then(|c| c.with_angles(&[0, 1]))
+        .expect("valid weights")
+}
+
+/// The LQR at upright under the swing-up cost's Q and R.
+///
+/// # Errors
+/// As [`Lqr::at_equilibrium`] (a model whose upright is not an equilibrium or not
+/// stabilizable).
+pub fn lqr<M: ControlAffine<4, 1>>(model: &M) -> Result<Lqr<4, 1>, Error> {
+    let running = cost(SMatrix::zeros());
+    Lqr::at_equilibrium(model, &running, upright(), SVector::zeros())
+}
+
+/// The cost whose terminal weight is the LQR's cost-to-go.
+pub fn cost_with_lqr_terminal(lqr: &Lqr<4, 1>) -> QuadraticCost<4, 1> {
+    cost(*lqr.cost_to_go())
+}
+
+/// The builder of the balancing controller: `order`, T = 2 s, dt = tₛ = 0.01 s,
+/// λ₀ = 0.01, |τ| ≤ 15, durations from 0.3 s halved up to 12 times, the LQR at upright
+/// as the default policy and its cost-to-go as the terminal weight.
+///
+/// # Errors
+/// As [`lqr`].
+pub fn balancing_builder<M: ControlAffine<4, 1>>(
+    model: M,
+    order: Order,
+) -> Result<NeedleControllerBuilder<M, 4, 1, QuadraticCost<4, 1>, Lqr<4, 1>>, Error> {
+    let lqr = lqr(&model)?;
+    let cost = cost_with_lqr_terminal(&lqr);
+    Ok(NeedleController::builder(model, cost)
+        .order(order)
+        .horizon(HORIZON)
+        .dt(DT)
+        .sample_time(DT)
+        .lambda(0.01)
+        .bounds(
+            SVector::from([-TORQUE_LIMIT]),
+            SVector::from([TORQUE_LIMIT]),
+        )
+        .line_search(LineSearch::Duration {
+            initial: 0.3,
+            halvings: 12,
+            armijo: 1e-3,
+        })
+        .default_policy(lqr))
+}
+
+/// The one-iteration-per-sample iLQR-MPC peer on the same task: the same cost (with
+/// `terminal` as P₁), horizon, step and box.
+///
+/// # Errors
+/// [`Error::InvalidArgument`] for a bad horizon (never with these constants).
+pub fn ilqr_mpc<M: ControlAffine<4, 1>>(
+    model: M,
+    terminal: SMatrix<f64, 4, 4>,
+) -> Result<Ilqr<M, 4, 1>, Error> {
+    Ilqr::new(
+        model,
+        cost(terminal),
+        Horizon::new(HORIZON, DT)?,
+        Some((
+            SVector::from([-TORQUE_LIMIT]),
+            SVector::from([TORQUE_LIMIT]),
+        )),
+    )
+}
+
+/// max(|θ₁ − π|, |θ₂|), angles wrapped.
+pub fn distance_from_upright(x: &Vector4<f64>) -> f64 {
+    wrap_angle(x[0] - PI).abs().max(wrap_angle(x[1]).abs())
+}
+
+/// The first sample time from which every later state stays within
+/// [`BALANCED_WITHIN`] of upright, or `None` if the last one is not.
+pub fn balanced_from(times: &[f64], states: &[Vector4<f64>]) -> Option<f64> {
+    let mut from = None;
+    for (t, x) in times.iter().zip(states).rev() {
+        if distance_from_upright(x) <= BALANCED_WITHIN {
+            from = Some(*t);
+        } else {
+            break;
+        }
+    }
+    from
+}
