@@ -81,7 +81,10 @@ where
 #[derive(Clone, Copy)]
 enum Method {
     Needle(Order),
+    /// iLQR-MPC on the task's own cost (P₁ = Q).
     IlqrMpc,
+    /// iLQR-MPC with needle's terminal weight (P₁ = the LQR's cost-to-go).
+    IlqrMpcLqrTerminal,
 }
 
 impl Method {
@@ -90,6 +93,7 @@ impl Method {
             Method::Needle(Order::First) => "first_order",
             Method::Needle(Order::Second) => "second_order",
             Method::IlqrMpc => "ilqr_mpc_1",
+            Method::IlqrMpcLqrTerminal => "ilqr_mpc_1_lqr_terminal",
         }
     }
 }
@@ -106,9 +110,12 @@ where
             let mut controller = balance::balancing_builder(model.clone(), order)?.build()?;
             closed_loop(model, &mut controller, &score, x0, duration)
         }
-        Method::IlqrMpc => {
-            let lqr = balance::lqr(model)?;
-            let mut ilqr = balance::ilqr_mpc(model.clone(), *lqr.cost_to_go())?.with_settings(
+        Method::IlqrMpc | Method::IlqrMpcLqrTerminal => {
+            let terminal = match method {
+                Method::IlqrMpcLqrTerminal => *balance::lqr(model)?.cost_to_go(),
+                _ => SMatrix::from_diagonal(&Vector4::new(20.0, 10.0, 1.0, 1.0)),
+            };
+            let mut ilqr = balance::ilqr_mpc(model.clone(), terminal)?.with_settings(
                 needle::core::baselines::IlqrSettings {
                     mpc_iterations: 1,
                     ..Default::default()
@@ -134,11 +141,13 @@ where
     let mut report = serde_json::Map::new();
     let mut distance_series = Vec::new();
     out.say(format!(
-        "{name} swing-up and balance from hanging, T = 2 s, λ₀ = 0.01, |τ| ≤ 15, {duration} s; \
-         needle over an LQR default policy with P₁ = its cost-to-go, iLQR-MPC (1 iteration per sample) with the same P₁"
+        "{name} swing-up and balance from hanging, |τ| ≤ 15, {duration} s: needle (T = {} s, λ₀ = 0.01) over an \
+         LQR default policy with P₁ = its cost-to-go; iLQR-MPC (T = {} s, 1 iteration per sample) with P₁ = Q and with P₁ = P",
+        balance::HORIZON,
+        balance::ILQR_HORIZON
     ));
     out.say(format!(
-        "{:<14} {:>16} {:>14} {:>12} {:>12} {:>12}",
+        "{:<24} {:>16} {:>14} {:>12} {:>12} {:>12}",
         "method", "balanced from (s)", "random starts", "total cost", "median µs", "max µs"
     ));
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
@@ -156,6 +165,7 @@ where
         Method::Needle(Order::First),
         Method::Needle(Order::Second),
         Method::IlqrMpc,
+        Method::IlqrMpcLqrTerminal,
     ] {
         let label = method.label();
         let run = run_method(&model, method, Vector4::new(0.1, 0.0, 0.0, 0.0), duration)?;
@@ -218,7 +228,7 @@ where
         ));
         let shown = |b: Option<f64>| b.map_or("never".to_owned(), |t| format!("{t:.2}"));
         out.say(format!(
-            "{label:<14} {:>16} {:>11}/{RANDOM_STARTS} {:>12.2} {step_median:>12.1} {step_max:>12.1}",
+            "{label:<24} {:>16} {:>11}/{RANDOM_STARTS} {:>12.2} {step_median:>12.1} {step_max:>12.1}",
             shown(balanced),
             random_balanced,
             run.total_cost

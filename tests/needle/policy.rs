@@ -172,47 +172,48 @@ impl DefaultPolicy<3, 2> for DriveLaw {
 /// moves the MIH by 1e-3 or more.
 #[test]
 fn mig_and_mih_of_a_feedback_default_match_finite_differences_of_the_simulated_cost() {
-    let mut worst = Vec::new();
-    worst.push((
-        "CartPendulum, time-varying law",
-        worst_errors(
-            &CartPendulum::default(),
-            &CartSwing,
-            Vector4::new(2.5, 0.3, 0.1, 0.0),
-            0.3,
-            &[SVector::from([2.0]), SVector::from([-5.0])],
+    let worst = [
+        (
+            "CartPendulum, time-varying law",
+            worst_errors(
+                &CartPendulum::default(),
+                &CartSwing,
+                Vector4::new(2.5, 0.3, 0.1, 0.0),
+                0.3,
+                &[SVector::from([2.0]), SVector::from([-5.0])],
+            ),
         ),
-    ));
-    worst.push((
-        "Acrobot",
-        worst_errors(
-            &Acrobot::default(),
-            &DoublePendulumLaw,
-            Vector4::new(0.3, -0.2, 0.1, 0.2),
-            0.1,
-            &[SVector::from([1.0]), SVector::from([-2.0])],
+        (
+            "Acrobot",
+            worst_errors(
+                &Acrobot::default(),
+                &DoublePendulumLaw,
+                Vector4::new(0.3, -0.2, 0.1, 0.2),
+                0.1,
+                &[SVector::from([1.0]), SVector::from([-2.0])],
+            ),
         ),
-    ));
-    worst.push((
-        "Pendubot",
-        worst_errors(
-            &Pendubot::default(),
-            &DoublePendulumLaw,
-            Vector4::new(0.3, -0.2, 0.1, 0.2),
-            0.1,
-            &[SVector::from([1.0]), SVector::from([-2.0])],
+        (
+            "Pendubot",
+            worst_errors(
+                &Pendubot::default(),
+                &DoublePendulumLaw,
+                Vector4::new(0.3, -0.2, 0.1, 0.2),
+                0.1,
+                &[SVector::from([1.0]), SVector::from([-2.0])],
+            ),
         ),
-    ));
-    worst.push((
-        "DiffDrive",
-        worst_errors(
-            &DiffDrive::default(),
-            &DriveLaw,
-            SVector::from([0.1, -0.2, 0.4]),
-            0.01,
-            &[SVector::from([3.0, 1.0]), SVector::from([-2.0, 4.0])],
+        (
+            "DiffDrive",
+            worst_errors(
+                &DiffDrive::default(),
+                &DriveLaw,
+                SVector::from([0.1, -0.2, 0.4]),
+                0.01,
+                &[SVector::from([3.0, 1.0]), SVector::from([-2.0, 4.0])],
+            ),
         ),
-    ));
+    ];
     for (name, (mig, mih)) in &worst {
         println!("{name}: worst MIG error {mig:.2e}, worst MIH error {mih:.2e}");
     }

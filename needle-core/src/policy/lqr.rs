@@ -55,7 +55,7 @@ impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
         let derivatives = model.point_derivatives(&x_goal);
         let f = derivatives.dynamics(&u_goal);
         let residual = f.amax();
-        if !(residual <= EQUILIBRIUM_TOLERANCE) {
+        if residual.is_nan() || residual > EQUILIBRIUM_TOLERANCE {
             return Err(Error::NotEquilibrium {
                 residual,
                 tolerance: EQUILIBRIUM_TOLERANCE,

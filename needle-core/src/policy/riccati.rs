@@ -140,7 +140,7 @@ pub fn solve_continuous_riccati<const NX: usize, const NU: usize>(
                 break;
             };
             let refined_residual = riccati_residual(a, &g, q, &refined).norm();
-            if !(refined_residual < residual) {
+            if refined_residual.is_nan() || refined_residual >= residual {
                 break;
             }
             p = refined;
@@ -154,7 +154,7 @@ pub fn solve_continuous_riccati<const NX: usize, const NU: usize>(
         .iter()
         .map(|e| e.re)
         .fold(f64::NEG_INFINITY, f64::max);
-    if !(worst < 0.0) {
+    if worst.is_nan() || worst >= 0.0 {
         return Err(not_stabilizable(format!(
             "A − BK is not Hurwitz (an eigenvalue has real part {worst})"
         )));
