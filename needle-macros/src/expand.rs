@@ -1,8 +1,8 @@
 //! Code generation: the `ControlAffine` impl, or `compile_error!`s plus a stub impl so
 //! that one mistake does not cascade into many.
 
-use crate::parse;
-use crate::resolve::{self, Func, Model, Node, Op};
+use needle_dsl::resolve::{self, Func, Model, Node, Op};
+use needle_dsl::syntax as parse;
 use proc_macro2::{Literal, Span, TokenStream};
 use quote::{ToTokens, format_ident, quote};
 use syn::{DeriveInput, Ident};
@@ -524,7 +524,7 @@ const MAX_STRUCTURED_STATES: usize = 128;
 /// second derivatives from only the entries whose expressions can have them. Empty for
 /// models with more than 128 states (the defaults, dense, then apply).
 fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) -> TokenStream {
-    use crate::structure::{Structure, define_structures, structure};
+    use needle_dsl::structure::{Structure, define_structures, structure};
     let nx = model.states.len();
     let nu = model.inputs.len();
     if nx > MAX_STRUCTURED_STATES {

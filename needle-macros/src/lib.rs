@@ -1,14 +1,11 @@
 //! The `#[derive(ControlAffine)]` and `#[derive(Cost)]` macros of needle.
 //!
 //! The DSL is documented in the README of the `needle` crate ("DSL reference"). This
-//! crate only holds the entry point; parsing, validation and code generation live in
-//! their own modules.
+//! crate holds the entry points and the code generation; parsing and validation are
+//! the shared front end in `needle-dsl`.
 
 mod cost;
 mod expand;
-mod parse;
-mod resolve;
-mod structure;
 
 use proc_macro::TokenStream;
 

@@ -1,7 +1,7 @@
 //! Validation: resolves every symbol of the DSL, checks the structure of the model and
 //! collects all errors (each with the span of the offending token) before reporting.
 
-use crate::parse::{Assignment, ModelSyntax, NameList};
+use crate::syntax::{Assignment, ModelSyntax, NameList};
 use std::collections::HashMap;
 use syn::spanned::Spanned;
 use syn::{BinOp, Expr, Ident, Lit, UnOp};
@@ -9,31 +9,52 @@ use syn::{BinOp, Expr, Ident, Lit, UnOp};
 /// A binary arithmetic operator.
 #[derive(Clone, Copy)]
 pub enum Op {
+    /// `+`
     Add,
+    /// `-`
     Sub,
+    /// `*`
     Mul,
+    /// `/`
     Div,
 }
 
 /// A function of the DSL with one or two expression arguments.
 #[derive(Clone, Copy, PartialEq, Eq)]
 pub enum Func {
+    /// `sin(e)`
     Sin,
+    /// `cos(e)`
     Cos,
+    /// `tan(e)`
     Tan,
+    /// `asin(e)`
     Asin,
+    /// `acos(e)`
     Acos,
+    /// `atan(e)`
     Atan,
+    /// `atan2(y, x)`
     Atan2,
+    /// `sinh(e)`
     Sinh,
+    /// `cosh(e)`
     Cosh,
+    /// `tanh(e)`
     Tanh,
+    /// `exp(e)`
     Exp,
+    /// `ln(e)`, the natural logarithm
     Ln,
+    /// `sqrt(e)`
     Sqrt,
+    /// `abs(e)`
     Abs,
+    /// `powi(e, n)`, n an integer literal
     Powi,
+    /// `powf(e, p)`
     Powf,
+    /// `wrap(e)`: the angle e wrapped into (−π, π]
     Wrap,
 }
 
@@ -71,20 +92,31 @@ impl Func {
 
 /// A resolved expression.
 pub enum Node {
+    /// A number literal.
     Literal(f64),
+    /// The constant `PI`.
     Pi,
+    /// State coordinate i.
     State(usize),
+    /// A parameter (a field of the struct), by name.
     Parameter(Ident),
+    /// Define i (an earlier `#[define]`).
     Define(usize),
+    /// Unary minus.
     Neg(Box<Node>),
+    /// A binary operation.
     Binary(Op, Box<Node>, Box<Node>),
+    /// A function call (every function but `powi`).
     Call(Func, Vec<Node>),
+    /// `powi(e, n)` with its integer exponent.
     Powi(Box<Node>, i32),
 }
 
 /// A resolved model, ready for code generation.
 pub struct Model {
+    /// The state names, in order.
     pub states: Vec<Ident>,
+    /// The input names, in order.
     pub inputs: Vec<Ident>,
     /// Defines in order: name and expression.
     pub defines: Vec<(Ident, Node)>,
@@ -119,17 +151,19 @@ pub enum Role {
     Cost,
 }
 
+/// The names an expression may use, and how to resolve them.
 pub struct Symbols<'a> {
     role: Role,
     states: &'a [Ident],
     inputs: &'a [Ident],
-    parameters: &'a [crate::parse::Parameter],
+    parameters: &'a [crate::syntax::Parameter],
     /// Every define of the model, by name, with its position.
     all_defines: HashMap<String, usize>,
     /// How many defines precede the expression being resolved.
     defines_visible: usize,
 }
 
+/// `a, b, c` (or `(none)`), for messages.
 pub fn list_names(names: &[Ident]) -> String {
     if names.is_empty() {
         "(none)".to_owned()
@@ -224,6 +258,7 @@ impl Symbols<'_> {
         Node::Literal(0.0)
     }
 
+    /// Resolves one expression; every mistake is pushed to `errors`, with a placeholder in its place.
     pub fn resolve(&self, expr: &Expr, errors: &mut Vec<syn::Error>, defines: &[String]) -> Node {
         match expr {
             Expr::Lit(lit) => match &lit.lit {
@@ -474,12 +509,16 @@ fn components(
 /// What both derives resolve the same way: the state and input lists, the defines,
 /// and the symbols their expressions may use.
 pub struct Common<'a> {
+    /// The state names, in order.
     pub states: Vec<Ident>,
+    /// The input names, in order.
     pub inputs: Vec<Ident>,
     /// Defines in order: name and expression.
     pub defines: Vec<(Ident, Node)>,
+    /// The defines' names, in order.
     pub define_names: Vec<String>,
-    pub parameters: &'a [crate::parse::Parameter],
+    /// The struct's fields, candidate parameters.
+    pub parameters: &'a [crate::syntax::Parameter],
     /// Every define by name, with its position.
     all_defines: HashMap<String, usize>,
     /// Whether the state and input lists are usable (non-empty, no clashes).

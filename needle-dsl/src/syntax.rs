@@ -7,7 +7,9 @@ use syn::{Attribute, DeriveInput, Expr, Ident, Token, Type};
 
 /// `name = expr` inside `#[drift(..)]`, `#[field(u: ..)]` or `#[define(..)]`.
 pub struct Assignment {
+    /// The name assigned to.
     pub target: Ident,
+    /// The expression.
     pub value: Expr,
 }
 
@@ -22,7 +24,9 @@ impl Parse for Assignment {
 
 /// `#[field(input: s = expr, ..)]`.
 pub struct FieldAttr {
+    /// The input whose field this is.
     pub input: Ident,
+    /// The field's (or the weights') entries.
     pub entries: Vec<Assignment>,
 }
 
@@ -40,19 +44,25 @@ impl Parse for FieldAttr {
 
 /// A named list such as `#[state(theta, omega)]`, with the span of the attribute.
 pub struct NameList {
+    /// The names, in order.
     pub names: Vec<Ident>,
+    /// The span of the attribute's name.
     pub span: Span,
 }
 
 /// A struct field, a candidate parameter of the model.
 pub struct Parameter {
+    /// The field's name.
     pub name: Ident,
+    /// The field's type (`f64` if an expression uses it).
     pub ty: Type,
 }
 
 /// One `#[running(expr)]` or `#[terminal(expr)]`, with the span of its name.
 pub struct CostExpr {
+    /// The expression.
     pub value: Expr,
+    /// The span of the attribute's name.
     pub span: Span,
 }
 
@@ -61,21 +71,33 @@ pub struct CostExpr {
 /// the cost's (`running`, `terminal`, `control_weight`). Each derive validates the
 /// ones it reads.
 pub struct ModelSyntax {
+    /// Every `#[state(..)]`.
     pub states: Vec<NameList>,
+    /// Every `#[input(..)]`.
     pub inputs: Vec<NameList>,
+    /// Every `#[define(..)]` entry, in order.
     pub defines: Vec<Assignment>,
+    /// Every `#[drift(..)]` entry.
     pub drift: Vec<Assignment>,
+    /// Every `#[field(..)]`.
     pub fields: Vec<FieldAttr>,
+    /// Every `#[running(..)]`.
     pub running: Vec<CostExpr>,
+    /// Every `#[terminal(..)]`.
     pub terminal: Vec<CostExpr>,
+    /// Every `#[control_weight(..)]`.
     pub control_weights: Vec<NamedWeights>,
+    /// The struct's named fields.
     pub parameters: Vec<Parameter>,
+    /// `#[needle(crate = "..")]`, the path of needle-core.
     pub crate_path: Option<syn::Path>,
 }
 
 /// `#[control_weight(input = literal, ..)]`, with the span of its name.
 pub struct NamedWeights {
+    /// The field's (or the weights') entries.
     pub entries: Vec<Assignment>,
+    /// The span of the attribute's name.
     pub span: Span,
 }
 

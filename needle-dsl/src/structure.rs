@@ -14,7 +14,9 @@ use std::collections::BTreeSet;
 /// second derivatives.
 #[derive(Clone, Default)]
 pub struct Structure {
+    /// The states the expression depends on.
     pub states: BTreeSet<usize>,
+    /// The pairs (i ≤ j) whose second derivative can be nonzero.
     pub pairs: BTreeSet<(usize, usize)>,
 }
 
