@@ -364,7 +364,7 @@ where
             &d.field_jacobians[f - 1]
         }
     };
-    match M::DERIVATIVE_STRUCTURE {
+    match model.derivative_structure() {
         Some(structure) => {
             for (out, &(f, r, c)) in jacobian.iter_mut().zip(structure.jacobian_entries) {
                 *out = of(f)[(r, c)];
@@ -399,7 +399,7 @@ pub fn structured_second_derivatives_by_ad<M, const NX: usize, const NU: usize>(
 ) where
     M: ControlAffine<NX, NU> + ?Sized,
 {
-    let Some(structure) = M::DERIVATIVE_STRUCTURE else {
+    let Some(structure) = model.derivative_structure() else {
         return;
     };
     let mut out = out.iter_mut();

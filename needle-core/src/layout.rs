@@ -25,15 +25,28 @@ pub(crate) const SMALL_MODEL_STATES: usize = 6;
 
 /// Whether the backward pass keeps Dₓf₁ of `M` dense ([`SMALL_MODEL_STATES`]),
 /// decided at compile time from its structure, so that the visit of Dₓf₁ compiles to
-/// one of the two loops.
-pub(crate) const fn dense_dynamics<M, const NX: usize, const NU: usize>() -> bool
+/// one of the two loops; `None` for a model whose structure is known only per instance
+/// (the layout then decides when it is built, [`dense_structure`]).
+pub(crate) const fn dense_dynamics<M, const NX: usize, const NU: usize>() -> Option<bool>
 where
     M: ControlAffine<NX, NU>,
 {
-    if NX > SMALL_MODEL_STATES {
+    if M::STRUCTURE_PER_INSTANCE {
+        return None;
+    }
+    Some(dense_structure(M::DERIVATIVE_STRUCTURE, NX))
+}
+
+/// Whether Dₓf₁ of a model with `nx` states and this structure is kept dense: up to
+/// [`SMALL_MODEL_STATES`] states, and at least one entry per column on average.
+pub(crate) const fn dense_structure(
+    structure: Option<crate::derivatives::DerivativeStructure>,
+    nx: usize,
+) -> bool {
+    if nx > SMALL_MODEL_STATES {
         return false;
     }
-    let Some(structure) = M::DERIVATIVE_STRUCTURE else {
+    let Some(structure) = structure else {
         return true;
     };
     // The distinct (row, column) among the Jacobian entries.
@@ -53,7 +66,7 @@ where
         }
         i += 1;
     }
-    distinct >= NX
+    distinct >= nx
 }
 
 /// How the backward pass visits the values of Dₓf₁ that
@@ -129,7 +142,8 @@ impl DerivativeLayout {
     pub(crate) fn new<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
         model: &M,
     ) -> Self {
-        let jacobian_entries: Vec<(usize, usize, usize)> = match M::DERIVATIVE_STRUCTURE {
+        let structure = model.derivative_structure();
+        let jacobian_entries: Vec<(usize, usize, usize)> = match structure {
             Some(structure) => structure.jacobian_entries.to_vec(),
             None => (0..=NU)
                 .flat_map(|f| (0..NX).flat_map(move |r| (0..NX).map(move |c| (f, r, c))))
@@ -148,7 +162,7 @@ impl DerivativeLayout {
         for (e, &(f, r, c)) in jacobian_entries.iter().enumerate() {
             by_position.entry((c, r)).or_default().push((f, e));
         }
-        let dynamics_dense = dense_dynamics::<M, NX, NU>();
+        let dynamics_dense = dense_structure(structure, NX);
         let mut dynamics_positions = Vec::new();
         let mut dynamics_terms = Vec::new();
         for (a, ((column, row), sources)) in by_position.into_iter().enumerate() {
@@ -171,7 +185,7 @@ impl DerivativeLayout {
             Vec<(usize, usize)>,
             Vec<RowsOfPair>,
             usize,
-        ) = match M::DERIVATIVE_STRUCTURE {
+        ) = match structure {
             Some(structure) => {
                 let mut by_pair = std::collections::BTreeMap::<
                     (usize, usize),
@@ -265,10 +279,17 @@ impl DerivativeLayout {
 
     /// Where [`dynamics_jacobian`](Self::dynamics_jacobian) puts which entry: `dense`
     /// is [`dense_dynamics`] of the layout's model, passed in as a constant so that
-    /// the visits compile to one loop.
+    /// the visits compile to one loop (`None`: the layout's own choice, for a model
+    /// whose structure is known only per instance).
     #[inline(always)]
-    pub(crate) fn dynamics_entries(&self, dense: bool) -> DynamicsEntries<'_> {
-        debug_assert_eq!(dense, self.dynamics_dense);
+    pub(crate) fn dynamics_entries(&self, dense: Option<bool>) -> DynamicsEntries<'_> {
+        let dense = match dense {
+            Some(dense) => {
+                debug_assert_eq!(dense, self.dynamics_dense);
+                dense
+            }
+            None => self.dynamics_dense,
+        };
         if dense {
             DynamicsEntries::Dense
         } else {

@@ -90,7 +90,7 @@ where
                 what: "initial state",
             });
         }
-        check_cost_for_model::<S, C, NX, NU>(cost)?;
+        check_cost_for_model::<S, C, NX, NU>(model, cost)?;
         let n = horizon.steps();
         let controls = nominal.samples().to_vec();
         if controls.len() != n {
@@ -161,7 +161,7 @@ where
                 what: "initial state",
             });
         }
-        check_cost_for_model::<S, C, NX, NU>(cost)?;
+        check_cost_for_model::<S, C, NX, NU>(model, cost)?;
         crate::system::validate_input_bounds(bounds.as_ref())?;
         let n = horizon.steps();
         let stored = vec![SVector::<f64, NU>::zeros(); n];

@@ -58,6 +58,31 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
     /// zero at every state: the solvers never read it.
     const DERIVATIVE_STRUCTURE: Option<crate::derivatives::DerivativeStructure> = None;
 
+    /// Whether [`derivative_structure`](Self::derivative_structure) is known only per
+    /// instance (a model read from text at run time): the solvers then decide their
+    /// layouts when they are built instead of at compile time. `false` (the default)
+    /// means it is [`DERIVATIVE_STRUCTURE`](Self::DERIVATIVE_STRUCTURE).
+    const STRUCTURE_PER_INSTANCE: bool = false;
+
+    /// This model's derivative structure: [`DERIVATIVE_STRUCTURE`](Self::DERIVATIVE_STRUCTURE)
+    /// unless the model is one whose structure is known only per instance
+    /// ([`STRUCTURE_PER_INSTANCE`](Self::STRUCTURE_PER_INSTANCE)). What the solvers read.
+    fn derivative_structure(&self) -> Option<crate::derivatives::DerivativeStructure> {
+        Self::DERIVATIVE_STRUCTURE
+    }
+
+    /// The names of the state coordinates, in order: [`STATE_NAMES`](Self::STATE_NAMES)
+    /// unless the model names them per instance (a model read from text at run time).
+    fn state_names(&self) -> [&str; NX] {
+        Self::STATE_NAMES
+    }
+
+    /// The names of the inputs, in order: [`INPUT_NAMES`](Self::INPUT_NAMES) unless the
+    /// model names them per instance.
+    fn input_names(&self) -> [&str; NU] {
+        Self::INPUT_NAMES
+    }
+
     /// The drift g(x).
     fn drift<S: Scalar>(&self, x: &SVector<S, NX>) -> SVector<S, NX>;
 

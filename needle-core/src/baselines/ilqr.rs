@@ -157,7 +157,7 @@ where
         bounds: Option<(SVector<f64, NU>, SVector<f64, NU>)>,
     ) -> Result<Self, Error> {
         crate::system::validate_input_bounds(bounds.as_ref())?;
-        check_cost_for_model::<S, C, NX, NU>(&cost)?;
+        check_cost_for_model::<S, C, NX, NU>(&model, &cost)?;
         let n = horizon.steps();
         Ok(Ilqr {
             model,

@@ -145,7 +145,7 @@ where
         settings: MppiSettings<NU>,
     ) -> Result<Self, Error> {
         crate::system::validate_input_bounds(bounds.as_ref())?;
-        check_cost_for_model::<S, C, NX, NU>(&cost)?;
+        check_cost_for_model::<S, C, NX, NU>(&model, &cost)?;
         let cells = settings.sample_time / horizon.dt();
         let whole = cells.is_finite()
             && cells >= 1.0 - 1e-9

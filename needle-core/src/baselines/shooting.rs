@@ -115,7 +115,7 @@ where
     /// # Errors
     /// The cost's errors as [`Ilqr::new`](super::Ilqr::new).
     pub fn new(model: S, cost: C, horizon: Horizon) -> Result<Self, Error> {
-        check_cost_for_model::<S, C, NX, NU>(&cost)?;
+        check_cost_for_model::<S, C, NX, NU>(&model, &cost)?;
         Ok(SingleShooting {
             model,
             control_weight: cost.control_weight(),

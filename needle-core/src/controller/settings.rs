@@ -209,7 +209,7 @@ where
     /// symmetric and positive semidefinite; [`Error::NamesMismatch`] for a cost that
     /// names states or inputs other than the model's.
     pub fn build(self) -> Result<NeedleController<S, NX, NU, C, P>, Error> {
-        check_cost_for_model::<S, C, NX, NU>(&self.cost)?;
+        check_cost_for_model::<S, C, NX, NU>(&self.model, &self.cost)?;
         let invalid = |what: &'static str, reason: String| Error::InvalidArgument { what, reason };
         let horizon = Horizon::new(self.horizon, self.dt)?;
         let ts = self.sample_time.unwrap_or(self.dt);

@@ -64,6 +64,20 @@ pub trait Cost<const NX: usize, const NU: usize> {
     /// against the model's as [`STATE_NAMES`](Self::STATE_NAMES).
     const INPUT_NAMES: Option<[&'static str; NU]> = None;
 
+    /// The state names this cost binds, if it names them:
+    /// [`STATE_NAMES`](Self::STATE_NAMES) unless the cost names them per instance (a
+    /// cost read from text at run time). The solvers check these against the model's
+    /// [`state_names`](crate::ControlAffine::state_names).
+    fn state_names(&self) -> Option<[&str; NX]> {
+        Self::STATE_NAMES
+    }
+
+    /// The input names of the cost, if it names them, as
+    /// [`state_names`](Self::state_names).
+    fn input_names(&self) -> Option<[&str; NU]> {
+        Self::INPUT_NAMES
+    }
+
     /// ℓ(t, x), the state part of the running cost.
     fn state_cost<S: Scalar>(&self, t: f64, x: &SVector<S, NX>) -> S;
 
@@ -262,6 +276,7 @@ pub(crate) fn validate_weight<const N: usize>(
 /// ([`validate_weight`]) and, where the cost names its states and inputs, the same
 /// names as the model's.
 pub(crate) fn check_cost_for_model<M, C, const NX: usize, const NU: usize>(
+    model: &M,
     cost: &C,
 ) -> Result<(), Error>
 where
@@ -274,15 +289,15 @@ where
         model: model.join(", "),
         cost: cost.join(", "),
     };
-    if let Some(names) = C::STATE_NAMES
-        && names != M::STATE_NAMES
+    if let Some(names) = cost.state_names()
+        && names != model.state_names()
     {
-        return Err(mismatch("state", &M::STATE_NAMES, &names));
+        return Err(mismatch("state", &model.state_names(), &names));
     }
-    if let Some(names) = C::INPUT_NAMES
-        && names != M::INPUT_NAMES
+    if let Some(names) = cost.input_names()
+        && names != model.input_names()
     {
-        return Err(mismatch("input", &M::INPUT_NAMES, &names));
+        return Err(mismatch("input", &model.input_names(), &names));
     }
     Ok(())
 }
