@@ -11,6 +11,8 @@ pub use needle_core::__private::nalgebra;
 pub use needle_core::__private::num_dual;
 /// The bundled models.
 pub use needle_models as models;
+/// Models and costs read from text at run time, in the derive's grammar.
+pub use needle_runtime as runtime;
 
 pub use needle_core::Error;
 pub use needle_macros::{ControlAffine, Cost};

@@ -6,7 +6,7 @@
 //! a state-dependent argument); sums, negation, scaling by a constant, `wrap` and `abs`
 //! (piecewise linear) add none of their own.
 
-use crate::resolve::{Func, Node, Op};
+use crate::resolve::{Func, Model, Node, Op};
 use proc_macro2::Ident;
 use std::collections::BTreeSet;
 
@@ -87,4 +87,44 @@ pub fn define_structures(defines: &[(Ident, Node)]) -> Vec<Structure> {
         out.push(s);
     }
     out
+}
+
+/// Which Jacobian entries and second derivatives of a model's g and h can be nonzero,
+/// in the order its derivative structure lists them: the Jacobian entries as
+/// (F, row, column), F₀ = g then F₁₊ᵢ = hᵢ, row by row, columns ascending; the second
+/// derivatives as (i, j, F, row), by pair (i ≤ j) ascending, then F and row.
+pub fn derivative_entries(model: &Model) -> DerivativeEntries {
+    let defines = define_structures(&model.defines);
+    let of = |slot: &Option<Node>| {
+        slot.as_ref()
+            .map_or_else(Structure::default, |n| structure(n, &defines))
+    };
+    let functions: Vec<Vec<Structure>> = std::iter::once(&model.drift)
+        .chain(&model.fields)
+        .map(|column| column.iter().map(of).collect())
+        .collect();
+    let mut jacobian = Vec::new();
+    let mut by_pair = std::collections::BTreeMap::<(usize, usize), Vec<(usize, usize)>>::new();
+    for (f, column) in functions.iter().enumerate() {
+        for (row, s) in column.iter().enumerate() {
+            jacobian.extend(s.states.iter().map(|&k| (f, row, k)));
+            for &pair in &s.pairs {
+                by_pair.entry(pair).or_default().push((f, row));
+            }
+        }
+    }
+    let second = by_pair
+        .into_iter()
+        .flat_map(|((i, j), listed)| listed.into_iter().map(move |(f, c)| (i, j, f, c)))
+        .collect();
+    DerivativeEntries { jacobian, second }
+}
+
+/// What [`derivative_entries`] finds.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct DerivativeEntries {
+    /// Every Jacobian entry that can be nonzero, as (F, row, column).
+    pub jacobian: Vec<(usize, usize, usize)>,
+    /// Every second derivative that can be nonzero, as (i, j, F, row), i ≤ j.
+    pub second: Vec<(usize, usize, usize, usize)>,
 }

@@ -15,6 +15,7 @@ mod physics;
 mod policy;
 mod reproducibility;
 mod rollout_reuse;
+mod runtime;
 mod shards;
 mod structured_derivatives;
 mod support;
