@@ -495,6 +495,93 @@ fn quadrotor(c: &mut Criterion) {
     group.finish();
 }
 
+/// The same models read from text at run time against the derived ones, side by side:
+/// one control step of the cart pendulum (1 s into the swing-up) and of the quadrotor
+/// (1 s into the hover), both orders.
+fn runtime_models(c: &mut Criterion) {
+    use needle::models::Quadrotor;
+    use needle::runtime::RuntimeModel;
+    let cart_text = include_str!("../models/src/cart_pendulum.rs");
+    let cart_text = &cart_text[cart_text.find("#[derive(ControlAffine").unwrap()..];
+    let cart_text = &cart_text[..cart_text.find("\n}\n").unwrap() + 2];
+    let p = CartPendulum::default();
+    let cart: RuntimeModel<4, 1> =
+        RuntimeModel::parse(cart_text, &[("m", p.m), ("l", p.l), ("b", p.b), ("g", p.g)]).unwrap();
+    let mut group = c.benchmark_group("runtime_model_cart_pendulum_T1.2_dt0.01");
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    for order in [Order::First, Order::Second] {
+        let (derived, x) = warmed(
+            cart_builder(CartPendulum::default())
+                .order(order)
+                .build()
+                .unwrap(),
+            x0,
+            1.0,
+        );
+        let (text, x_text) = warmed(
+            cart_builder(cart.clone()).order(order).build().unwrap(),
+            x0,
+            1.0,
+        );
+        assert!((x - x_text).amax() < 1e-9, "the same closed loop");
+        bench_step(&mut group, format!("derived_{order:?}"), &derived, 1.0, &x);
+        bench_step(
+            &mut group,
+            format!("runtime_{order:?}"),
+            &text,
+            1.0,
+            &x_text,
+        );
+    }
+    group.finish();
+    let q = Quadrotor::default();
+    let quad_text = include_str!("../models/src/quadrotor.rs");
+    let quad_text = &quad_text[quad_text.find("#[derive(ControlAffine").unwrap()..];
+    let quad_text = &quad_text[..quad_text.find("\n}\n").unwrap() + 2];
+    let parameters = [
+        ("m", q.m),
+        ("g", q.g),
+        ("ix", q.ix),
+        ("iy", q.iy),
+        ("iz", q.iz),
+    ];
+    let quad: RuntimeModel<12, 4> = RuntimeModel::parse(quad_text, &parameters).unwrap();
+    let mut group = c.benchmark_group("runtime_model_quadrotor_T1_dt0.01");
+    let mut start = SVector::<f64, 12>::zeros();
+    start[0] = 1.0;
+    start[1] = 1.0;
+    start[2] = -0.5;
+    start[5] = 0.5;
+    let bounds = needle::paper::quadrotor_bounds(&q);
+    for order in [Order::First, Order::Second] {
+        let cost = || needle::paper::quadrotor_cost(&q, None);
+        let (derived, x) = warmed(
+            needle::paper::quadrotor_builder(q.clone(), bounds, order, cost())
+                .build()
+                .unwrap(),
+            start,
+            1.0,
+        );
+        let (text, x_text) = warmed(
+            needle::paper::quadrotor_builder(quad.clone(), bounds, order, cost())
+                .build()
+                .unwrap(),
+            start,
+            1.0,
+        );
+        assert!((x - x_text).amax() < 1e-9, "the same closed loop");
+        bench_step(&mut group, format!("derived_{order:?}"), &derived, 1.0, &x);
+        bench_step(
+            &mut group,
+            format!("runtime_{order:?}"),
+            &text,
+            1.0,
+            &x_text,
+        );
+    }
+    group.finish();
+}
+
 /// One second-order step of [`thrusters`]' body with NU = 1, 2, 4, 8 inputs (T = 1 s,
 /// dt = 0.01, |u| ≤ 1, quadratic cost to the origin), warmed 0.5 s from (1, −0.5, 0.3):
 /// the growth of the step in the number of inputs.
@@ -538,6 +625,7 @@ fn scaling_in_inputs(c: &mut Criterion) {
 criterion_group!(
     benches,
     bench,
+    runtime_models,
     front::peers,
     quadrotor,
     scaling_in_inputs,

@@ -838,20 +838,30 @@ pub fn quadrotor_controller(
 ) -> Result<NeedleController<crate::models::Quadrotor, 12, 4>, Error> {
     let model = crate::models::Quadrotor::default();
     let (lo, hi) = quadrotor_bounds(&model);
+    quadrotor_builder(model, (lo, hi), order, cost).build()
+}
+
+/// The settings of [`quadrotor_controller`] for any 12-state, 4-input `model` (a
+/// quadrotor read from text at run time, say) with its input `bounds`.
+pub fn quadrotor_builder<M: crate::core::ControlAffine<12, 4>>(
+    model: M,
+    bounds: (SVector<f64, 4>, SVector<f64, 4>),
+    order: Order,
+    cost: QuadraticCost<12, 4>,
+) -> NeedleControllerBuilder<M, 12, 4> {
     NeedleController::builder(model, cost)
         .order(order)
         .horizon(1.0)
         .dt(DT)
         .sample_time(DT)
         .lambda(1e-3)
-        .bounds(lo, hi)
+        .bounds(bounds.0, bounds.1)
         .line_search(LineSearch::SensitivityGuidedDuration {
             initial: 0.1,
             halvings: 12,
             armijo: 1e-3,
             trust: 4.0,
         })
-        .build()
 }
 
 /// The horizontal circle of the `quadrotor -- track` scenario: radius 1 m at height 0,

@@ -117,7 +117,38 @@ pub fn derivative_entries(model: &Model) -> DerivativeEntries {
         .into_iter()
         .flat_map(|((i, j), listed)| listed.into_iter().map(move |(f, c)| (i, j, f, c)))
         .collect();
-    DerivativeEntries { jacobian, second }
+    let entries: Vec<&Structure> = functions.iter().flatten().collect();
+    DerivativeEntries {
+        jacobian,
+        second,
+        colors: column_colors(model.states.len(), &entries),
+    }
+}
+
+/// A greedy colouring of the Jacobian's columns for compressed forward-mode
+/// differentiation: state k gets the first colour that no state sharing an entry with
+/// it has; `None` for a state no entry depends on. Two states of one colour never share
+/// an entry, so one dual direction per colour recovers every entry.
+pub fn column_colors(state_count: usize, entries: &[&Structure]) -> Vec<Option<usize>> {
+    let mut colors: Vec<Option<usize>> = vec![None; state_count];
+    for k in 0..state_count {
+        let mut taken = BTreeSet::new();
+        let mut used = false;
+        for s in entries {
+            if s.states.contains(&k) {
+                used = true;
+                for &other in &s.states {
+                    if let Some(c) = colors[other] {
+                        taken.insert(c);
+                    }
+                }
+            }
+        }
+        if used {
+            colors[k] = Some((0..).find(|c| !taken.contains(c)).unwrap_or(0));
+        }
+    }
+    colors
 }
 
 /// What [`derivative_entries`] finds.
@@ -127,4 +158,6 @@ pub struct DerivativeEntries {
     pub jacobian: Vec<(usize, usize, usize)>,
     /// Every second derivative that can be nonzero, as (i, j, F, row), i ≤ j.
     pub second: Vec<(usize, usize, usize, usize)>,
+    /// The colour of each state's column ([`column_colors`]).
+    pub colors: Vec<Option<usize>>,
 }

@@ -553,27 +553,9 @@ fn structured_derivatives(model: &Model, root: &TokenStream, state_arg: &Ident) 
     }
     // Greedy column colouring: a state gets the first colour none of the states it
     // shares an entry with has.
-    let mut colors: Vec<Option<usize>> = vec![None; nx];
-    let mut color_count = 0;
-    for k in 0..nx {
-        let mut taken = std::collections::BTreeSet::new();
-        let mut used = false;
-        for (s, _) in entries.iter().flatten() {
-            if s.states.contains(&k) {
-                used = true;
-                for &other in &s.states {
-                    if let Some(c) = colors[other] {
-                        taken.insert(c);
-                    }
-                }
-            }
-        }
-        if used {
-            let c = (0..).find(|c| !taken.contains(c)).unwrap_or(0);
-            colors[k] = Some(c);
-            color_count = color_count.max(c + 1);
-        }
-    }
+    let all: Vec<&Structure> = entries.iter().flatten().map(|(s, _)| s).collect();
+    let colors = needle_dsl::structure::column_colors(nx, &all);
+    let color_count = colors.iter().flatten().map(|c| c + 1).max().unwrap_or(0);
     let color_tokens: Vec<TokenStream> = colors
         .iter()
         .map(|c| match c {

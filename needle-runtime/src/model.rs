@@ -42,7 +42,20 @@ struct Definition {
     drift: Tape,
     /// h column by column: input i, state c at i·NX + c.
     fields: Tape,
+    /// g then h column by column in one tape (their defines shared), for the Jacobian
+    /// pass.
+    drift_and_fields: Tape,
     structure: DerivativeStructure,
+    /// The colour of each state's column, and how many colours there are.
+    colors: Vec<Option<usize>>,
+    color_count: usize,
+    /// Per output of `drift_and_fields`, how many Jacobian entries it has (they are
+    /// consecutive in the structure's order), and per entry its column's colour.
+    entries_per_output: Vec<usize>,
+    entry_colors: Vec<usize>,
+    /// Per pair of the structure, in order: a tape of only the entries that have a
+    /// second derivative there, and the pair.
+    pair_tapes: Vec<((usize, usize), Tape)>,
 }
 
 impl ModelDefinition {
@@ -136,8 +149,43 @@ impl ModelDefinition {
             }
         }
         let fields = fields.finish();
-        values.check()?;
+        let slot = |f: usize, c: usize| {
+            if f == 0 {
+                model.drift[c].as_ref()
+            } else {
+                model.fields[f - 1][c].as_ref()
+            }
+        };
+        let mut both = TapeBuilder::new(nx, &model.defines, &lookup);
+        for f in 0..=model.inputs.len() {
+            for c in 0..nx {
+                both.output(slot(f, c));
+            }
+        }
+        let drift_and_fields = both.finish();
         let entries = needle_dsl::structure::derivative_entries(&model);
+        let mut pair_tapes = Vec::new();
+        for same_pair in entries.second.chunk_by(|a, b| (a.0, a.1) == (b.0, b.1)) {
+            let mut tape = TapeBuilder::new(nx, &model.defines, &lookup);
+            for &(_, _, f, c) in same_pair {
+                tape.output(slot(f, c));
+            }
+            pair_tapes.push(((same_pair[0].0, same_pair[0].1), tape.finish()));
+        }
+        values.check()?;
+        let mut entries_per_output = vec![0; (1 + model.inputs.len()) * nx];
+        let mut entry_colors = Vec::with_capacity(entries.jacobian.len());
+        for &(f, row, column) in &entries.jacobian {
+            entries_per_output[f * nx + row] += 1;
+            entry_colors.push(entries.colors[column].unwrap_or(0));
+        }
+        let color_count = entries
+            .colors
+            .iter()
+            .flatten()
+            .map(|c| c + 1)
+            .max()
+            .unwrap_or(0);
         Ok(ModelDefinition {
             inner: Arc::new(Definition {
                 text: source.text,
@@ -146,7 +194,13 @@ impl ModelDefinition {
                 inputs: model.inputs.iter().map(ToString::to_string).collect(),
                 drift,
                 fields,
+                drift_and_fields,
                 structure: intern(entries.jacobian, entries.second),
+                colors: entries.colors,
+                color_count,
+                entries_per_output,
+                entry_colors,
+                pair_tapes,
             }),
         })
     }
@@ -348,5 +402,97 @@ impl<const NX: usize, const NU: usize> ControlAffine<NX, NU> for RuntimeModel<NX
             .fields
             .evaluate(x.as_slice(), |k, value| h.as_mut_slice()[k] = value);
         h
+    }
+
+    /// g + h·u from one evaluation of g and h together (their defines shared), summed
+    /// as the default `dynamics` sums.
+    #[inline]
+    fn dynamics<S: Scalar>(&self, x: &SVector<S, NX>, u: &SVector<S, NU>) -> SVector<S, NX> {
+        let mut f = SVector::<S, NX>::from_element(S::from(0.0));
+        // Output k is g's row k, then hᵢ's row `row` for input i = `input` − 1.
+        let (mut input, mut row) = (0, 0);
+        self.definition
+            .inner
+            .drift_and_fields
+            .evaluate(x.as_slice(), |_, value| {
+                if input == 0 {
+                    f[row] = value;
+                } else {
+                    f[row] += value * u[input - 1];
+                }
+                row += 1;
+                if row == NX {
+                    (input, row) = (input + 1, 0);
+                }
+            });
+        f
+    }
+
+    /// One pass over dual numbers of as many directions as the structure has colours
+    /// (as the derive emits it), for up to [`MAX_COLORS`] colours; the dense pass above.
+    fn structured_derivatives_at(
+        &self,
+        x: &SVector<f64, NX>,
+        jacobian: &mut [f64],
+    ) -> (SVector<f64, NX>, SMatrix<f64, NX, NU>) {
+        macro_rules! by_colors {
+            ($($nc:literal)*) => {
+                match self.definition.inner.color_count {
+                    $($nc => self.colored_pass::<$nc>(x, jacobian),)*
+                    _ => needle_core::derivatives::structured_derivatives_by_ad(self, x, jacobian),
+                }
+            };
+        }
+        by_colors!(1 2 3 4 5 6 7 8 9 10 11 12)
+    }
+
+    /// One hyper-dual evaluation per pair of the structure, of only the entries that
+    /// have a second derivative there.
+    fn structured_second_derivatives_at(&self, x: &SVector<f64, NX>, out: &mut [f64]) {
+        let mut out = out.iter_mut();
+        for &((i, j), ref tape) in &self.definition.inner.pair_tapes {
+            let seeded = needle_core::__private::seeded_pair(x, i, j);
+            tape.evaluate(seeded.as_slice(), |_, value| {
+                if let Some(slot) = out.next() {
+                    *slot = value.eps1eps2;
+                }
+            });
+        }
+    }
+}
+
+/// The most colours the compressed Jacobian pass of a [`RuntimeModel`] is compiled for;
+/// a model whose structure needs more uses the dense pass.
+pub const MAX_COLORS: usize = 12;
+
+impl<const NX: usize, const NU: usize> RuntimeModel<NX, NU> {
+    /// g, h and the structure's Jacobian entries by one pass over dual numbers of `NC`
+    /// directions, state k seeded on its column's colour.
+    fn colored_pass<const NC: usize>(
+        &self,
+        x: &SVector<f64, NX>,
+        jacobian: &mut [f64],
+    ) -> (SVector<f64, NX>, SMatrix<f64, NX, NU>) {
+        let inner = &self.definition.inner;
+        let colors: [Option<usize>; NX] = std::array::from_fn(|k| inner.colors[k]);
+        let seeded = needle_core::__private::colored_seed::<NX, NC>(x, &colors);
+        let mut g = SVector::<f64, NX>::zeros();
+        let mut h = SMatrix::<f64, NX, NU>::zeros();
+        let mut entry = 0;
+        inner
+            .drift_and_fields
+            .evaluate(seeded.as_slice(), |k, value| {
+                if k < NX {
+                    g[k] = value.re;
+                } else {
+                    h.as_mut_slice()[k - NX] = value.re;
+                }
+                for _ in 0..inner.entries_per_output[k] {
+                    jacobian[entry] =
+                        needle_core::__private::dual_part(&value, inner.entry_colors[entry]);
+                    entry += 1;
+                }
+            });
+        (g, h)
     }
 }

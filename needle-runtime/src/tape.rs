@@ -275,9 +275,67 @@ impl Tape {
     }
 
     /// Evaluates the tape at the state `x`, calling `out(k, value)` for every output k in
-    /// order.
+    /// order. Over `f64` itself (a scalar without derivative parts) it runs
+    /// [`evaluate_f64`](Self::evaluate_f64), the same operations without the generic
+    /// scalar's dispatch.
     #[inline]
     pub fn evaluate<S: Scalar>(&self, x: &[S], mut out: impl FnMut(usize, S)) {
+        if S::NDERIV == 0 && self.instructions.len() <= STACK_VALUES {
+            let mut values = [0.0; STACK_VALUES];
+            self.evaluate_f64(
+                |k| x[k].re(),
+                &mut values,
+                |k, value| out(k, S::from(value)),
+            );
+            return;
+        }
+        self.evaluate_generic(x, out)
+    }
+
+    /// The tape over `f64`, state k read as `x(k)`, its values in `values` (at least
+    /// [`len`](Self::len) long).
+    ///
+    /// # Panics
+    /// If `values` is shorter than the tape.
+    #[inline]
+    pub fn evaluate_f64(
+        &self,
+        x: impl Fn(usize) -> f64,
+        values: &mut [f64],
+        mut out: impl FnMut(usize, f64),
+    ) {
+        let values = &mut values[..self.instructions.len()];
+        for (i, instruction) in self.instructions.iter().enumerate() {
+            let v = |j: u32| values[j as usize];
+            values[i] = match *instruction {
+                Instruction::State(k) => x(k as usize),
+                Instruction::Lift(c) => c,
+                Instruction::Neg(a) => -v(a),
+                Instruction::Binary(op, a, b) => binary_f64(op, v(a), v(b)),
+                Instruction::BinaryConstant(op, a, c) => binary_f64(op, v(a), c),
+                Instruction::ConstantMinus(c, b) => c - v(b),
+                Instruction::ConstantOver(c, b) => c / v(b),
+                Instruction::Unary(func, a) => call_f64(func, &[v(a)]),
+                Instruction::Atan2(y, x) => v(y).atan2(v(x)),
+                Instruction::Powi(a, n) => v(a).powi(n),
+                Instruction::Powf(a, p) => v(a).powf(p),
+                Instruction::PowfValue(a, p) => (v(p) * v(a).ln()).exp(),
+            };
+        }
+        for (k, output) in self.outputs.iter().enumerate() {
+            out(
+                k,
+                match *output {
+                    Operand::Value(i) => values[i as usize],
+                    Operand::Constant(c) => c,
+                },
+            );
+        }
+    }
+
+    /// The tape over any scalar.
+    #[inline]
+    fn evaluate_generic<S: Scalar>(&self, x: &[S], mut out: impl FnMut(usize, S)) {
         let mut values: SmallVec<[S; STACK_VALUES]> = SmallVec::new();
         for instruction in &self.instructions {
             let v = |i: &u32| values[*i as usize];

@@ -6,7 +6,8 @@ use needle::core::derivatives::point_derivatives_by_ad;
 use needle::models::{Acrobot, CartPendulum, DiffDrive, KinematicCar, Pendubot, Quadrotor};
 use needle::nalgebra::{SMatrix, SVector};
 use needle::paper::{
-    cart_pendulum_swing_up_cost, quadrotor_bounds, quadrotor_controller, quadrotor_cost,
+    cart_pendulum_swing_up_cost, quadrotor_bounds, quadrotor_builder, quadrotor_controller,
+    quadrotor_cost,
 };
 use needle::prelude::*;
 use needle::runtime::{
@@ -256,25 +257,16 @@ fn the_closed_loops_of_the_run_time_and_the_derived_quadrotor_agree() {
         .unwrap()
         .run(x0, 1.0)
         .unwrap();
-    // The same settings as `quadrotor_controller`.
-    let (lo, hi) = quadrotor_bounds(&q);
-    let b = NeedleController::builder(runtime, quadrotor_cost(&q, None))
-        .order(Order::Second)
-        .horizon(1.0)
-        .dt(0.01)
-        .sample_time(0.01)
-        .lambda(1e-3)
-        .bounds(lo, hi)
-        .line_search(LineSearch::SensitivityGuidedDuration {
-            initial: 0.1,
-            halvings: 12,
-            armijo: 1e-3,
-            trust: 4.0,
-        })
-        .build()
-        .unwrap()
-        .run(x0, 1.0)
-        .unwrap();
+    let b = quadrotor_builder(
+        runtime,
+        quadrotor_bounds(&q),
+        Order::Second,
+        quadrotor_cost(&q, None),
+    )
+    .build()
+    .unwrap()
+    .run(x0, 1.0)
+    .unwrap();
     let worst = a
         .states
         .iter()
@@ -401,7 +393,10 @@ fn parameters_and_dimensions_are_checked() {
     let text = "#[state(x)] #[input(u)] #[drift(x = -a * x)] #[field(u: x = 1.0)]";
     // Attributes alone: the parameters are the names given, so `a` is unknown.
     let err = ModelDefinition::parse(text, &[]).unwrap_err();
-    assert!(err.to_string().starts_with("1:38: unknown symbol `a`"), "{err}");
+    assert!(
+        err.to_string().starts_with("1:38: unknown symbol `a`"),
+        "{err}"
+    );
     // On a struct: `a` is a parameter, without a value.
     let with_struct = format!("{text} struct Decay {{ a: f64 }}");
     assert_eq!(
