@@ -4,6 +4,13 @@
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
 pub enum Error {
+    /// A closed loop was stopped before its end, at `time`, because its observer asked
+    /// ([`Observer::should_stop`](crate::controller::Observer::should_stop)).
+    #[error("interrupted at t = {time} s")]
+    Interrupted {
+        /// The time of the sample it stopped before (s).
+        time: f64,
+    },
     /// A setting or argument is outside its domain.
     #[error("invalid {what}: {reason}")]
     InvalidArgument {

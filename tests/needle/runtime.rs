@@ -17,19 +17,10 @@ use needle::runtime::{
 
 /// The derive input of `name` in a bundled model's source: from its
 /// `#[derive(ControlAffine..` to the end of the struct, as a user would copy it.
-fn derive_text(source: &str, name: &str) -> String {
-    let at = source
-        .find(&format!("pub struct {name}"))
-        .unwrap_or_else(|| panic!("struct {name} in the source"));
-    let start = source[..at]
-        .rfind("#[derive(ControlAffine")
-        .expect("the derive");
-    let end = match source[at..].find(['{', ';']) {
-        Some(i) if source.as_bytes()[at + i] == b';' => at + i + 1,
-        Some(_) => at + source[at..].find("\n}").expect("the struct's end") + 2,
-        None => panic!("the struct's body"),
-    };
-    source[start..end].to_owned()
+fn derive_text(_source: &str, name: &str) -> String {
+    needle::models::derive_text(name)
+        .expect("a bundled model")
+        .to_owned()
 }
 
 fn states<const NX: usize>() -> Vec<SVector<f64, NX>> {

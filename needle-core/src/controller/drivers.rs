@@ -2,7 +2,7 @@
 //! receding-horizon closed loops (`run`, `run_with_plant`, `run_observed`,
 //! `run_measured`), with the receding of the stored control (`advance`).
 
-use super::receding::{RecedingHorizon, run_receding_horizon};
+use super::receding::{RecedingHorizon, run_receding_horizon_until};
 use super::{
     ClosedLoop, FailurePolicy, FixedHorizonRun, IterationRecord, NeedleController, Observer,
     StepReport,
@@ -181,16 +181,23 @@ where
             0
         };
         let mut reports = Vec::with_capacity(capacity);
-        let mut run =
-            run_receding_horizon(self, plant, x0, duration, measure, delay, |t, outcome| {
-                match outcome {
-                    Ok(report) => {
-                        observer.on_step(&report);
-                        reports.push(report);
-                    }
-                    Err(error) => observer.on_fallback(t, error),
+        let observer = std::cell::RefCell::new(observer);
+        let mut run = run_receding_horizon_until(
+            self,
+            plant,
+            x0,
+            duration,
+            measure,
+            delay,
+            |t, outcome| match outcome {
+                Ok(report) => {
+                    observer.borrow_mut().on_step(&report);
+                    reports.push(report);
                 }
-            })?;
+                Err(error) => observer.borrow_mut().on_fallback(t, error),
+            },
+            |t| observer.borrow_mut().should_stop(t),
+        )?;
         run.reports = reports;
         Ok(run)
     }

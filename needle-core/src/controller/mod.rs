@@ -15,7 +15,7 @@ mod settings;
 mod step;
 
 pub use observer::{CsvObserver, Observer};
-pub use receding::{RecedingHorizon, run_receding_horizon};
+pub use receding::{RecedingHorizon, run_receding_horizon, run_receding_horizon_until};
 pub use settings::NeedleControllerBuilder;
 
 use crate::control_law::LawPoint;

@@ -13,6 +13,11 @@ pub trait Observer<const NU: usize> {
     /// Called when a step failed on a non-finite value and the plant got the default
     /// control instead ([`FailurePolicy::KeepDefaultControl`](crate::controller::FailurePolicy::KeepDefaultControl)).
     fn on_fallback(&mut self, _time: f64, _error: &Error) {}
+    /// Asked before every sample of a closed loop: `true` stops it there with
+    /// [`Error::Interrupted`] (a user's Ctrl-C, a deadline). Never, by default.
+    fn should_stop(&mut self, _time: f64) -> bool {
+        false
+    }
 }
 
 /// An observer that ignores everything.

@@ -75,9 +75,41 @@ pub fn run_receding_horizon<R, P, const NX: usize, const NU: usize>(
     plant: &P,
     x0: SVector<f64, NX>,
     duration: f64,
+    measure: impl FnMut(f64, &SVector<f64, NX>) -> SVector<f64, NX>,
+    delay: usize,
+    on_plan: impl FnMut(f64, Result<R::Report, &Error>),
+) -> Result<ClosedLoop<NX, NU>, Error>
+where
+    R: RecedingHorizon<NX, NU> + ?Sized,
+    P: ControlAffine<NX, NU>,
+{
+    run_receding_horizon_until(
+        controller,
+        plant,
+        x0,
+        duration,
+        measure,
+        delay,
+        on_plan,
+        |_| false,
+    )
+}
+
+/// [`run_receding_horizon`] that asks `stop(t)` before each sample whether to stop
+/// there (a user's interrupt, a deadline).
+///
+/// # Errors
+/// As [`run_receding_horizon`]; [`Error::Interrupted`] with the time if `stop` said so.
+#[allow(clippy::too_many_arguments)]
+pub fn run_receding_horizon_until<R, P, const NX: usize, const NU: usize>(
+    controller: &mut R,
+    plant: &P,
+    x0: SVector<f64, NX>,
+    duration: f64,
     mut measure: impl FnMut(f64, &SVector<f64, NX>) -> SVector<f64, NX>,
     delay: usize,
     mut on_plan: impl FnMut(f64, Result<R::Report, &Error>),
+    mut stop: impl FnMut(f64) -> bool,
 ) -> Result<ClosedLoop<NX, NU>, Error>
 where
     R: RecedingHorizon<NX, NU> + ?Sized,
@@ -120,6 +152,9 @@ where
     run.states.push(x);
     for i in 0..samples {
         let t = i as f64 * ts;
+        if stop(t) {
+            return Err(Error::Interrupted { time: t });
+        }
         let measured = measure(t, &x);
         match controller.plan(t, &measured) {
             Ok(report) => {

@@ -1,0 +1,157 @@
+"""Type stubs of the extension module (re-exported by ``needle``)."""
+
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import numpy.typing as npt
+
+ArrayLike = npt.ArrayLike
+Vector = npt.NDArray[np.float64]
+
+STATE_COUNTS: Tuple[int, int]
+INPUT_COUNTS: Tuple[int, int]
+
+class Model:
+    """A control-affine model xdot = g(x) + h(x) u."""
+
+    def __init__(
+        self,
+        states: Sequence[str],
+        inputs: Sequence[str],
+        params: Optional[Mapping[str, float]] = None,
+        define: Optional[Mapping[str, str]] = None,
+        drift: Optional[Mapping[str, str]] = None,
+        fields: Optional[Mapping[str, Mapping[str, str]]] = None,
+    ) -> None: ...
+    @staticmethod
+    def parse(text: str, params: Optional[Mapping[str, float]] = None) -> "Model": ...
+    @staticmethod
+    def bundled(name: str, params: Optional[Mapping[str, float]] = None) -> "Model": ...
+    @property
+    def states(self) -> List[str]: ...
+    @property
+    def inputs(self) -> List[str]: ...
+    @property
+    def params(self) -> Dict[str, float]: ...
+    @property
+    def text(self) -> str: ...
+    @property
+    def is_bundled(self) -> bool: ...
+    def dynamics(self, x: ArrayLike, u: ArrayLike) -> Vector: ...
+    def derivatives(self, x: ArrayLike) -> Tuple[Vector, Vector, Vector, List[Vector]]: ...
+
+class QuadraticCost:
+    """A quadratic cost to a target, angles wrapped."""
+
+    def __init__(
+        self,
+        Q: ArrayLike,
+        R: ArrayLike,
+        P1: ArrayLike,
+        target: Optional[ArrayLike] = None,
+        angles: Optional[Sequence[Union[str, int]]] = None,
+        control_reference: Optional[ArrayLike] = None,
+    ) -> None: ...
+
+class Cost:
+    """A cost with running and terminal parts in the DSL's grammar and a diagonal R."""
+
+    def __init__(
+        self,
+        states: Sequence[str],
+        inputs: Sequence[str],
+        running: str,
+        terminal: Optional[str] = None,
+        control_weight: Optional[Mapping[str, float]] = None,
+        params: Optional[Mapping[str, float]] = None,
+        define: Optional[Mapping[str, str]] = None,
+    ) -> None: ...
+    @staticmethod
+    def parse(text: str, params: Optional[Mapping[str, float]] = None) -> "Cost": ...
+    @property
+    def text(self) -> str: ...
+
+class StepReport:
+    """What one control step did."""
+
+    time: float
+    tau: float
+    action: List[float]
+    kind: str
+    duration: float
+    mig: float
+    mih: float
+    gradient_norm: float
+    cost_before: float
+    cost_after: float
+    accepted: bool
+    line_search_trials: int
+    budget_exhausted: bool
+
+class Run:
+    """A closed loop or an iLQR trajectory."""
+
+    @property
+    def times(self) -> Vector: ...
+    @property
+    def states(self) -> Vector: ...
+    @property
+    def controls(self) -> Vector: ...
+    @property
+    def total_cost(self) -> float: ...
+    @property
+    def reports(self) -> List[StepReport]: ...
+    @property
+    def cost(self) -> float: ...
+    @property
+    def iterations(self) -> int: ...
+
+class Controller:
+    """A receding-horizon needle controller; every builder setting is a keyword."""
+
+    def __init__(
+        self,
+        model: Model,
+        cost: Union[QuadraticCost, Cost],
+        *,
+        order: int = 2,
+        horizon: float = ...,
+        dt: float = ...,
+        sample_time: float = ...,
+        lam: float = ...,
+        bounds: Optional[Tuple[ArrayLike, ArrayLike]] = None,
+        line_search: Optional[Mapping[str, Any]] = None,
+        application_time: Union[str, float, None] = None,
+        window: Optional[str] = None,
+        clipped_newton: Optional[bool] = None,
+        non_convex: Optional[str] = None,
+        on_failure: Optional[str] = None,
+        tolerance: Optional[float] = None,
+        step_budget: Optional[float] = None,
+        actions_per_sample: Optional[int] = None,
+        reuse_rollout: Optional[bool] = None,
+    ) -> None: ...
+    def step(self, t: float, x: ArrayLike) -> StepReport: ...
+    @property
+    def controls(self) -> Vector: ...
+    @property
+    def sample_cells(self) -> int: ...
+    @property
+    def model(self) -> Model: ...
+    def advance(self) -> None: ...
+    def reset(self) -> None: ...
+    def run(self, x0: ArrayLike, duration: float, plant: Optional[Model] = None) -> Run: ...
+
+class Ilqr:
+    """iLQR over a fixed horizon."""
+
+    def __init__(
+        self,
+        model: Model,
+        cost: Union[QuadraticCost, Cost],
+        horizon: float,
+        dt: float,
+        bounds: Optional[Tuple[ArrayLike, ArrayLike]] = None,
+        max_iterations: Optional[int] = None,
+    ) -> None: ...
+    def solve(self, x0: ArrayLike, initial: Optional[ArrayLike] = None) -> Run: ...

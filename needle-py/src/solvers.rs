@@ -1,0 +1,469 @@
+//! The solvers behind the Python classes, with their dimensions erased: one trait object
+//! per controller or iLQR, built by dispatching (NX, NU) to a fixed table of
+//! instantiations (and the bundled models to their derived types).
+
+use crate::Failure;
+use crate::spec::{AnyCost, Bundled, CostSpec, ModelSpec, typed_cost};
+use nalgebra::SVector;
+use needle_core::baselines::{Ilqr, IlqrSettings};
+use needle_core::controller::{
+    ApplicationTime, FailurePolicy, LineSearch, NonConvexPolicy, Observer, Window,
+};
+use needle_core::{ControlAffine, Horizon, NeedleController, Order, StepReport};
+use needle_runtime::RuntimeModel;
+
+/// Every (NX, NU) a model read from text can have in Python.
+pub const STATE_COUNTS: std::ops::RangeInclusive<usize> = 1..=12;
+/// See [`STATE_COUNTS`].
+pub const INPUT_COUNTS: std::ops::RangeInclusive<usize> = 1..=4;
+
+/// Calls `$f::<NX, NU>($args)` for the (NX, NU) of the table, or returns the
+/// unsupported-dimensions failure.
+macro_rules! dispatch {
+    ($nx:expr, $nu:expr, $f:ident($($args:expr),*)) => {
+        dispatch!(@rows $nx, $nu, $f, ($($args),*),
+            1 2 3 4 5 6 7 8 9 10 11 12)
+    };
+    (@rows $nx:expr, $nu:expr, $f:ident, $args:tt, $($n:literal)*) => {
+        match ($nx, $nu) {
+            $(
+                ($n, 1) => dispatch!(@call $f, $n, 1, $args),
+                ($n, 2) => dispatch!(@call $f, $n, 2, $args),
+                ($n, 3) => dispatch!(@call $f, $n, 3, $args),
+                ($n, 4) => dispatch!(@call $f, $n, 4, $args),
+            )*
+            (nx, nu) => Err(Failure::Dimensions(nx, nu)),
+        }
+    };
+    (@call $f:ident, $nx:literal, $nu:literal, ($($args:expr),*)) => {
+        $f::<$nx, $nu>($($args),*)
+    };
+}
+
+/// What a control step reports, without dimensions.
+pub struct Report {
+    pub time: f64,
+    pub tau: f64,
+    pub action: Vec<f64>,
+    pub kind: &'static str,
+    pub duration: f64,
+    pub mig: f64,
+    pub mih: f64,
+    pub gradient_norm: f64,
+    pub cost_before: f64,
+    pub cost_after: f64,
+    pub accepted: bool,
+    pub line_search_trials: u32,
+    pub budget_exhausted: bool,
+}
+
+impl<const NU: usize> From<&StepReport<NU>> for Report {
+    fn from(r: &StepReport<NU>) -> Self {
+        Report {
+            time: r.time,
+            tau: r.tau,
+            action: r.action.iter().copied().collect(),
+            kind: match r.kind {
+                needle_core::controller::ActionKind::FirstOrder => "first_order",
+                needle_core::controller::ActionKind::SecondOrder => "second_order",
+                needle_core::controller::ActionKind::FirstOrderFallback => "first_order_fallback",
+            },
+            duration: r.duration,
+            mig: r.mig,
+            mih: r.mih,
+            gradient_norm: r.gradient_norm,
+            cost_before: r.cost_before,
+            cost_after: r.cost_after,
+            accepted: r.accepted,
+            line_search_trials: r.line_search_trials,
+            budget_exhausted: r.budget_exhausted,
+        }
+    }
+}
+
+/// A closed loop or a trajectory, row-major.
+pub struct Trajectory {
+    pub times: Vec<f64>,
+    pub states: Vec<f64>,
+    pub controls: Vec<f64>,
+    pub total_cost: f64,
+    pub nx: usize,
+    pub nu: usize,
+    pub reports: Vec<Report>,
+    pub cost: f64,
+    pub iterations: usize,
+}
+
+/// The controller settings Python can give, each optional (the builder's default).
+#[derive(Clone, Debug, Default)]
+pub struct Settings {
+    pub order: Option<Order>,
+    pub horizon: Option<f64>,
+    pub dt: Option<f64>,
+    pub sample_time: Option<f64>,
+    pub lam: Option<f64>,
+    pub bounds: Option<(Vec<f64>, Vec<f64>)>,
+    pub line_search: Option<LineSearch>,
+    pub application_time: Option<ApplicationTime>,
+    pub window: Option<Window>,
+    pub clipped_newton: Option<bool>,
+    pub non_convex: Option<NonConvexPolicy>,
+    pub on_failure: Option<FailurePolicy>,
+    pub tolerance: Option<f64>,
+    pub step_budget: Option<f64>,
+    pub actions_per_sample: Option<usize>,
+    pub reuse_rollout: Option<bool>,
+}
+
+/// A needle controller of some dimensions.
+pub trait Controller: Send {
+    fn dimensions(&self) -> (usize, usize);
+    fn step(&mut self, t: f64, x: &[f64]) -> Result<Report, Failure>;
+    fn controls(&self) -> Vec<f64>;
+    fn advance(&mut self);
+    fn reset(&mut self);
+    fn sample_cells(&self) -> usize;
+    fn run(
+        &mut self,
+        x0: &[f64],
+        duration: f64,
+        plant: Option<&ModelSpec>,
+        stop: &mut dyn FnMut(f64) -> bool,
+    ) -> Result<Trajectory, Failure>;
+}
+
+fn vector<const N: usize>(values: &[f64], what: &'static str) -> Result<SVector<f64, N>, Failure> {
+    if values.len() != N {
+        return Err(Failure::Shape(format!(
+            "{what} has {} entries, expected {N}",
+            values.len()
+        )));
+    }
+    Ok(SVector::from_row_slice(values))
+}
+
+struct Typed<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize> {
+    controller: NeedleController<M, NX, NU, AnyCost<NX, NU>>,
+}
+
+/// Stops a closed loop when `stop` says so.
+struct Stopper<'a>(&'a mut dyn FnMut(f64) -> bool);
+
+impl<const NU: usize> Observer<NU> for Stopper<'_> {
+    fn should_stop(&mut self, time: f64) -> bool {
+        (self.0)(time)
+    }
+}
+
+fn trajectory<const NX: usize, const NU: usize>(
+    run: &needle_core::ClosedLoop<NX, NU>,
+) -> Trajectory {
+    Trajectory {
+        times: run.times.clone(),
+        states: run.states.iter().flat_map(|x| x.iter().copied()).collect(),
+        controls: run
+            .controls
+            .iter()
+            .flat_map(|u| u.iter().copied())
+            .collect(),
+        total_cost: run.total_cost,
+        nx: NX,
+        nu: NU,
+        reports: run.reports.iter().map(Report::from).collect(),
+        cost: run.total_cost,
+        iterations: 0,
+    }
+}
+
+impl<M, const NX: usize, const NU: usize> Controller for Typed<M, NX, NU>
+where
+    M: ControlAffine<NX, NU> + Clone + Send,
+{
+    fn dimensions(&self) -> (usize, usize) {
+        (NX, NU)
+    }
+    fn step(&mut self, t: f64, x: &[f64]) -> Result<Report, Failure> {
+        let x = vector::<NX>(x, "the state")?;
+        Ok(Report::from(&self.controller.step(t, &x)?))
+    }
+    fn controls(&self) -> Vec<f64> {
+        self.controller
+            .controls()
+            .iter()
+            .flat_map(|u| u.iter().copied())
+            .collect()
+    }
+    fn advance(&mut self) {
+        self.controller.advance();
+    }
+    fn reset(&mut self) {
+        self.controller.reset();
+    }
+    fn sample_cells(&self) -> usize {
+        self.controller.sample_cells()
+    }
+    fn run(
+        &mut self,
+        x0: &[f64],
+        duration: f64,
+        plant: Option<&ModelSpec>,
+        stop: &mut dyn FnMut(f64) -> bool,
+    ) -> Result<Trajectory, Failure> {
+        let x0 = vector::<NX>(x0, "the initial state")?;
+        let mut stopper = Stopper(stop);
+        let run = match plant {
+            None => {
+                let plant = self.controller.model().clone();
+                self.controller
+                    .run_observed(&plant, x0, duration, &mut stopper)?
+            }
+            Some(spec) => {
+                let plant: RuntimeModel<NX, NU> = RuntimeModel::new(spec.definition())?;
+                self.controller
+                    .run_observed(&plant, x0, duration, &mut stopper)?
+            }
+        };
+        Ok(trajectory(&run))
+    }
+}
+
+fn build<M, const NX: usize, const NU: usize>(
+    model: M,
+    cost: &CostSpec,
+    settings: &Settings,
+) -> Result<Box<dyn Controller>, Failure>
+where
+    M: ControlAffine<NX, NU> + Clone + Send + 'static,
+{
+    let cost = typed_cost::<NX, NU>(cost, &model.state_names())?;
+    let mut b = NeedleController::builder(model, cost);
+    if let Some(v) = settings.order {
+        b = b.order(v);
+    }
+    if let Some(v) = settings.horizon {
+        b = b.horizon(v);
+    }
+    if let Some(v) = settings.dt {
+        b = b.dt(v);
+    }
+    if let Some(v) = settings.sample_time {
+        b = b.sample_time(v);
+    }
+    if let Some(v) = settings.lam {
+        b = b.lambda(v);
+    }
+    if let Some((lo, hi)) = &settings.bounds {
+        b = b.bounds(
+            vector::<NU>(lo, "the lower bound")?,
+            vector::<NU>(hi, "the upper bound")?,
+        );
+    }
+    if let Some(v) = settings.line_search {
+        b = b.line_search(v);
+    }
+    if let Some(v) = settings.application_time {
+        b = b.application_time(v);
+    }
+    if let Some(v) = settings.window {
+        b = b.window(v);
+    }
+    if let Some(v) = settings.clipped_newton {
+        b = b.clipped_newton(v);
+    }
+    if let Some(v) = settings.non_convex {
+        b = b.non_convex(v);
+    }
+    if let Some(v) = settings.on_failure {
+        b = b.on_failure(v);
+    }
+    if let Some(v) = settings.tolerance {
+        b = b.tolerance(v);
+    }
+    if let Some(v) = settings.step_budget {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(Failure::Value(format!(
+                "step_budget must be a positive number of seconds, got {v}"
+            )));
+        }
+        b = b.step_budget(std::time::Duration::from_secs_f64(v));
+    }
+    if let Some(v) = settings.actions_per_sample {
+        b = b.actions_per_sample(v);
+    }
+    if let Some(v) = settings.reuse_rollout {
+        b = b.reuse_rollout(v);
+    }
+    Ok(Box::new(Typed {
+        controller: b.build()?,
+    }))
+}
+
+fn build_text<const NX: usize, const NU: usize>(
+    model: &ModelSpec,
+    cost: &CostSpec,
+    settings: &Settings,
+) -> Result<Box<dyn Controller>, Failure> {
+    let model: RuntimeModel<NX, NU> = RuntimeModel::new(model.definition())?;
+    build(model, cost, settings)
+}
+
+/// Checks that the cost has the model's dimensions.
+fn same_dimensions(model: (usize, usize), cost: &CostSpec) -> Result<(), Failure> {
+    let c = cost.dimensions();
+    if c != model {
+        return Err(Failure::Names(format!(
+            "the cost has {} states and {} inputs, the model {} and {}",
+            c.0, c.1, model.0, model.1
+        )));
+    }
+    Ok(())
+}
+
+/// The controller of `model` and `cost` with `settings`.
+pub fn controller(
+    model: &ModelSpec,
+    cost: &CostSpec,
+    settings: &Settings,
+) -> Result<Box<dyn Controller>, Failure> {
+    match model {
+        ModelSpec::Bundled(b) => {
+            let dims = match b {
+                Bundled::CartPendulum(_) | Bundled::Acrobot(_) | Bundled::Pendubot(_) => (4, 1),
+                Bundled::DiffDrive(_) | Bundled::KinematicCar(_) => (3, 2),
+                Bundled::Quadrotor(_) => (12, 4),
+            };
+            same_dimensions(dims, cost)?;
+            match b.clone() {
+                Bundled::CartPendulum(m) => build(m, cost, settings),
+                Bundled::Acrobot(m) => build(m, cost, settings),
+                Bundled::Pendubot(m) => build(m, cost, settings),
+                Bundled::DiffDrive(m) => build(m, cost, settings),
+                Bundled::KinematicCar(m) => build(m, cost, settings),
+                Bundled::Quadrotor(m) => build(m, cost, settings),
+            }
+        }
+        ModelSpec::Text(d) => {
+            let dims = (d.state_count(), d.input_count());
+            same_dimensions(dims, cost)?;
+            dispatch!(dims.0, dims.1, build_text(model, cost, settings))
+        }
+    }
+}
+
+/// An iLQR of some dimensions.
+pub trait Optimizer: Send {
+    fn solve(&mut self, x0: &[f64], initial: Option<&[f64]>) -> Result<Trajectory, Failure>;
+}
+
+struct TypedIlqr<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize> {
+    ilqr: Ilqr<M, NX, NU, AnyCost<NX, NU>>,
+    dt: f64,
+}
+
+impl<M, const NX: usize, const NU: usize> Optimizer for TypedIlqr<M, NX, NU>
+where
+    M: ControlAffine<NX, NU> + Send,
+{
+    fn solve(&mut self, x0: &[f64], initial: Option<&[f64]>) -> Result<Trajectory, Failure> {
+        let x0 = vector::<NX>(x0, "the initial state")?;
+        let initial: Option<Vec<SVector<f64, NU>>> = match initial {
+            None => None,
+            Some(values) => {
+                if values.len() % NU != 0 {
+                    return Err(Failure::Shape(format!(
+                        "the initial controls have {} entries, not a multiple of {NU}",
+                        values.len()
+                    )));
+                }
+                Some(values.chunks(NU).map(SVector::from_row_slice).collect())
+            }
+        };
+        let sol = self.ilqr.solve(&x0, initial.as_deref())?;
+        Ok(Trajectory {
+            times: (0..sol.states.len()).map(|k| k as f64 * self.dt).collect(),
+            states: sol.states.iter().flat_map(|x| x.iter().copied()).collect(),
+            controls: sol
+                .controls
+                .iter()
+                .flat_map(|u| u.iter().copied())
+                .collect(),
+            total_cost: sol.total_cost,
+            nx: NX,
+            nu: NU,
+            reports: Vec::new(),
+            cost: sol.cost,
+            iterations: sol.iterations.len(),
+        })
+    }
+}
+
+/// iLQR's settings from Python.
+#[derive(Clone, Debug)]
+pub struct IlqrOptions {
+    pub horizon: f64,
+    pub dt: f64,
+    pub bounds: Option<(Vec<f64>, Vec<f64>)>,
+    pub max_iterations: Option<usize>,
+}
+
+fn build_ilqr<M, const NX: usize, const NU: usize>(
+    model: M,
+    cost: &CostSpec,
+    options: &IlqrOptions,
+) -> Result<Box<dyn Optimizer>, Failure>
+where
+    M: ControlAffine<NX, NU> + Send + 'static,
+{
+    let cost = typed_cost::<NX, NU>(cost, &model.state_names())?;
+    let horizon = Horizon::new(options.horizon, options.dt)?;
+    let bounds = match &options.bounds {
+        None => None,
+        Some((lo, hi)) => Some((
+            vector::<NU>(lo, "the lower bound")?,
+            vector::<NU>(hi, "the upper bound")?,
+        )),
+    };
+    let mut ilqr = Ilqr::new(model, cost, horizon, bounds)?;
+    if let Some(n) = options.max_iterations {
+        ilqr = ilqr.with_settings(IlqrSettings {
+            max_iterations: n,
+            ..IlqrSettings::default()
+        })?;
+    }
+    Ok(Box::new(TypedIlqr {
+        ilqr,
+        dt: options.dt,
+    }))
+}
+
+fn build_ilqr_text<const NX: usize, const NU: usize>(
+    model: &ModelSpec,
+    cost: &CostSpec,
+    options: &IlqrOptions,
+) -> Result<Box<dyn Optimizer>, Failure> {
+    let model: RuntimeModel<NX, NU> = RuntimeModel::new(model.definition())?;
+    build_ilqr(model, cost, options)
+}
+
+/// The iLQR of `model` and `cost`.
+pub fn ilqr(
+    model: &ModelSpec,
+    cost: &CostSpec,
+    options: &IlqrOptions,
+) -> Result<Box<dyn Optimizer>, Failure> {
+    match model {
+        ModelSpec::Bundled(b) => match b.clone() {
+            Bundled::CartPendulum(m) => build_ilqr(m, cost, options),
+            Bundled::Acrobot(m) => build_ilqr(m, cost, options),
+            Bundled::Pendubot(m) => build_ilqr(m, cost, options),
+            Bundled::DiffDrive(m) => build_ilqr(m, cost, options),
+            Bundled::KinematicCar(m) => build_ilqr(m, cost, options),
+            Bundled::Quadrotor(m) => build_ilqr(m, cost, options),
+        },
+        ModelSpec::Text(d) => {
+            let dims = (d.state_count(), d.input_count());
+            same_dimensions(dims, cost)?;
+            dispatch!(dims.0, dims.1, build_ilqr_text(model, cost, options))
+        }
+    }
+}
