@@ -294,3 +294,52 @@ fn a_step_with_a_default_policy_does_not_allocate() {
         );
     }
 }
+
+/// A model and a cost read from text at run time step without allocating either: the
+/// tapes evaluate on the stack.
+#[test]
+fn a_step_on_a_model_and_cost_read_from_text_does_not_allocate() {
+    use needle::runtime::{RuntimeCost, RuntimeModel};
+    let text = needle::models::derive_text("CartPendulum").unwrap();
+    let model: RuntimeModel<4, 1> =
+        RuntimeModel::parse(text, &[("m", 0.2), ("l", 1.0), ("b", 0.01), ("g", 9.81)]).unwrap();
+    let cost: RuntimeCost<4, 1> = RuntimeCost::parse(
+        "#[state(theta, omega, x, v)] #[input(a)]
+         #[running(20.0 * (1.0 - cos(theta)) + 2.5 * x * x)]
+         #[terminal(x * x)]
+         #[control_weight(a = 0.3)]",
+        &[],
+    )
+    .unwrap();
+    for order in [Order::First, Order::Second] {
+        let mut controller = NeedleController::builder(model.clone(), cost.clone())
+            .order(order)
+            .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+            .build()
+            .unwrap();
+        let mut x = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+        let mut accepted = 0;
+        let mut before = 0;
+        for i in 0..510 {
+            if i == 10 {
+                before = ALLOCATIONS.load(Ordering::Relaxed);
+                COUNTED.set(true);
+            }
+            let report = controller.step(i as f64 * 0.01, &x).unwrap();
+            accepted += usize::from(report.accepted && i >= 10);
+            let u = controller.controls()[0];
+            x = needle::core::derivatives::rk4_step(controller.model(), &x, &u, 0.01);
+            controller.advance();
+        }
+        COUNTED.set(false);
+        let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
+        assert_eq!(
+            allocations, 0,
+            "{order:?}: {allocations} allocations in 500 steps"
+        );
+        assert!(
+            accepted > 50,
+            "{order:?}: the steps did real work ({accepted} accepted)"
+        );
+    }
+}

@@ -441,11 +441,11 @@ fn snake(name: &str) -> String {
     out
 }
 
+/// g, h (column-major), Dg (row-major) and each Dh_i (row-major).
+type PointValues = (Vec<f64>, Vec<f64>, Vec<f64>, Vec<Vec<f64>>);
+
 /// g, h (column-major), Dg (row-major) and each Dh_i (row-major) of a definition at x.
-fn point(
-    d: &needle_runtime::ModelDefinition,
-    x: &[f64],
-) -> Result<(Vec<f64>, Vec<f64>, Vec<f64>, Vec<Vec<f64>>), Failure> {
+fn point(d: &needle_runtime::ModelDefinition, x: &[f64]) -> Result<PointValues, Failure> {
     macro_rules! at {
         ($($n:literal)*) => {
             match (d.state_count(), d.input_count()) {
@@ -465,7 +465,7 @@ fn point(
 fn point_at<const NX: usize, const NU: usize>(
     d: &needle_runtime::ModelDefinition,
     x: &[f64],
-) -> Result<(Vec<f64>, Vec<f64>, Vec<f64>, Vec<Vec<f64>>), Failure> {
+) -> Result<PointValues, Failure> {
     let model: needle_runtime::RuntimeModel<NX, NU> = needle_runtime::RuntimeModel::new(d.clone())?;
     let x = nalgebra::SVector::<f64, NX>::from_row_slice(x);
     let p = needle_core::derivatives::point_derivatives_by_ad(&model, &x);

@@ -1,5 +1,5 @@
 """A model and a cost written only in Python, checked against finite differences of a
-J(λ) simulated here, independently of needle: a needle action of duration λ at τ, the
+J(λ) simulated here, independently of needle: a needle action of duration λ from τ, the
 trajectory integrated with a fine RK4, the cost by the trapezoid rule."""
 
 import math
@@ -28,14 +28,16 @@ R = 0.2
 
 
 def J(x0, horizon, tau, lam, v, substeps=2000):
-    """∫ ℓ + ½Ru² dt + m(x(T)) with u = v on [τ − λ/2, τ + λ/2] and 0 elsewhere."""
-    edges = sorted({0.0, max(0.0, tau - lam / 2), min(horizon, tau + lam / 2), horizon})
+    """∫ ℓ + ½Ru² dt + m(x(T)) with u = v on [τ, τ + λ] and 0 elsewhere (the insertion
+    the mode insertion terms are the derivatives of)."""
+    lo, hi = tau, tau + lam
+    edges = sorted({0.0, max(0.0, lo), min(horizon, hi), horizon})
     x = np.array(x0, float)
     total = 0.0
     for a, b in zip(edges[:-1], edges[1:]):
         if b <= a:
             continue
-        u = v if (a >= tau - lam / 2 - 1e-15 and b <= tau + lam / 2 + 1e-15 and lam > 0) else 0.0
+        u = v if (a >= lo - 1e-15 and b <= hi + 1e-15 and lam > 0) else 0.0
         n = max(1, int(round(substeps * (b - a) / horizon)))
         h = (b - a) / n
         for _ in range(n):

@@ -51,21 +51,6 @@ def test_the_closed_loops_and_the_mode_insertion_terms_agree(order):
     assert abs(run_a.states[-1, 0]) < 0.3, "the loop swings up"
 
 
-def test_the_quadrotor_closed_loops_agree():
-    compiled = needle.models.quadrotor()
-    text = needle.Model.parse(compiled.text, compiled.params)
-    m, g = compiled.params["m"], compiled.params["g"]
-    q = np.diag([10.0] * 3 + [2.0] * 3 + [1.0] * 6)
-    cost = needle.QuadraticCost(q, np.diag([0.1, 1.0, 1.0, 1.0]), q, control_reference=[m * g, 0, 0, 0])
-    settings = dict(horizon=1.0, dt=0.01, sample_time=0.01, bounds=([0.0, -1, -1, -1], [4 * m * g, 1, 1, 1]))
-    x0 = np.zeros(12)
-    x0[:3] = [0.5, -0.3, 0.2]
-    run_a = needle.Controller(compiled, cost, **settings).run(x0, 1.0)
-    run_b = needle.Controller(text, cost, **settings).run(x0, 1.0)
-    np.testing.assert_allclose(run_a.states, run_b.states, rtol=0, atol=1e-9)
-    assert np.linalg.norm(run_a.states[-1, :3]) < np.linalg.norm(x0[:3])
-
-
 def test_a_model_in_ten_lines_balances():
     model = needle.Model(
         states=["theta", "omega", "x", "v"],

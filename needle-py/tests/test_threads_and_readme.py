@@ -35,7 +35,7 @@ def test_a_run_releases_the_gil():
     t = threading.Thread(target=count)
     t.start()
     start = time.perf_counter()
-    long_controller().run([3.1, 0, 0, 0], duration=3.0)
+    long_controller().run([3.1, 0, 0, 0], duration=40.0)
     end = time.perf_counter()
     done.set()
     t.join()
