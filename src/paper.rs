@@ -535,8 +535,8 @@ pub fn cart_pendulum_robustness_trial(
     cart_pendulum_robustness_trial_tuned(method, case, seed, NeedleTuning::default())
 }
 
-/// The settings of the needle controllers that the robustness study and the front vary
-/// (issue 12 §4): the default is the paper's configuration, one action per sample at
+/// The settings of the needle controllers that the robustness study and the front vary:
+/// the default is the paper's configuration, one action per sample at
 /// λ₀ = 1e-3.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NeedleTuning {

@@ -518,7 +518,7 @@ const DENSE_JACOBIAN_UP_TO_STATES: usize = 6;
 const MAX_STRUCTURED_STATES: usize = 128;
 
 /// `derivatives_at` and `pair_second_derivatives_at`, from the structure of the
-/// expressions (issue 13 §3): the Jacobians in one forward pass with one dual direction
+/// expressions: the Jacobians in one forward pass with one dual direction
 /// per colour of a column colouring (states that never meet in one entry share a
 /// direction) and only the structurally nonzero entries read out, and each pair's
 /// second derivatives from only the entries whose expressions can have them. Empty for
