@@ -501,9 +501,7 @@ fn quadrotor(c: &mut Criterion) {
 fn runtime_models(c: &mut Criterion) {
     use needle::models::Quadrotor;
     use needle::runtime::RuntimeModel;
-    let cart_text = include_str!("../models/src/cart_pendulum.rs");
-    let cart_text = &cart_text[cart_text.find("#[derive(ControlAffine").unwrap()..];
-    let cart_text = &cart_text[..cart_text.find("\n}\n").unwrap() + 2];
+    let cart_text = needle::models::derive_text("CartPendulum").unwrap();
     let p = CartPendulum::default();
     let cart: RuntimeModel<4, 1> =
         RuntimeModel::parse(cart_text, &[("m", p.m), ("l", p.l), ("b", p.b), ("g", p.g)]).unwrap();
@@ -535,9 +533,7 @@ fn runtime_models(c: &mut Criterion) {
     }
     group.finish();
     let q = Quadrotor::default();
-    let quad_text = include_str!("../models/src/quadrotor.rs");
-    let quad_text = &quad_text[quad_text.find("#[derive(ControlAffine").unwrap()..];
-    let quad_text = &quad_text[..quad_text.find("\n}\n").unwrap() + 2];
+    let quad_text = needle::models::derive_text("Quadrotor").unwrap();
     let parameters = [
         ("m", q.m),
         ("g", q.g),

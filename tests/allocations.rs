@@ -317,7 +317,9 @@ fn a_step_on_a_model_and_cost_read_from_text_does_not_allocate() {
             .bounds(SVector::from([-20.0]), SVector::from([20.0]))
             .build()
             .unwrap();
-        let mut x = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+        // Off the hanging equilibrium, where ℓ's gradient vanishes and a first-order
+        // step has nothing to insert.
+        let mut x = Vector4::new(3.0, 0.0, 0.0, 0.0);
         let mut accepted = 0;
         let mut before = 0;
         for i in 0..510 {
@@ -339,6 +341,57 @@ fn a_step_on_a_model_and_cost_read_from_text_does_not_allocate() {
         );
         assert!(
             accepted > 50,
+            "{order:?}: the steps did real work ({accepted} accepted)"
+        );
+    }
+}
+
+/// The quadrotor read from its own text (12 states, 4 inputs, the coloured Jacobian and
+/// the per-pair tapes) steps without allocating either.
+#[test]
+fn a_step_on_the_quadrotor_read_from_text_does_not_allocate() {
+    use needle::models::Quadrotor;
+    use needle::runtime::RuntimeModel;
+    let q = Quadrotor::default();
+    let text = needle::models::derive_text("Quadrotor").unwrap();
+    let parameters = [
+        ("m", q.m),
+        ("g", q.g),
+        ("ix", q.ix),
+        ("iy", q.iy),
+        ("iz", q.iz),
+    ];
+    let model: RuntimeModel<12, 4> = RuntimeModel::parse(text, &parameters).unwrap();
+    for order in [Order::First, Order::Second] {
+        let cost = needle::paper::quadrotor_cost(&q, None);
+        let bounds = needle::paper::quadrotor_bounds(&q);
+        let mut controller = needle::paper::quadrotor_builder(model.clone(), bounds, order, cost)
+            .build()
+            .unwrap();
+        let mut x = SVector::<f64, 12>::zeros();
+        x[0] = 1.0;
+        x[2] = -0.5;
+        x[5] = 0.5;
+        let (mut accepted, mut before) = (0, 0);
+        for i in 0..110 {
+            if i == 10 {
+                before = ALLOCATIONS.load(Ordering::Relaxed);
+                COUNTED.set(true);
+            }
+            let report = controller.step(i as f64 * 0.01, &x).unwrap();
+            accepted += usize::from(report.accepted && i >= 10);
+            let u = controller.controls()[0];
+            x = needle::core::derivatives::rk4_step(controller.model(), &x, &u, 0.01);
+            controller.advance();
+        }
+        COUNTED.set(false);
+        let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
+        assert_eq!(
+            allocations, 0,
+            "{order:?}: {allocations} allocations in 100 steps"
+        );
+        assert!(
+            accepted > 10,
             "{order:?}: the steps did real work ({accepted} accepted)"
         );
     }

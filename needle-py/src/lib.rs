@@ -212,6 +212,24 @@ fn pairs_of(value: Option<&Bound<'_, PyDict>>, what: &str) -> PyResult<Vec<(Stri
     Ok(out)
 }
 
+/// The names as the runtime's parts take them.
+fn borrowed(names: &[String]) -> Vec<&str> {
+    names.iter().map(String::as_str).collect()
+}
+
+/// Named values as the runtime's parts take them.
+fn borrowed_values(values: &[(String, f64)]) -> Vec<(&str, f64)> {
+    values.iter().map(|(n, v)| (n.as_str(), *v)).collect()
+}
+
+/// Named expressions as the runtime's parts take them.
+fn borrowed_pairs(pairs: &[(String, String)]) -> Vec<(&str, &str)> {
+    pairs
+        .iter()
+        .map(|(a, b)| (a.as_str(), b.as_str()))
+        .collect()
+}
+
 /// A control-affine model ẋ = g(x) + h(x)·u: read from text in the grammar of
 /// `#[derive(ControlAffine)]`, built from its parts, or one of `needle.models`.
 #[pyclass(module = "needle", frozen)]
@@ -254,20 +272,15 @@ impl Model {
                 ));
             }
         }
-        let s: Vec<&str> = states.iter().map(String::as_str).collect();
-        let i: Vec<&str> = inputs.iter().map(String::as_str).collect();
-        let p: Vec<(&str, f64)> = params.iter().map(|(n, v)| (n.as_str(), *v)).collect();
-        let d: Vec<(&str, &str)> = defines
-            .iter()
-            .map(|(a, b)| (a.as_str(), b.as_str()))
-            .collect();
-        let g: Vec<(&str, &str)> = drift
-            .iter()
-            .map(|(a, b)| (a.as_str(), b.as_str()))
-            .collect();
+        let (s, i) = (borrowed(&states), borrowed(&inputs));
+        let (p, d, g) = (
+            borrowed_values(&params),
+            borrowed_pairs(&defines),
+            borrowed_pairs(&drift),
+        );
         let f_inner: Vec<Vec<(&str, &str)>> = field_entries
             .iter()
-            .map(|(_, e)| e.iter().map(|(a, b)| (a.as_str(), b.as_str())).collect())
+            .map(|(_, e)| borrowed_pairs(e))
             .collect();
         let f: Vec<(&str, &[(&str, &str)])> = field_entries
             .iter()
@@ -293,9 +306,9 @@ impl Model {
     #[staticmethod]
     #[pyo3(signature = (text, params = None))]
     fn parse(py: Python<'_>, text: &str, params: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
-        let params = params_of(params)?;
-        let p: Vec<(&str, f64)> = params.iter().map(|(n, v)| (n.as_str(), *v)).collect();
-        let definition = needle_runtime::ModelDefinition::parse(text, &p).or_raise(py)?;
+        let definition =
+            needle_runtime::ModelDefinition::parse(text, &borrowed_values(&params_of(params)?))
+                .or_raise(py)?;
         Ok(Model {
             spec: ModelSpec::Text(definition),
         })
@@ -309,7 +322,7 @@ impl Model {
         let params = params_of(params)?;
         let model = Bundled::new(name, &params).map_err(PyValueError::new_err)?;
         Ok(Model {
-            spec: ModelSpec::Bundled(model),
+            spec: ModelSpec::Bundled(model.clone(), model.definition()),
         })
     }
 
@@ -344,7 +357,7 @@ impl Model {
     /// Whether the model is a bundled, compiled one (else read from text at run time).
     #[getter]
     fn is_bundled(&self) -> bool {
-        matches!(self.spec, ModelSpec::Bundled(_))
+        matches!(self.spec, ModelSpec::Bundled(..))
     }
 
     /// ẋ = g(x) + h(x)·u.
@@ -357,12 +370,8 @@ impl Model {
         let d = self.spec.definition();
         let x = read_vector(x, d.state_count(), "x")?;
         let u = read_vector(u, d.input_count(), "u")?;
-        let (g, h, _, _) = point(&d, &x).map_err(|f| f.into_py(py))?;
-        let n = x.len();
-        let f: Vec<f64> = (0..n)
-            .map(|r| g[r] + (0..u.len()).map(|i| h[i * n + r] * u[i]).sum::<f64>())
-            .collect();
-        Ok(PyArray1::from_vec(py, f))
+        let point = solvers::point(&self.spec, &x, &u).map_err(|f| f.into_py(py))?;
+        Ok(PyArray1::from_vec(py, point.dynamics))
     }
 
     /// (g, h, Dg, [Dh_i]) at x: g (NX,), h (NX, NU), the Jacobians (NX, NX), exact (num-dual).
@@ -375,7 +384,14 @@ impl Model {
         let n = d.state_count();
         let nu = d.input_count();
         let x = read_vector(x, n, "x")?;
-        let (g, h, dg, dh) = point(&d, &x).map_err(|f| f.into_py(py))?;
+        let zero = vec![0.0; nu];
+        let solvers::Point {
+            drift: g,
+            fields: h,
+            drift_jacobian: dg,
+            field_jacobians: dh,
+            ..
+        } = solvers::point(&self.spec, &x, &zero).map_err(|f| f.into_py(py))?;
         let h = {
             let mut rows = vec![0.0; n * nu];
             for i in 0..nu {
@@ -401,7 +417,7 @@ impl Model {
     fn __repr__(&self) -> String {
         let d = self.spec.definition();
         match &self.spec {
-            ModelSpec::Bundled(b) => {
+            ModelSpec::Bundled(b, _) => {
                 format!("needle.models.{}({:?})", snake(b.name()), b.parameters())
             }
             ModelSpec::Text(_) => format!(
@@ -416,7 +432,7 @@ impl Model {
         let module = py.import("needle._needle")?;
         let params = self.params(py)?;
         match &self.spec {
-            ModelSpec::Bundled(b) => (
+            ModelSpec::Bundled(b, _) => (
                 module.getattr("Model")?.getattr("bundled")?,
                 (snake(b.name()), params),
             )
@@ -439,43 +455,6 @@ fn snake(name: &str) -> String {
         out.extend(c.to_lowercase());
     }
     out
-}
-
-/// g, h (column-major), Dg (row-major) and each Dh_i (row-major).
-type PointValues = (Vec<f64>, Vec<f64>, Vec<f64>, Vec<Vec<f64>>);
-
-/// g, h (column-major), Dg (row-major) and each Dh_i (row-major) of a definition at x.
-fn point(d: &needle_runtime::ModelDefinition, x: &[f64]) -> Result<PointValues, Failure> {
-    macro_rules! at {
-        ($($n:literal)*) => {
-            match (d.state_count(), d.input_count()) {
-                $(
-                    ($n, 1) => point_at::<$n, 1>(d, x),
-                    ($n, 2) => point_at::<$n, 2>(d, x),
-                    ($n, 3) => point_at::<$n, 3>(d, x),
-                    ($n, 4) => point_at::<$n, 4>(d, x),
-                )*
-                (nx, nu) => Err(Failure::Dimensions(nx, nu)),
-            }
-        };
-    }
-    at!(1 2 3 4 5 6 7 8 9 10 11 12)
-}
-
-fn point_at<const NX: usize, const NU: usize>(
-    d: &needle_runtime::ModelDefinition,
-    x: &[f64],
-) -> Result<PointValues, Failure> {
-    let model: needle_runtime::RuntimeModel<NX, NU> = needle_runtime::RuntimeModel::new(d.clone())?;
-    let x = nalgebra::SVector::<f64, NX>::from_row_slice(x);
-    let p = needle_core::derivatives::point_derivatives_by_ad(&model, &x);
-    let rows = |m: &nalgebra::SMatrix<f64, NX, NX>| m.transpose().as_slice().to_vec();
-    Ok((
-        p.drift.as_slice().to_vec(),
-        p.fields.as_slice().to_vec(),
-        rows(&p.drift_jacobian),
-        p.field_jacobians.iter().map(rows).collect(),
-    ))
 }
 
 /// A cost ∫ ½(x − x_d)ᵀQ(x − x_d) + ½(u − u_ref)ᵀR(u − u_ref) dt + ½(x − x_d)ᵀP₁(x − x_d).
@@ -616,14 +595,12 @@ impl Cost {
         let params = params_of(params)?;
         let defines = pairs_of(define, "define")?;
         let weights = params_of(control_weight)?;
-        let s: Vec<&str> = states.iter().map(String::as_str).collect();
-        let i: Vec<&str> = inputs.iter().map(String::as_str).collect();
-        let p: Vec<(&str, f64)> = params.iter().map(|(n, v)| (n.as_str(), *v)).collect();
-        let d: Vec<(&str, &str)> = defines
-            .iter()
-            .map(|(a, b)| (a.as_str(), b.as_str()))
-            .collect();
-        let w: Vec<(&str, f64)> = weights.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+        let (s, i) = (borrowed(&states), borrowed(&inputs));
+        let (p, d, w) = (
+            borrowed_values(&params),
+            borrowed_pairs(&defines),
+            borrowed_values(&weights),
+        );
         let parts = needle_runtime::CostParts {
             states: &s,
             inputs: &i,
@@ -643,9 +620,9 @@ impl Cost {
     #[staticmethod]
     #[pyo3(signature = (text, params = None))]
     fn parse(py: Python<'_>, text: &str, params: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
-        let params = params_of(params)?;
-        let p: Vec<(&str, f64)> = params.iter().map(|(n, v)| (n.as_str(), *v)).collect();
-        let definition = needle_runtime::CostDefinition::parse(text, &p).or_raise(py)?;
+        let definition =
+            needle_runtime::CostDefinition::parse(text, &borrowed_values(&params_of(params)?))
+                .or_raise(py)?;
         Ok(Cost {
             spec: CostSpec::Text(definition),
         })

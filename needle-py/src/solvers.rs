@@ -237,47 +237,24 @@ where
 {
     let cost = typed_cost::<NX, NU>(cost, &model.state_names())?;
     let mut b = NeedleController::builder(model, cost);
-    if let Some(v) = settings.order {
-        b = b.order(v);
+    // Each setting given goes to the builder method of the same name.
+    macro_rules! given {
+        ($($setting:ident => $method:ident),*) => {
+            $(if let Some(v) = settings.$setting {
+                b = b.$method(v);
+            })*
+        };
     }
-    if let Some(v) = settings.horizon {
-        b = b.horizon(v);
-    }
-    if let Some(v) = settings.dt {
-        b = b.dt(v);
-    }
-    if let Some(v) = settings.sample_time {
-        b = b.sample_time(v);
-    }
-    if let Some(v) = settings.lam {
-        b = b.lambda(v);
-    }
+    given!(order => order, horizon => horizon, dt => dt, sample_time => sample_time,
+        lam => lambda, line_search => line_search, application_time => application_time,
+        window => window, clipped_newton => clipped_newton, non_convex => non_convex,
+        on_failure => on_failure, tolerance => tolerance,
+        actions_per_sample => actions_per_sample, reuse_rollout => reuse_rollout);
     if let Some((lo, hi)) = &settings.bounds {
         b = b.bounds(
             vector::<NU>(lo, "the lower bound")?,
             vector::<NU>(hi, "the upper bound")?,
         );
-    }
-    if let Some(v) = settings.line_search {
-        b = b.line_search(v);
-    }
-    if let Some(v) = settings.application_time {
-        b = b.application_time(v);
-    }
-    if let Some(v) = settings.window {
-        b = b.window(v);
-    }
-    if let Some(v) = settings.clipped_newton {
-        b = b.clipped_newton(v);
-    }
-    if let Some(v) = settings.non_convex {
-        b = b.non_convex(v);
-    }
-    if let Some(v) = settings.on_failure {
-        b = b.on_failure(v);
-    }
-    if let Some(v) = settings.tolerance {
-        b = b.tolerance(v);
     }
     if let Some(v) = settings.step_budget {
         if !(v.is_finite() && v > 0.0) {
@@ -286,12 +263,6 @@ where
             )));
         }
         b = b.step_budget(std::time::Duration::from_secs_f64(v));
-    }
-    if let Some(v) = settings.actions_per_sample {
-        b = b.actions_per_sample(v);
-    }
-    if let Some(v) = settings.reuse_rollout {
-        b = b.reuse_rollout(v);
     }
     Ok(Box::new(Typed {
         controller: b.build()?,
@@ -326,7 +297,7 @@ pub fn controller(
     settings: &Settings,
 ) -> Result<Box<dyn Controller>, Failure> {
     match model {
-        ModelSpec::Bundled(b) => {
+        ModelSpec::Bundled(b, _) => {
             let dims = match b {
                 Bundled::CartPendulum(_) | Bundled::Acrobot(_) | Bundled::Pendubot(_) => (4, 1),
                 Bundled::DiffDrive(_) | Bundled::KinematicCar(_) => (3, 2),
@@ -452,7 +423,7 @@ pub fn ilqr(
     options: &IlqrOptions,
 ) -> Result<Box<dyn Optimizer>, Failure> {
     match model {
-        ModelSpec::Bundled(b) => match b.clone() {
+        ModelSpec::Bundled(b, _) => match b.clone() {
             Bundled::CartPendulum(m) => build_ilqr(m, cost, options),
             Bundled::Acrobot(m) => build_ilqr(m, cost, options),
             Bundled::Pendubot(m) => build_ilqr(m, cost, options),
@@ -465,5 +436,57 @@ pub fn ilqr(
             same_dimensions(dims, cost)?;
             dispatch!(dims.0, dims.1, build_ilqr_text(model, cost, options))
         }
+    }
+}
+
+/// g, h, their Jacobians and f = g + h·u of a model at one point, row-major (h column by
+/// column), exact (num-dual): a bundled model's by its compiled type.
+pub struct Point {
+    pub drift: Vec<f64>,
+    pub fields: Vec<f64>,
+    pub drift_jacobian: Vec<f64>,
+    pub field_jacobians: Vec<Vec<f64>>,
+    pub dynamics: Vec<f64>,
+}
+
+fn point_of<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+    model: &M,
+    x: &[f64],
+    u: &[f64],
+) -> Result<Point, Failure> {
+    let x = vector::<NX>(x, "x")?;
+    let u = vector::<NU>(u, "u")?;
+    let p = needle_core::derivatives::point_derivatives_by_ad(model, &x);
+    let rows = |m: &nalgebra::SMatrix<f64, NX, NX>| m.transpose().as_slice().to_vec();
+    Ok(Point {
+        drift: p.drift.as_slice().to_vec(),
+        fields: p.fields.as_slice().to_vec(),
+        drift_jacobian: rows(&p.drift_jacobian),
+        field_jacobians: p.field_jacobians.iter().map(rows).collect(),
+        dynamics: model.dynamics(&x, &u).as_slice().to_vec(),
+    })
+}
+
+fn point_of_text<const NX: usize, const NU: usize>(
+    definition: &needle_runtime::ModelDefinition,
+    x: &[f64],
+    u: &[f64],
+) -> Result<Point, Failure> {
+    let model: RuntimeModel<NX, NU> = RuntimeModel::new(definition.clone())?;
+    point_of(&model, x, u)
+}
+
+/// [`Point`] of `model` at (x, u).
+pub fn point(model: &ModelSpec, x: &[f64], u: &[f64]) -> Result<Point, Failure> {
+    match model {
+        ModelSpec::Bundled(b, _) => match b {
+            Bundled::CartPendulum(m) => point_of(m, x, u),
+            Bundled::Acrobot(m) => point_of(m, x, u),
+            Bundled::Pendubot(m) => point_of(m, x, u),
+            Bundled::DiffDrive(m) => point_of(m, x, u),
+            Bundled::KinematicCar(m) => point_of(m, x, u),
+            Bundled::Quadrotor(m) => point_of(m, x, u),
+        },
+        ModelSpec::Text(d) => dispatch!(d.state_count(), d.input_count(), point_of_text(d, x, u)),
     }
 }

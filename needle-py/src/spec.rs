@@ -167,19 +167,19 @@ impl Bundled {
     }
 }
 
-/// A model as Python holds it.
+/// A model as Python holds it: text, or a bundled model with the definition read once
+/// from its own derive text (its names, parameters and text; the plant of a loop).
 #[derive(Clone, Debug)]
 pub enum ModelSpec {
     Text(ModelDefinition),
-    Bundled(Bundled),
+    Bundled(Bundled, ModelDefinition),
 }
 
 impl ModelSpec {
     /// The definition from text (a bundled model's own derive text).
     pub fn definition(&self) -> ModelDefinition {
         match self {
-            ModelSpec::Text(d) => d.clone(),
-            ModelSpec::Bundled(b) => b.definition(),
+            ModelSpec::Text(d) | ModelSpec::Bundled(_, d) => d.clone(),
         }
     }
 }

@@ -72,11 +72,7 @@ impl CostDefinition {
     /// # Errors
     /// As [`ModelDefinition::parse`](crate::ModelDefinition::parse).
     pub fn parse(text: &str, parameters: &[(&str, f64)]) -> Result<Self, Error> {
-        let parameters = parameters
-            .iter()
-            .map(|(n, v)| (n.to_string(), *v))
-            .collect();
-        Self::read(Source::written(text), parameters)
+        Self::read(Source::written(text), text::owned(parameters))
     }
 
     /// Builds a cost from its parts, as the Python `needle.Cost(..)` takes them; a
@@ -85,17 +81,7 @@ impl CostDefinition {
     /// # Errors
     /// As [`parse`](Self::parse).
     pub fn from_parts(parts: &CostParts<'_>) -> Result<Self, Error> {
-        let mut source = Source::default();
-        source.line(&format!("#[state({})]", parts.states.join(", ")), "states");
-        source.line(&format!("#[input({})]", parts.inputs.join(", ")), "inputs");
-        for (name, expr) in parts.defines {
-            source.part(
-                &format!("#[define({name} = "),
-                expr,
-                ")]",
-                &format!("define of {name}"),
-            );
-        }
+        let mut source = Source::declarations(parts.states, parts.inputs, parts.defines);
         source.part("#[running(", parts.running, ")]", "running cost");
         if let Some(terminal) = parts.terminal {
             source.part("#[terminal(", terminal, ")]", "terminal cost");
@@ -109,12 +95,7 @@ impl CostDefinition {
             &format!("#[control_weight({})]", weights.join(", ")),
             "control weight",
         );
-        let parameters = parts
-            .parameters
-            .iter()
-            .map(|(n, v)| (n.to_string(), *v))
-            .collect();
-        Self::read(source, parameters)
+        Self::read(source, text::owned(parts.parameters))
     }
 
     fn read(mut source: Source, parameters: Vec<(String, f64)>) -> Result<Self, Error> {

@@ -69,11 +69,7 @@ impl ModelDefinition {
     /// line, column and text; [`Error::MissingParameter`], [`Error::UnknownParameter`],
     /// [`Error::NonFiniteParameter`] for the values.
     pub fn parse(text: &str, parameters: &[(&str, f64)]) -> Result<Self, Error> {
-        let parameters: Vec<(String, f64)> = parameters
-            .iter()
-            .map(|(n, v)| (n.to_string(), *v))
-            .collect();
-        Self::read(Source::written(text), parameters)
+        Self::read(Source::written(text), text::owned(parameters))
     }
 
     /// Builds a model from its parts, as the Python `needle.Model(..)` takes them: the
@@ -85,17 +81,7 @@ impl ModelDefinition {
     /// # Errors
     /// As [`parse`](Self::parse).
     pub fn from_parts(parts: &ModelParts<'_>) -> Result<Self, Error> {
-        let mut source = Source::default();
-        source.line(&format!("#[state({})]", parts.states.join(", ")), "states");
-        source.line(&format!("#[input({})]", parts.inputs.join(", ")), "inputs");
-        for (name, expr) in parts.defines {
-            source.part(
-                &format!("#[define({name} = "),
-                expr,
-                ")]",
-                &format!("define of {name}"),
-            );
-        }
+        let mut source = Source::declarations(parts.states, parts.inputs, parts.defines);
         for (state, expr) in parts.drift {
             source.part(
                 &format!("#[drift({state} = "),
@@ -116,12 +102,7 @@ impl ModelDefinition {
             }
             source.line(")]", &format!("field of {input}"));
         }
-        let parameters = parts
-            .parameters
-            .iter()
-            .map(|(n, v)| (n.to_string(), *v))
-            .collect();
-        Self::read(source, parameters)
+        Self::read(source, text::owned(parts.parameters))
     }
 
     fn read(mut source: Source, parameters: Vec<(String, f64)>) -> Result<Self, Error> {

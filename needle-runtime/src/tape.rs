@@ -9,7 +9,8 @@ use needle_dsl::resolve::{Func, Node, Op};
 use smallvec::SmallVec;
 
 /// How many values an evaluation keeps on the stack; a longer tape spills its values
-/// to the heap (one allocation per evaluation).
+/// to the heap (one allocation per evaluation; `tests/allocations.rs` fails if a step
+/// of the cart pendulum or the quadrotor read from text does).
 pub const STACK_VALUES: usize = 64;
 
 /// An operand: a value computed earlier on the tape, or a constant.

@@ -32,6 +32,23 @@ impl Source {
         }
     }
 
+    /// The text of a model or cost built from parts, up to its own attributes: the
+    /// state and input lists, then each define on its own line.
+    pub fn declarations(states: &[&str], inputs: &[&str], defines: &[(&str, &str)]) -> Self {
+        let mut source = Source::default();
+        source.line(&format!("#[state({})]", states.join(", ")), "states");
+        source.line(&format!("#[input({})]", inputs.join(", ")), "inputs");
+        for (name, expr) in defines {
+            source.part(
+                &format!("#[define({name} = "),
+                expr,
+                ")]",
+                &format!("define of {name}"),
+            );
+        }
+        source
+    }
+
     /// Appends a line that the user wrote no part of.
     pub fn line(&mut self, line: &str, location: &str) {
         self.text.push_str(line);
@@ -225,6 +242,14 @@ impl<'a> ParameterValues<'a> {
             None => Ok(()),
         }
     }
+}
+
+/// Parameters with owned names.
+pub(crate) fn owned(parameters: &[(&str, f64)]) -> Vec<(String, f64)> {
+    parameters
+        .iter()
+        .map(|(n, v)| ((*n).to_owned(), *v))
+        .collect()
 }
 
 /// Names joined for a message.

@@ -15,12 +15,9 @@ use needle::runtime::{
     RuntimeModel,
 };
 
-/// The derive input of `name` in a bundled model's source: from its
-/// `#[derive(ControlAffine..` to the end of the struct, as a user would copy it.
-fn derive_text(_source: &str, name: &str) -> String {
-    needle::models::derive_text(name)
-        .expect("a bundled model")
-        .to_owned()
+/// A bundled model's derive input, as a user would copy it.
+fn derive_text(name: &str) -> &'static str {
+    needle::models::derive_text(name).expect("a bundled model")
 }
 
 fn states<const NX: usize>() -> Vec<SVector<f64, NX>> {
@@ -35,14 +32,13 @@ fn states<const NX: usize>() -> Vec<SVector<f64, NX>> {
 /// entry for entry, g and h bit for bit, every derivative the solvers use.
 fn same_model<M, const NX: usize, const NU: usize>(
     derived: &M,
-    source: &str,
     name: &str,
     parameters: &[(&str, f64)],
 ) where
     M: ControlAffine<NX, NU>,
 {
-    let text = derive_text(source, name);
-    let runtime: RuntimeModel<NX, NU> = RuntimeModel::parse(&text, parameters).unwrap();
+    let text = derive_text(name);
+    let runtime: RuntimeModel<NX, NU> = RuntimeModel::parse(text, parameters).unwrap();
     assert_eq!(runtime.state_names(), M::STATE_NAMES, "{name}");
     assert_eq!(runtime.input_names(), M::INPUT_NAMES, "{name}");
     let (d, r) = (
@@ -111,15 +107,12 @@ fn same_model<M, const NX: usize, const NU: usize>(
 
 #[test]
 fn every_bundled_model_read_at_run_time_is_the_derived_model() {
-    let cart = include_str!("../../models/src/cart_pendulum.rs");
     let c = CartPendulum::default();
     same_model(
         &c,
-        cart,
         "CartPendulum",
         &[("m", c.m), ("l", c.l), ("b", c.b), ("g", c.g)],
     );
-    let source = include_str!("../../models/src/acrobot.rs");
     let a = Acrobot::default();
     let rods = |m1, m2, l1, lc1, lc2, i1, i2, g| {
         [
@@ -135,34 +128,21 @@ fn every_bundled_model_read_at_run_time_is_the_derived_model() {
     };
     same_model(
         &a,
-        source,
         "Acrobot",
         &rods(a.m1, a.m2, a.l1, a.lc1, a.lc2, a.i1, a.i2, a.g),
     );
     let p = Pendubot::default();
     same_model(
         &p,
-        source,
         "Pendubot",
         &rods(p.m1, p.m2, p.l1, p.lc1, p.lc2, p.i1, p.i2, p.g),
     );
     let d = DiffDrive::default();
-    same_model(
-        &d,
-        include_str!("../../models/src/diff_drive.rs"),
-        "DiffDrive",
-        &[("r", d.r), ("w", d.w)],
-    );
-    same_model(
-        &KinematicCar,
-        include_str!("../../models/src/kinematic_car.rs"),
-        "KinematicCar",
-        &[],
-    );
+    same_model(&d, "DiffDrive", &[("r", d.r), ("w", d.w)]);
+    same_model(&KinematicCar, "KinematicCar", &[]);
     let q = Quadrotor::default();
     same_model(
         &q,
-        include_str!("../../models/src/quadrotor.rs"),
         "Quadrotor",
         &[
             ("m", q.m),
@@ -174,11 +154,8 @@ fn every_bundled_model_read_at_run_time_is_the_derived_model() {
     );
 }
 
-fn cart_text() -> String {
-    derive_text(
-        include_str!("../../models/src/cart_pendulum.rs"),
-        "CartPendulum",
-    )
+fn cart_text() -> &'static str {
+    derive_text("CartPendulum")
 }
 
 fn cart_parameters() -> [(&'static str, f64); 4] {
@@ -209,7 +186,7 @@ fn cart_run<M: ControlAffine<4, 1> + Clone>(
 fn the_closed_loops_of_the_run_time_and_the_derived_cart_pendulum_agree() {
     for order in [Order::First, Order::Second] {
         let runtime: RuntimeModel<4, 1> =
-            RuntimeModel::parse(&cart_text(), &cart_parameters()).unwrap();
+            RuntimeModel::parse(cart_text(), &cart_parameters()).unwrap();
         let x0 = SVector::from([std::f64::consts::PI, 0.0, 0.0, 0.0]);
         let a = cart_run(CartPendulum::default(), order, x0);
         let b = cart_run(runtime, order, x0);
@@ -232,7 +209,7 @@ fn the_closed_loops_of_the_run_time_and_the_derived_cart_pendulum_agree() {
 #[test]
 fn the_closed_loops_of_the_run_time_and_the_derived_quadrotor_agree() {
     let q = Quadrotor::default();
-    let text = derive_text(include_str!("../../models/src/quadrotor.rs"), "Quadrotor");
+    let text = derive_text("Quadrotor");
     let parameters = [
         ("m", q.m),
         ("g", q.g),
@@ -240,7 +217,7 @@ fn the_closed_loops_of_the_run_time_and_the_derived_quadrotor_agree() {
         ("iy", q.iy),
         ("iz", q.iz),
     ];
-    let runtime: RuntimeModel<12, 4> = RuntimeModel::parse(&text, &parameters).unwrap();
+    let runtime: RuntimeModel<12, 4> = RuntimeModel::parse(text, &parameters).unwrap();
     let mut x0 = SVector::<f64, 12>::zeros();
     x0[0] = 0.5;
     x0[3] = 0.3;
@@ -320,7 +297,7 @@ fn a_cost_read_at_run_time_is_the_derived_cost() {
 
 #[test]
 fn a_controller_on_a_text_model_and_text_cost_swings_the_cart_pendulum_up() {
-    let model: RuntimeModel<4, 1> = RuntimeModel::parse(&cart_text(), &cart_parameters()).unwrap();
+    let model: RuntimeModel<4, 1> = RuntimeModel::parse(cart_text(), &cart_parameters()).unwrap();
     let cost: RuntimeCost<4, 1> = RuntimeCost::parse(
         "#[state(theta, omega, x, v)] #[input(a)]
          #[running(10.0 * powi(wrap(theta), 2) + 2.5 * x * x)] #[control_weight(a = 0.3)]",
@@ -473,7 +450,7 @@ fn a_model_from_parts_reports_a_mistake_in_the_part_it_is_in() {
 
 #[test]
 fn a_cost_naming_other_states_than_the_model_is_refused() {
-    let model: RuntimeModel<4, 1> = RuntimeModel::parse(&cart_text(), &cart_parameters()).unwrap();
+    let model: RuntimeModel<4, 1> = RuntimeModel::parse(cart_text(), &cart_parameters()).unwrap();
     let cost: RuntimeCost<4, 1> = RuntimeCost::parse(
         "#[state(a, b, c, d)] #[input(a_in)] #[running(a * a)] #[control_weight(a_in = 1.0)]",
         &[],
