@@ -306,6 +306,153 @@ fn the_lqr_of_the_double_integrator_is_the_hand_solved_riccati_solution() {
     }
 }
 
+/// A law given by its gain acts as μ = u_goal − K·(x ⊖ x_goal) with the angles wrapped
+/// (values by hand), and a non-finite gain, cost-to-go or goal is refused.
+#[test]
+fn an_lqr_from_a_given_gain_is_that_law_and_refuses_non_finite_parts() {
+    let gain = SMatrix::<f64, 1, 2>::new(2.0, 0.5);
+    let goal = Vector2::new(std::f64::consts::PI, 0.0);
+    let lqr = Lqr::from_gain(
+        gain,
+        Matrix2::identity(),
+        goal,
+        SVector::from([1.0]),
+        [true, false],
+    )
+    .unwrap();
+    // x = (−π + 0.1, 0.4): the angle error wraps to 0.1, so μ = 1 − 2·0.1 − 0.5·0.4.
+    let x = Vector2::new(-std::f64::consts::PI + 0.1, 0.4);
+    let mu = lqr.control(0.0, &x)[0];
+    assert!((mu - (1.0 - 0.2 - 0.2)).abs() < 1e-12, "{mu}");
+    assert_eq!(lqr.angles(), &[true, false]);
+    let nan = SMatrix::<f64, 1, 2>::new(f64::NAN, 0.0);
+    for result in [
+        Lqr::from_gain(nan, Matrix2::zeros(), goal, SVector::zeros(), [false; 2]),
+        Lqr::from_gain(
+            gain,
+            Matrix2::from_element(f64::INFINITY),
+            goal,
+            SVector::zeros(),
+            [false; 2],
+        ),
+        Lqr::from_gain(
+            gain,
+            Matrix2::zeros(),
+            Vector2::new(f64::NAN, 0.0),
+            SVector::zeros(),
+            [false; 2],
+        ),
+    ] {
+        assert!(matches!(result, Err(Error::NonFinite { .. })), "{result:?}");
+    }
+}
+
+/// The scalar discrete Riccati equation solved by hand: p = q + a²p − a²b²p²/(r + b²p)
+/// is b²p² + (r − a²r − qb²)p − qr = 0, whose positive root is the solution.
+#[test]
+fn the_discrete_riccati_solution_of_a_scalar_system_is_the_hand_solved_root() {
+    use needle::core::policy::solve_discrete_riccati;
+    for (a, b, q, r) in [
+        (2.0, 1.0, 1.0, 1.0),
+        (0.5, 0.3, 4.0, 0.1),
+        (1.05, 0.02, 10.0, 3.0),
+    ] {
+        let m = |v: f64| SMatrix::<f64, 1, 1>::new(v);
+        let p = solve_discrete_riccati(&m(a), &m(b), &m(q), &m(r)).unwrap()[(0, 0)];
+        let (qa, qb, qc) = (b * b, r - a * a * r - q * b * b, -q * r);
+        let root = (-qb + (qb * qb - 4.0 * qa * qc).sqrt()) / (2.0 * qa);
+        assert!((p - root).abs() <= 1e-12 * root, "{p} vs {root}");
+    }
+}
+
+/// The sampled LQR of the cart pendulum at upright: the zero-order hold against an RK4
+/// integration of the linearization with the control held; the discrete Riccati residual;
+/// a Schur-stable sampled loop; the continuous LQR as the sample time goes to zero; a
+/// bad sample time refused.
+#[test]
+fn the_sampled_lqr_holds_the_control_for_its_period_and_tends_to_the_continuous_one() {
+    use needle::core::Derivatives;
+    use needle::core::policy::zero_order_hold;
+    let model = CartPendulum::default();
+    let cost = needle::paper::cart_pendulum_swing_up_cost(0.3);
+    let d = model.point_derivatives(&Vector4::zeros());
+    let (a, b) = (d.dynamics_jacobian(&SVector::zeros()), d.fields);
+    let h = 0.05;
+    let (ad, bd) = zero_order_hold(&a, &b, h);
+    // Columns of [A_d, B_d]: the linear ODE from each unit state (u = 0) and from zero
+    // under a unit held control, by RK4 with 10⁴ steps.
+    let flow = |x0: Vector4<f64>, u: f64| {
+        let steps = 10_000;
+        let dt = h / steps as f64;
+        let f = |x: &Vector4<f64>| a * x + b * u;
+        let mut x = x0;
+        for _ in 0..steps {
+            let k1 = f(&x);
+            let k2 = f(&(x + k1 * (dt / 2.0)));
+            let k3 = f(&(x + k2 * (dt / 2.0)));
+            let k4 = f(&(x + k3 * dt));
+            x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
+        }
+        x
+    };
+    for j in 0..4 {
+        let column = flow(Vector4::from_fn(|i, _| if i == j { 1.0 } else { 0.0 }), 0.0);
+        assert!((ad.column(j) - column).norm() < 1e-12, "A_d column {j}");
+    }
+    assert!((bd.column(0) - flow(Vector4::zeros(), 1.0)).norm() < 1e-12);
+
+    let (_, q) = cost.state_cost_gradient_hessian(0.0, &Vector4::zeros());
+    let r = cost.control_weight();
+    let sampled =
+        Lqr::at_equilibrium_sampled(&model, &cost, Vector4::zeros(), SVector::zeros(), h).unwrap();
+    let (p, k) = (sampled.cost_to_go(), sampled.gain());
+    let (qd, rd) = (q * h, r * h);
+    let dare = qd + ad.transpose() * p * ad
+        - ad.transpose()
+            * p
+            * bd
+            * (rd + bd.transpose() * p * bd).try_inverse().unwrap()
+            * bd.transpose()
+            * p
+            * ad
+        - p;
+    assert!(
+        dare.norm() <= 1e-10 * p.norm(),
+        "DARE residual {}",
+        dare.norm()
+    );
+    let radius = needle::nalgebra::DMatrix::from_column_slice(4, 4, (ad - bd * k).as_slice())
+        .complex_eigenvalues()
+        .iter()
+        .map(|e| e.norm())
+        .fold(0.0, f64::max);
+    assert!(radius < 1.0, "sampled closed loop radius {radius}");
+
+    let continuous =
+        Lqr::at_equilibrium(&model, &cost, Vector4::zeros(), SVector::zeros()).unwrap();
+    let mut previous = f64::INFINITY;
+    for h in [1e-2, 1e-3, 1e-4] {
+        let fine =
+            Lqr::at_equilibrium_sampled(&model, &cost, Vector4::zeros(), SVector::zeros(), h)
+                .unwrap();
+        let gap = (fine.gain() - continuous.gain()).norm() / continuous.gain().norm();
+        assert!(
+            gap < previous,
+            "h = {h}: {gap} did not shrink from {previous}"
+        );
+        previous = gap;
+    }
+    assert!(previous < 1e-3, "h = 1e-4: the gains differ by {previous}");
+    for bad in [0.0, -0.1, f64::NAN] {
+        let result =
+            Lqr::at_equilibrium_sampled(&model, &cost, Vector4::zeros(), SVector::zeros(), bad);
+        assert!(
+            matches!(result, Err(Error::InvalidArgument { .. })),
+            "{bad}"
+        );
+    }
+}
+
 /// At the upright equilibria of the bundled double pendulums and the cart pendulum, and
 /// at the quadrotor's hover: the residual ≤ 1e-9·‖Q‖, A − BK Hurwitz, and (4 states)
 /// P equal to the Riccati ODE integrated to steady state to 1e-7.

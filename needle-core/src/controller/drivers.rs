@@ -73,7 +73,7 @@ where
             cost: &self.cost,
             dt: self.settings.horizon.dt(),
         };
-        let final_cost = if P::IS_FEEDBACK {
+        let final_cost = if self.policy.is_feedback() {
             let law = ClosedLoopLaw {
                 policy: &self.policy,
                 stored: &self.controls,
@@ -87,7 +87,7 @@ where
         self.apply_policy(0.0);
         self.prediction = (self.settings.options.reuse_rollout
             && self.cost.is_time_invariant()
-            && (!P::IS_FEEDBACK || self.policy.is_time_invariant()))
+            && (!self.policy.is_feedback() || self.policy.is_time_invariant()))
         .then_some(0);
         Ok(FixedHorizonRun {
             iterations: records,
@@ -210,7 +210,7 @@ where
         self.controls.rotate_left(cells);
         let n = self.controls.len();
         self.controls[n - cells..].fill(SVector::zeros());
-        if P::IS_FEEDBACK {
+        if self.policy.is_feedback() {
             // The cells that enter the horizon are the policy's.
             self.shares.rotate_left(cells);
             self.shares[n - cells..].fill(1.0);

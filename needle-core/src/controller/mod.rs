@@ -395,7 +395,7 @@ where
     /// along the predicted closed loop (the stored actions, and the policy where none
     /// covers the cell), from the last step's state; cell 0 is μ at that state.
     pub fn controls(&self) -> &[SVector<f64, NU>] {
-        if P::IS_FEEDBACK {
+        if self.policy.is_feedback() {
             &self.applied
         } else {
             &self.controls
@@ -405,7 +405,7 @@ where
     /// the open-loop default).
     pub fn reset(&mut self) {
         self.controls.fill(SVector::zeros());
-        if P::IS_FEEDBACK {
+        if self.policy.is_feedback() {
             self.shares.fill(1.0);
             self.applied.fill(SVector::zeros());
         }

@@ -305,6 +305,7 @@ where
         let n = horizon.steps();
         let x0 = SVector::<f64, NX>::zeros();
         let adjoint_workspace = integrate::AdjointWorkspace::new(&self.model);
+        let policy_share = if self.policy.is_feedback() { 1.0 } else { 0.0 };
         Ok(NeedleController {
             settings: Settings {
                 options: self.options,
@@ -313,7 +314,7 @@ where
             },
             model: self.model,
             policy: self.policy,
-            shares: vec![if P::IS_FEEDBACK { 1.0 } else { 0.0 }; n],
+            shares: vec![policy_share; n],
             candidate_shares: vec![0.0; n],
             best_candidate_shares: vec![0.0; n],
             applied: vec![SVector::zeros(); n],

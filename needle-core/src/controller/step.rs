@@ -125,7 +125,7 @@ where
             Order::Second => {
                 let model = insertion.quadratic_model(lambda);
                 // A feedback default's MIH(v) ≠ 0: the model's value at δ = 0.
-                let offset = if P::IS_FEEDBACK {
+                let offset = if self.policy.is_feedback() {
                     0.5 * lambda * lambda * insertion.mih_at_default()
                 } else {
                     0.0
@@ -135,7 +135,7 @@ where
                     self.settings.options.clipped_newton,
                 ) {
                     (Some((lo, hi)), false) => {
-                        let level = if P::IS_FEEDBACK {
+                        let level = if self.policy.is_feedback() {
                             incumbent - offset
                         } else {
                             incumbent
@@ -172,7 +172,7 @@ where
                 Ok(Some(NodeAction {
                     u,
                     kind,
-                    predicted: if P::IS_FEEDBACK {
+                    predicted: if self.policy.is_feedback() {
                         value + offset
                     } else {
                         value
@@ -267,7 +267,7 @@ where
         // Whether this step keeps its trajectory for the next one to reuse.
         let predicting = self.settings.options.reuse_rollout
             && self.cost.is_time_invariant()
-            && (!P::IS_FEEDBACK || self.policy.is_time_invariant());
+            && (!self.policy.is_feedback() || self.policy.is_time_invariant());
         let j0 = self.simulate_nominal(t0, x0, predicting)?;
         self.integrate_adjoints(t0)?;
         let (k, action) = self.choose_application_time(t0)?;
@@ -288,7 +288,7 @@ where
     /// the stored trajectory of the new default (nothing to do for an open-loop one).
     #[inline(always)]
     pub(super) fn apply_policy(&mut self, t0: f64) {
-        if !P::IS_FEEDBACK {
+        if !self.policy.is_feedback() {
             return;
         }
         let dt = self.settings.horizon.dt();
@@ -329,7 +329,7 @@ where
                     cost: &self.cost,
                     dt: self.settings.horizon.dt(),
                 };
-                if P::IS_FEEDBACK {
+                if self.policy.is_feedback() {
                     let law = ClosedLoopLaw {
                         policy: &self.policy,
                         stored: &self.controls,
@@ -364,7 +364,7 @@ where
                 None
             },
         };
-        if P::IS_FEEDBACK {
+        if self.policy.is_feedback() {
             let law = ClosedLoopLaw {
                 policy: &self.policy,
                 stored: &self.controls,
@@ -495,7 +495,9 @@ where
             self.settings.options.line_search,
         ) {
             (Order::Second, _) => report.mih,
-            (Order::First, LineSearch::SensitivityGuidedDuration { .. }) if !P::IS_FEEDBACK => {
+            (Order::First, LineSearch::SensitivityGuidedDuration { .. })
+                if !self.policy.is_feedback() =>
+            {
                 let estimate = self.estimated_mih(t0, k, u);
                 if estimate.is_finite() { estimate } else { 0.0 }
             }
@@ -607,7 +609,7 @@ where
             };
             let (a, b) = window(d);
             Self::blend(dt, &self.controls, &mut self.candidate, a, b, u, gamma);
-            if P::IS_FEEDBACK {
+            if self.policy.is_feedback() {
                 Self::blend_shares(dt, &self.shares, &mut self.candidate_shares, a, b, gamma);
             }
             // Cells before the window are the default control's: start from its state
@@ -625,7 +627,7 @@ where
                 dt,
             };
             let increments = predicting.then_some(&mut self.candidate_increments[first..]);
-            let trial = if P::IS_FEEDBACK {
+            let trial = if self.policy.is_feedback() {
                 let law = ClosedLoopLaw {
                     policy: &self.policy,
                     stored: &self.candidate[first..],
@@ -656,7 +658,7 @@ where
                     best.duration = b - a;
                     best.first = first;
                     std::mem::swap(&mut self.best_candidate, &mut self.candidate);
-                    if P::IS_FEEDBACK {
+                    if self.policy.is_feedback() {
                         std::mem::swap(&mut self.best_candidate_shares, &mut self.candidate_shares);
                     }
                     std::mem::swap(&mut self.best_candidate_states, &mut self.candidate_states);
@@ -682,14 +684,14 @@ where
         let accepted = best.accepted || best.cost < report.cost_before;
         if best.cost < report.cost_before {
             std::mem::swap(&mut self.controls, &mut self.best_candidate);
-            if P::IS_FEEDBACK {
+            if self.policy.is_feedback() {
                 std::mem::swap(&mut self.shares, &mut self.best_candidate_shares);
             }
             // The new default control's trajectory: the nominal one up to the
             // candidate's first cell, the candidate's from there (a feedback default's
             // applied controls are read off it).
             let first = best.first;
-            if predicting || P::IS_FEEDBACK {
+            if predicting || self.policy.is_feedback() {
                 self.states[first..].copy_from_slice(&self.best_candidate_states[first..]);
             }
             if predicting {
@@ -728,7 +730,7 @@ where
             cost: &self.cost,
             dt,
         };
-        if P::IS_FEEDBACK {
+        if self.policy.is_feedback() {
             let law = ClosedLoopLaw {
                 policy: &self.policy,
                 stored: &self.controls[kept..],
@@ -758,7 +760,7 @@ where
         k: usize,
         reference: ControlReference<NU>,
     ) -> InsertionTerms<'_, StructuredPoint<'_, S, NX, NU>, NX, NU> {
-        let (v, policy) = if P::IS_FEEDBACK {
+        let (v, policy) = if self.policy.is_feedback() {
             (&self.node_laws[k].control, Some(&self.node_laws[k]))
         } else {
             (&self.controls[k], None)

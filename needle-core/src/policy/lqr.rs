@@ -2,6 +2,7 @@
 
 use super::DefaultPolicy;
 use super::riccati::solve_continuous_riccati;
+use super::sampled::{discrete_gain, solve_discrete_riccati, zero_order_hold};
 use crate::cost::{Cost, wrap};
 use crate::derivatives::Derivatives;
 use crate::error::Error;
@@ -49,23 +50,89 @@ impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
         M: ControlAffine<NX, NU>,
         C: Cost<NX, NU>,
     {
+        let (a, b, q, r) = linearization(model, cost, &x_goal, &u_goal)?;
+        Self::from_linearization(&a, &b, &q, &r, x_goal, u_goal, cost.angle_states())
+    }
+
+    /// The discrete-time LQR of `model` under `cost` at the equilibrium (x_goal,
+    /// u_goal) for a plant that holds each control for `sample_time` seconds: the
+    /// linearization of [`at_equilibrium`](Self::at_equilibrium) sampled with a
+    /// zero-order hold ([`zero_order_hold`](super::zero_order_hold)), the weights Q·h
+    /// and R·h per sample, and the gain of
+    /// [`solve_discrete_riccati`](super::solve_discrete_riccati). What to use when the
+    /// plant's control period is not short against the closed loop's time constants
+    /// (a continuous gain held for the period can destabilize it).
+    ///
+    /// # Errors
+    /// As [`at_equilibrium`](Self::at_equilibrium);
+    /// [`Error::InvalidArgument`] for a sample time that is not positive and finite.
+    pub fn at_equilibrium_sampled<M, C>(
+        model: &M,
+        cost: &C,
+        x_goal: SVector<f64, NX>,
+        u_goal: SVector<f64, NU>,
+        sample_time: f64,
+    ) -> Result<Self, Error>
+    where
+        M: ControlAffine<NX, NU>,
+        C: Cost<NX, NU>,
+    {
+        let (a, b, q, r) = linearization(model, cost, &x_goal, &u_goal)?;
+        Self::from_sampled_linearization(
+            &a,
+            &b,
+            &q,
+            &r,
+            x_goal,
+            u_goal,
+            cost.angle_states(),
+            sample_time,
+        )
+    }
+
+    /// The discrete-time LQR of the linearization ẋ ≈ A(x ⊖ x_goal) + B(u − u_goal)
+    /// held for `sample_time` seconds, with weights Q·h, R·h per sample (see
+    /// [`at_equilibrium_sampled`](Self::at_equilibrium_sampled)). Its
+    /// [`cost_to_go`](Self::cost_to_go) is in the continuous cost's units: ½xᵀPx
+    /// approximates ∫ ½xᵀQx + ½uᵀRu dt along the sampled closed loop.
+    ///
+    /// # Errors
+    /// As [`solve_discrete_riccati`](super::solve_discrete_riccati);
+    /// [`Error::InvalidArgument`] for a sample time that is not positive and finite.
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_sampled_linearization(
+        a: &SMatrix<f64, NX, NX>,
+        b: &SMatrix<f64, NX, NU>,
+        q: &SMatrix<f64, NX, NX>,
+        r: &SMatrix<f64, NU, NU>,
+        x_goal: SVector<f64, NX>,
+        u_goal: SVector<f64, NU>,
+        angles: [bool; NX],
+        sample_time: f64,
+    ) -> Result<Self, Error> {
+        if !(sample_time.is_finite() && sample_time > 0.0) {
+            return Err(Error::InvalidArgument {
+                what: "LQR sample time",
+                reason: format!("{sample_time} must be a positive number of seconds"),
+            });
+        }
         if !(x_goal.iter().all(|v| v.is_finite()) && u_goal.iter().all(|v| v.is_finite())) {
             return Err(Error::NonFinite { what: "LQR goal" });
         }
-        let derivatives = model.point_derivatives(&x_goal);
-        let f = derivatives.dynamics(&u_goal);
-        let residual = f.amax();
-        if residual.is_nan() || residual > EQUILIBRIUM_TOLERANCE {
-            return Err(Error::NotEquilibrium {
-                residual,
-                tolerance: EQUILIBRIUM_TOLERANCE,
-            });
-        }
-        let a = derivatives.dynamics_jacobian(&u_goal);
-        let b = derivatives.fields;
-        let (_, q) = cost.state_cost_gradient_hessian(0.0, &x_goal);
-        let r = cost.control_weight();
-        Self::from_linearization(&a, &b, &q, &r, x_goal, u_goal, cost.angle_states())
+        let (ad, bd) = zero_order_hold(a, b, sample_time);
+        let (qd, rd) = (q * sample_time, r * sample_time);
+        let cost_to_go = solve_discrete_riccati(&ad, &bd, &qd, &rd)?;
+        let gain =
+            discrete_gain(&ad, &bd, &rd, &cost_to_go).ok_or_else(|| Error::NotStabilizable {
+                reason: "R + BᵀPB is singular".into(),
+            })?;
+        Ok(Lqr {
+            gain,
+            cost_to_go,
+            x_goal,
+            u_goal,
+            angles,
+        })
     }
 
     /// The LQR of the linearization ẋ ≈ A(x ⊖ x_goal) + B(u − u_goal) with weights Q, R;
@@ -99,6 +166,39 @@ impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
         })
     }
 
+    /// The law μ = u_goal − K·(x ⊖ x_goal) with a gain K designed elsewhere (a
+    /// discrete-time LQR for a sampled plant, a pole placement, a gain read from a file);
+    /// `cost_to_go` is what [`cost_to_go`](Self::cost_to_go) returns (zero if unknown).
+    ///
+    /// # Errors
+    /// [`Error::NonFinite`] for a non-finite gain, cost-to-go or goal.
+    pub fn from_gain(
+        gain: SMatrix<f64, NU, NX>,
+        cost_to_go: SMatrix<f64, NX, NX>,
+        x_goal: SVector<f64, NX>,
+        u_goal: SVector<f64, NU>,
+        angles: [bool; NX],
+    ) -> Result<Self, Error> {
+        if !(x_goal.iter().all(|v| v.is_finite()) && u_goal.iter().all(|v| v.is_finite())) {
+            return Err(Error::NonFinite { what: "LQR goal" });
+        }
+        if !gain.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite { what: "LQR gain" });
+        }
+        if !cost_to_go.iter().all(|v| v.is_finite()) {
+            return Err(Error::NonFinite {
+                what: "LQR cost-to-go",
+            });
+        }
+        Ok(Lqr {
+            gain,
+            cost_to_go,
+            x_goal,
+            u_goal,
+            angles,
+        })
+    }
+
     /// K, so that μ = u_goal − K·(x ⊖ x_goal).
     pub fn gain(&self) -> &SMatrix<f64, NU, NX> {
         &self.gain
@@ -114,6 +214,10 @@ impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
     /// u_goal.
     pub fn goal_control(&self) -> &SVector<f64, NU> {
         &self.u_goal
+    }
+    /// Which components of x ⊖ x_goal are wrapped as angles.
+    pub fn angles(&self) -> &[bool; NX] {
+        &self.angles
     }
     /// x ⊖ x_goal: the error, angle components wrapped to (−π, π].
     pub fn error<S: Scalar>(&self, x: &SVector<S, NX>) -> SVector<S, NX> {
@@ -148,4 +252,42 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for Lqr<NX, NU> {
     ) -> (SVector<f64, NU>, SMatrix<f64, NU, NX>) {
         (self.control(t, x), -self.gain)
     }
+}
+
+/// A = Dₓf and B = h at the goal (num-dual), Q = ∇²ℓ(0, x_goal) and R, after checking
+/// that the goal is a finite equilibrium.
+#[allow(clippy::type_complexity)]
+fn linearization<M, C, const NX: usize, const NU: usize>(
+    model: &M,
+    cost: &C,
+    x_goal: &SVector<f64, NX>,
+    u_goal: &SVector<f64, NU>,
+) -> Result<
+    (
+        SMatrix<f64, NX, NX>,
+        SMatrix<f64, NX, NU>,
+        SMatrix<f64, NX, NX>,
+        SMatrix<f64, NU, NU>,
+    ),
+    Error,
+>
+where
+    M: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
+{
+    if !(x_goal.iter().all(|v| v.is_finite()) && u_goal.iter().all(|v| v.is_finite())) {
+        return Err(Error::NonFinite { what: "LQR goal" });
+    }
+    let derivatives = model.point_derivatives(x_goal);
+    let f = derivatives.dynamics(u_goal);
+    let residual = f.amax();
+    if residual.is_nan() || residual > EQUILIBRIUM_TOLERANCE {
+        return Err(Error::NotEquilibrium {
+            residual,
+            tolerance: EQUILIBRIUM_TOLERANCE,
+        });
+    }
+    let a = derivatives.dynamics_jacobian(u_goal);
+    let (_, q) = cost.state_cost_gradient_hessian(0.0, x_goal);
+    Ok((a, derivatives.fields, q, cost.control_weight()))
 }

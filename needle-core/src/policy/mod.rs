@@ -51,9 +51,11 @@
 
 mod lqr;
 mod riccati;
+mod sampled;
 
 pub use lqr::Lqr;
 pub use riccati::solve_continuous_riccati;
+pub use sampled::{solve_discrete_riccati, zero_order_hold};
 
 use crate::system::Scalar;
 use nalgebra::{SMatrix, SVector};
@@ -140,6 +142,15 @@ pub trait DefaultPolicy<const NX: usize, const NU: usize> {
     /// [`OpenLoop`]). A controller without one runs the paper's open-loop default.
     #[doc(hidden)]
     const IS_FEEDBACK: bool = true;
+
+    /// Whether this value is a feedback law: [`IS_FEEDBACK`](Self::IS_FEEDBACK) unless a
+    /// policy chosen at run time (one type for "none" and "some law") says per value.
+    /// The controller branches on it; for [`OpenLoop`] it is the constant `false`, so
+    /// the open-loop code is what runs.
+    #[doc(hidden)]
+    fn is_feedback(&self) -> bool {
+        Self::IS_FEEDBACK
+    }
 }
 
 /// The paper's open-loop default: the stored actions, zero where none is stored. What

@@ -41,35 +41,8 @@ pub fn solve_continuous_riccati<const NX: usize, const NU: usize>(
     q: &SMatrix<f64, NX, NX>,
     r: &SMatrix<f64, NU, NU>,
 ) -> Result<SMatrix<f64, NX, NX>, Error> {
+    let r_factor = checked_weights(a, b, q, r)?;
     let finite = |s: &[f64]| s.iter().all(|v| v.is_finite());
-    if !(finite(a.as_slice())
-        && finite(b.as_slice())
-        && finite(q.as_slice())
-        && finite(r.as_slice()))
-    {
-        return Err(Error::NonFinite {
-            what: "Riccati equation's A, B, Q or R",
-        });
-    }
-    let scale = |m: f64| m.abs().max(f64::MIN_POSITIVE);
-    if (r - r.transpose()).amax() > 1e-12 * scale(r.amax()) {
-        return Err(Error::InvalidWeight {
-            which: "R",
-            reason: "is not symmetric".into(),
-        });
-    }
-    let Some(r_factor) = r.cholesky() else {
-        return Err(Error::InvalidWeight {
-            which: "R",
-            reason: "is not positive definite (an LQR needs every input to cost effort)".into(),
-        });
-    };
-    if (q - q.transpose()).amax() > 1e-12 * scale(q.amax()) {
-        return Err(Error::InvalidWeight {
-            which: "Q",
-            reason: "is not symmetric".into(),
-        });
-    }
     let g = b * r_factor.solve(&b.transpose());
     let n = NX;
     let mut z = DMatrix::<f64>::zeros(2 * n, 2 * n);
@@ -160,6 +133,46 @@ pub fn solve_continuous_riccati<const NX: usize, const NU: usize>(
         )));
     }
     Ok(p)
+}
+
+/// The checks both Riccati solvers make of their input: finite entries, R symmetric
+/// positive definite (its Cholesky factor returned), Q symmetric.
+pub(crate) fn checked_weights<const NX: usize, const NU: usize>(
+    a: &SMatrix<f64, NX, NX>,
+    b: &SMatrix<f64, NX, NU>,
+    q: &SMatrix<f64, NX, NX>,
+    r: &SMatrix<f64, NU, NU>,
+) -> Result<nalgebra::Cholesky<f64, nalgebra::Const<NU>>, Error> {
+    let finite = |s: &[f64]| s.iter().all(|v| v.is_finite());
+    if !(finite(a.as_slice())
+        && finite(b.as_slice())
+        && finite(q.as_slice())
+        && finite(r.as_slice()))
+    {
+        return Err(Error::NonFinite {
+            what: "Riccati equation's A, B, Q or R",
+        });
+    }
+    let scale = |m: f64| m.abs().max(f64::MIN_POSITIVE);
+    if (r - r.transpose()).amax() > 1e-12 * scale(r.amax()) {
+        return Err(Error::InvalidWeight {
+            which: "R",
+            reason: "is not symmetric".into(),
+        });
+    }
+    let Some(r_factor) = r.cholesky() else {
+        return Err(Error::InvalidWeight {
+            which: "R",
+            reason: "is not positive definite (an LQR needs every input to cost effort)".into(),
+        });
+    };
+    if (q - q.transpose()).amax() > 1e-12 * scale(q.amax()) {
+        return Err(Error::InvalidWeight {
+            which: "Q",
+            reason: "is not symmetric".into(),
+        });
+    }
+    Ok(r_factor)
 }
 
 /// AᵀP + PA − PGP + Q with G = BR⁻¹Bᵀ.
