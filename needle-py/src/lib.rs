@@ -9,7 +9,9 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1};
 use pyo3::exceptions::{PyKeyError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple};
-use solvers::{Controller as DynController, IlqrOptions, Optimizer, Report, Settings, Trajectory};
+use solvers::{
+    Controller as DynController, IlqrOptions, LqrSpec, Optimizer, Report, Settings, Trajectory,
+};
 use spec::{Bundled, CostSpec, ModelSpec, StateRef};
 use std::sync::Mutex;
 
@@ -806,6 +808,197 @@ fn parse_bounds(bounds: &Bound<'_, PyAny>, nu: usize) -> PyResult<(Vec<f64>, Vec
     ))
 }
 
+/// The LQR law μ = u_goal − K·(x ⊖ x_goal) as a controller's default policy: what
+/// needle actions are inserted into, so that the closed loop holds an unstable
+/// equilibrium between actions.
+#[pyclass(module = "needle", frozen)]
+#[derive(Clone)]
+pub struct Lqr {
+    spec: LqrSpec,
+}
+
+impl Lqr {
+    fn at_goal(
+        py: Python<'_>,
+        model: &Bound<'_, Model>,
+        cost: &Bound<'_, PyAny>,
+        x_goal: &Bound<'_, PyAny>,
+        u_goal: Option<&Bound<'_, PyAny>>,
+        sample_time: Option<f64>,
+    ) -> PyResult<Self> {
+        let cost = cost_spec(cost)?;
+        let model = model.get();
+        let definition = model.spec.definition();
+        let (nx, nu) = (definition.state_count(), definition.input_count());
+        let x_goal = read_vector(x_goal, nx, "x_goal")?;
+        let u_goal = match u_goal.filter(|u| !u.is_none()) {
+            Some(u) => read_vector(u, nu, "u_goal")?,
+            None => vec![0.0; nu],
+        };
+        let spec = py
+            .detach(|| solvers::lqr(&model.spec, &cost, &x_goal, &u_goal, sample_time))
+            .or_raise(py)?;
+        Ok(Lqr { spec })
+    }
+}
+
+#[pymethods]
+impl Lqr {
+    /// Lqr(model, cost, x_goal, u_goal=None, sample_time=None): the same as
+    /// `Lqr.at_equilibrium`.
+    #[new]
+    #[pyo3(signature = (model, cost, x_goal, u_goal = None, sample_time = None))]
+    fn new(
+        py: Python<'_>,
+        model: &Bound<'_, Model>,
+        cost: &Bound<'_, PyAny>,
+        x_goal: &Bound<'_, PyAny>,
+        u_goal: Option<&Bound<'_, PyAny>>,
+        sample_time: Option<f64>,
+    ) -> PyResult<Self> {
+        Lqr::at_goal(py, model, cost, x_goal, u_goal, sample_time)
+    }
+
+    /// The continuous-time LQR of `model` under `cost` at the equilibrium
+    /// (x_goal, u_goal) (u_goal zero if not given): A = Dₓf and B = h there (exact),
+    /// Q = ∇²ℓ(x_goal), R the cost's control weight, P the stabilizing solution of the
+    /// Riccati equation and K = R⁻¹BᵀP. The angles of the cost are wrapped in x ⊖ x_goal.
+    /// With `sample_time`, the discrete-time LQR of a plant that holds each control for
+    /// that long (zero-order hold, weights Q·h and R·h per sample): the law to use when
+    /// the plant's control period is not short against the loop's time constants.
+    /// Raises NeedleError (kind `NotEquilibrium`, `NotStabilizable`, `InvalidWeight`,
+    /// `InvalidArgument`, `NonFinite`).
+    #[staticmethod]
+    #[pyo3(signature = (model, cost, x_goal, u_goal = None, sample_time = None))]
+    fn at_equilibrium(
+        py: Python<'_>,
+        model: &Bound<'_, Model>,
+        cost: &Bound<'_, PyAny>,
+        x_goal: &Bound<'_, PyAny>,
+        u_goal: Option<&Bound<'_, PyAny>>,
+        sample_time: Option<f64>,
+    ) -> PyResult<Self> {
+        Lqr::at_goal(py, model, cost, x_goal, u_goal, sample_time)
+    }
+
+    /// The law with a gain K of shape (NU, NX) designed elsewhere (a discrete-time LQR
+    /// for a sampled plant, a pole placement); `angles` are the indices of the states
+    /// whose error is wrapped; `cost_to_go` (NX, NX) is only reported back.
+    #[staticmethod]
+    #[pyo3(signature = (gain, x_goal, u_goal = None, angles = None, cost_to_go = None))]
+    fn from_gain(
+        py: Python<'_>,
+        gain: &Bound<'_, PyAny>,
+        x_goal: &Bound<'_, PyAny>,
+        u_goal: Option<&Bound<'_, PyAny>>,
+        angles: Option<Vec<usize>>,
+        cost_to_go: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        let np = py.import("numpy")?;
+        let shape: Vec<usize> = np
+            .call_method1("shape", (gain,))?
+            .extract()
+            .map_err(|_| PyValueError::new_err("gain must be a 2-d array (NU, NX)"))?;
+        let [nu, nx] = shape[..] else {
+            return Err(PyValueError::new_err(format!(
+                "gain must be a 2-d array (NU, NX), got shape {shape:?}"
+            )));
+        };
+        let gain = read_matrix(gain, nu, nx, "gain")?;
+        let x_goal = read_vector(x_goal, nx, "x_goal")?;
+        let u_goal = match u_goal.filter(|u| !u.is_none()) {
+            Some(u) => read_vector(u, nu, "u_goal")?,
+            None => vec![0.0; nu],
+        };
+        let cost_to_go = match cost_to_go.filter(|p| !p.is_none()) {
+            Some(p) => read_matrix(p, nx, nx, "cost_to_go")?,
+            None => vec![0.0; nx * nx],
+        };
+        let mut wrapped = vec![false; nx];
+        for k in angles.unwrap_or_default() {
+            *wrapped.get_mut(k).ok_or_else(|| {
+                PyValueError::new_err(format!("angle index {k} is not below NX = {nx}"))
+            })? = true;
+        }
+        let spec = LqrSpec {
+            nx,
+            nu,
+            gain,
+            cost_to_go,
+            x_goal,
+            u_goal,
+            angles: wrapped,
+        };
+        solvers::check_lqr(&spec).or_raise(py)?;
+        Ok(Lqr { spec })
+    }
+
+    /// K, (NU, NX).
+    #[getter]
+    fn gain<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        matrix(py, self.spec.gain.clone(), self.spec.nu, self.spec.nx)
+    }
+
+    /// P, (NX, NX): ½(x ⊖ x_goal)ᵀP(x ⊖ x_goal) is the linearization's cost-to-go.
+    #[getter]
+    fn cost_to_go<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        matrix(py, self.spec.cost_to_go.clone(), self.spec.nx, self.spec.nx)
+    }
+
+    /// x_goal.
+    #[getter]
+    fn goal_state<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_vec(py, self.spec.x_goal.clone())
+    }
+
+    /// u_goal.
+    #[getter]
+    fn goal_control<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_vec(py, self.spec.u_goal.clone())
+    }
+
+    /// The indices of the states whose error is wrapped.
+    #[getter]
+    fn angles(&self) -> Vec<usize> {
+        (0..self.spec.nx).filter(|&k| self.spec.angles[k]).collect()
+    }
+
+    /// μ(x), unclamped.
+    fn control<'py>(
+        &self,
+        py: Python<'py>,
+        x: &Bound<'_, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let x = read_vector(x, self.spec.nx, "x")?;
+        Ok(PyArray1::from_vec(py, self.spec.control(&x)))
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "needle.Lqr({} states, {} inputs, goal {:?})",
+            self.spec.nx, self.spec.nu, self.spec.x_goal
+        )
+    }
+
+    fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        let from_gain = py
+            .import("needle._needle")?
+            .getattr("Lqr")?
+            .getattr("from_gain")?;
+        (
+            from_gain,
+            (
+                self.gain(py)?,
+                self.goal_state(py),
+                self.goal_control(py),
+                self.angles(),
+                self.cost_to_go(py)?,
+            ),
+        )
+            .into_pyobject(py)
+    }
+}
+
 /// A receding-horizon needle controller.
 #[pyclass(module = "needle")]
 pub struct Controller {
@@ -839,6 +1032,7 @@ const SETTINGS: &[&str] = &[
     "step_budget",
     "actions_per_sample",
     "reuse_rollout",
+    "default_policy",
 ];
 
 fn read_settings(kwargs: &Bound<'_, PyDict>, nu: usize) -> PyResult<Settings> {
@@ -863,6 +1057,12 @@ fn read_settings(kwargs: &Bound<'_, PyDict>, nu: usize) -> PyResult<Settings> {
             "actions_per_sample" => s.actions_per_sample = Some(v.extract()?),
             "reuse_rollout" => s.reuse_rollout = Some(v.extract()?),
             "clipped_newton" => s.clipped_newton = Some(v.extract()?),
+            "default_policy" => {
+                let lqr = v.cast::<Lqr>().map_err(|_| {
+                    PyTypeError::new_err("default_policy must be a needle.Lqr (or None)")
+                })?;
+                s.default_policy = Some(lqr.get().spec.clone());
+            }
             "window" => {
                 s.window = Some(match v.extract::<String>()?.as_str() {
                     "centered" => Window::Centered,
@@ -1184,6 +1384,7 @@ fn _needle(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<StepReport>()?;
     m.add_class::<Run>()?;
     m.add_class::<Ilqr>()?;
+    m.add_class::<Lqr>()?;
     m.add_function(wrap_pyfunction!(_controller, m)?)?;
     m.add(
         "STATE_COUNTS",

@@ -9,7 +9,8 @@ use needle_core::baselines::{Ilqr, IlqrSettings};
 use needle_core::controller::{
     ApplicationTime, FailurePolicy, LineSearch, NonConvexPolicy, Observer, Window,
 };
-use needle_core::{ControlAffine, Horizon, NeedleController, Order, StepReport};
+use needle_core::policy::{DefaultPolicy, Lqr};
+use needle_core::{ControlAffine, Cost, Horizon, NeedleController, Order, Scalar, StepReport};
 use needle_runtime::RuntimeModel;
 
 /// Every (NX, NU) a model read from text can have in Python.
@@ -113,6 +114,108 @@ pub struct Settings {
     pub step_budget: Option<f64>,
     pub actions_per_sample: Option<usize>,
     pub reuse_rollout: Option<bool>,
+    pub default_policy: Option<LqrSpec>,
+}
+
+/// An LQR law μ = u_goal − K·(x ⊖ x_goal) without dimensions (K and P row-major).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LqrSpec {
+    pub nx: usize,
+    pub nu: usize,
+    pub gain: Vec<f64>,
+    pub cost_to_go: Vec<f64>,
+    pub x_goal: Vec<f64>,
+    pub u_goal: Vec<f64>,
+    pub angles: Vec<bool>,
+}
+
+impl LqrSpec {
+    fn of<const NX: usize, const NU: usize>(lqr: &Lqr<NX, NU>) -> Self {
+        LqrSpec {
+            nx: NX,
+            nu: NU,
+            gain: lqr.gain().transpose().as_slice().to_vec(),
+            cost_to_go: lqr.cost_to_go().transpose().as_slice().to_vec(),
+            x_goal: lqr.goal_state().as_slice().to_vec(),
+            u_goal: lqr.goal_control().as_slice().to_vec(),
+            angles: lqr.angles().to_vec(),
+        }
+    }
+
+    /// The typed law.
+    pub fn typed<const NX: usize, const NU: usize>(&self) -> Result<Lqr<NX, NU>, Failure> {
+        if (self.nx, self.nu) != (NX, NU) {
+            return Err(Failure::Shape(format!(
+                "the LQR is for {} states and {} inputs, the model has {NX} and {NU}",
+                self.nx, self.nu
+            )));
+        }
+        let mut angles = [false; NX];
+        angles.copy_from_slice(&self.angles);
+        Ok(Lqr::from_gain(
+            nalgebra::SMatrix::from_row_slice(&self.gain),
+            nalgebra::SMatrix::from_row_slice(&self.cost_to_go),
+            SVector::from_row_slice(&self.x_goal),
+            SVector::from_row_slice(&self.u_goal),
+            angles,
+        )?)
+    }
+
+    /// μ(x).
+    pub fn control(&self, x: &[f64]) -> Vec<f64> {
+        (0..self.nu)
+            .map(|i| {
+                let mut u = self.u_goal[i];
+                for (k, xk) in x.iter().enumerate() {
+                    let mut e = xk - self.x_goal[k];
+                    if self.angles[k] {
+                        e = needle_core::cost::wrap_angle(e);
+                    }
+                    u -= self.gain[i * self.nx + k] * e;
+                }
+                u
+            })
+            .collect()
+    }
+}
+
+/// The default policy of a Python controller, chosen at run time: the paper's open-loop
+/// default or an LQR. One type for both, so that each (NX, NU) is instantiated once; with
+/// `OpenLoop` the controller takes its open-loop branches.
+#[derive(Clone, Debug)]
+pub enum RunTimePolicy<const NX: usize, const NU: usize> {
+    /// Zero where no action is stored.
+    OpenLoop,
+    /// μ = u_goal − K·(x ⊖ x_goal).
+    Lqr(Lqr<NX, NU>),
+}
+
+impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for RunTimePolicy<NX, NU> {
+    fn control<S: Scalar>(&self, t: f64, x: &SVector<S, NX>) -> SVector<S, NU> {
+        match self {
+            RunTimePolicy::OpenLoop => SVector::from_element(S::from(0.0)),
+            RunTimePolicy::Lqr(l) => l.control(t, x),
+        }
+    }
+    fn is_time_invariant(&self) -> bool {
+        true
+    }
+    fn is_affine(&self) -> bool {
+        true
+    }
+    fn control_and_jacobian(
+        &self,
+        t: f64,
+        x: &SVector<f64, NX>,
+    ) -> (SVector<f64, NU>, nalgebra::SMatrix<f64, NU, NX>) {
+        match self {
+            RunTimePolicy::OpenLoop => (SVector::zeros(), nalgebra::SMatrix::zeros()),
+            RunTimePolicy::Lqr(l) => l.control_and_jacobian(t, x),
+        }
+    }
+    fn is_feedback(&self) -> bool {
+        matches!(self, RunTimePolicy::Lqr(_))
+    }
 }
 
 /// A needle controller of some dimensions.
@@ -143,7 +246,7 @@ fn vector<const N: usize>(values: &[f64], what: &'static str) -> Result<SVector<
 }
 
 struct Typed<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize> {
-    controller: NeedleController<M, NX, NU, AnyCost<NX, NU>>,
+    controller: NeedleController<M, NX, NU, AnyCost<NX, NU>, RunTimePolicy<NX, NU>>,
 }
 
 /// Stops a closed loop when `stop` says so.
@@ -236,7 +339,11 @@ where
     M: ControlAffine<NX, NU> + Clone + Send + 'static,
 {
     let cost = typed_cost::<NX, NU>(cost, &model.state_names())?;
-    let mut b = NeedleController::builder(model, cost);
+    let policy = match &settings.default_policy {
+        None => RunTimePolicy::OpenLoop,
+        Some(spec) => RunTimePolicy::Lqr(spec.typed()?),
+    };
+    let mut b = NeedleController::builder(model, cost).default_policy(policy);
     // Each setting given goes to the builder method of the same name.
     macro_rules! given {
         ($($setting:ident => $method:ident),*) => {
@@ -489,4 +596,76 @@ pub fn point(model: &ModelSpec, x: &[f64], u: &[f64]) -> Result<Point, Failure> 
         },
         ModelSpec::Text(d) => dispatch!(d.state_count(), d.input_count(), point_of_text(d, x, u)),
     }
+}
+
+fn lqr_of<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+    model: &M,
+    cost: &CostSpec,
+    x_goal: &[f64],
+    u_goal: &[f64],
+    sample_time: Option<f64>,
+) -> Result<LqrSpec, Failure> {
+    let cost: AnyCost<NX, NU> = typed_cost::<NX, NU>(cost, &model.state_names())?;
+    let (x_goal, u_goal) = (
+        vector::<NX>(x_goal, "x_goal")?,
+        vector::<NU>(u_goal, "u_goal")?,
+    );
+    let lqr = match sample_time {
+        None => Lqr::at_equilibrium(model, &cost, x_goal, u_goal)?,
+        Some(h) => Lqr::at_equilibrium_sampled(model, &cost, x_goal, u_goal, h)?,
+    };
+    debug_assert_eq!(lqr.angles(), &cost.angle_states());
+    Ok(LqrSpec::of(&lqr))
+}
+
+fn lqr_of_text<const NX: usize, const NU: usize>(
+    definition: &needle_runtime::ModelDefinition,
+    cost: &CostSpec,
+    x_goal: &[f64],
+    u_goal: &[f64],
+    sample_time: Option<f64>,
+) -> Result<LqrSpec, Failure> {
+    let model: RuntimeModel<NX, NU> = RuntimeModel::new(definition.clone())?;
+    lqr_of(&model, cost, x_goal, u_goal, sample_time)
+}
+
+/// The LQR of `model` under `cost` at the equilibrium (x_goal, u_goal), continuous or
+/// for a plant sampled every `sample_time` seconds.
+pub fn lqr(
+    model: &ModelSpec,
+    cost: &CostSpec,
+    x_goal: &[f64],
+    u_goal: &[f64],
+    sample_time: Option<f64>,
+) -> Result<LqrSpec, Failure> {
+    match model {
+        ModelSpec::Bundled(b, d) => {
+            same_dimensions((d.state_count(), d.input_count()), cost)?;
+            match b {
+                Bundled::CartPendulum(m) => lqr_of(m, cost, x_goal, u_goal, sample_time),
+                Bundled::Acrobot(m) => lqr_of(m, cost, x_goal, u_goal, sample_time),
+                Bundled::Pendubot(m) => lqr_of(m, cost, x_goal, u_goal, sample_time),
+                Bundled::DiffDrive(m) => lqr_of(m, cost, x_goal, u_goal, sample_time),
+                Bundled::KinematicCar(m) => lqr_of(m, cost, x_goal, u_goal, sample_time),
+                Bundled::Quadrotor(m) => lqr_of(m, cost, x_goal, u_goal, sample_time),
+            }
+        }
+        ModelSpec::Text(d) => {
+            let dims = (d.state_count(), d.input_count());
+            same_dimensions(dims, cost)?;
+            dispatch!(
+                dims.0,
+                dims.1,
+                lqr_of_text(d, cost, x_goal, u_goal, sample_time)
+            )
+        }
+    }
+}
+
+/// Checks an LQR given by its gain: shapes and finiteness.
+pub fn check_lqr(spec: &LqrSpec) -> Result<(), Failure> {
+    fn checked<const NX: usize, const NU: usize>(spec: &LqrSpec) -> Result<(), Failure> {
+        spec.typed::<NX, NU>().map(|_| ())
+    }
+    dispatch!(spec.nx, spec.nu, checked(spec))
 }

@@ -13,12 +13,13 @@ read once and evaluated natively over exact dual numbers; no compiler is needed.
 
 from . import models
 from ._errors import ModelError, NeedleError
-from ._needle import INPUT_COUNTS, STATE_COUNTS, Controller, Cost, Ilqr, Model, QuadraticCost, Run, StepReport
+from ._needle import INPUT_COUNTS, STATE_COUNTS, Controller, Cost, Ilqr, Lqr, Model, QuadraticCost, Run, StepReport
 
 __all__ = [
     "Controller",
     "Cost",
     "Ilqr",
+    "Lqr",
     "INPUT_COUNTS",
     "Model",
     "ModelError",

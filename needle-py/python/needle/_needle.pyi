@@ -130,6 +130,7 @@ class Controller:
         step_budget: Optional[float] = None,
         actions_per_sample: Optional[int] = None,
         reuse_rollout: Optional[bool] = None,
+        default_policy: Optional["Lqr"] = None,
     ) -> None: ...
     def step(self, t: float, x: ArrayLike) -> StepReport: ...
     @property
@@ -155,3 +156,42 @@ class Ilqr:
         max_iterations: Optional[int] = None,
     ) -> None: ...
     def solve(self, x0: ArrayLike, initial: Optional[ArrayLike] = None) -> Run: ...
+
+class Lqr:
+    """The LQR law u = u_goal - K (x - x_goal) (angles wrapped), a controller's default policy."""
+
+    def __init__(
+        self,
+        model: Model,
+        cost: Union[QuadraticCost, Cost],
+        x_goal: ArrayLike,
+        u_goal: Optional[ArrayLike] = None,
+        sample_time: Optional[float] = None,
+    ) -> None: ...
+    @staticmethod
+    def at_equilibrium(
+        model: Model,
+        cost: Union[QuadraticCost, Cost],
+        x_goal: ArrayLike,
+        u_goal: Optional[ArrayLike] = None,
+        sample_time: Optional[float] = None,
+    ) -> "Lqr": ...
+    @staticmethod
+    def from_gain(
+        gain: ArrayLike,
+        x_goal: ArrayLike,
+        u_goal: Optional[ArrayLike] = None,
+        angles: Optional[Sequence[int]] = None,
+        cost_to_go: Optional[ArrayLike] = None,
+    ) -> "Lqr": ...
+    @property
+    def gain(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def cost_to_go(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def goal_state(self) -> Vector: ...
+    @property
+    def goal_control(self) -> Vector: ...
+    @property
+    def angles(self) -> List[int]: ...
+    def control(self, x: ArrayLike) -> Vector: ...

@@ -1,0 +1,107 @@
+"""needle.Lqr: the hand-solved Riccati solution of the double integrator, the Riccati
+residual of a bundled model with A and B from finite differences of its dynamics, typed
+errors, pickling, and a controller that holds an unstable equilibrium over it."""
+
+import pickle
+
+import numpy as np
+import pytest
+
+import needle
+
+DOUBLE_INTEGRATOR = needle.Model(states=["p", "v"], inputs=["f"], drift={"p": "v"}, fields={"f": {"v": "1.0"}})
+
+
+@pytest.mark.parametrize("q1, q2, r", [(1.0, 1.0, 1.0), (4.0, 0.5, 0.1), (100.0, 3.0, 2.0)])
+def test_the_double_integrator_has_the_hand_solved_gain(q1, q2, r):
+    # p'' = f, Q = diag(q1, q2), R = r: P12 = sqrt(q1 r), P22 = sqrt(r (q2 + 2 P12)),
+    # P11 = P12 P22 / r, K = (P12, P22) / r.
+    cost = needle.QuadraticCost(np.diag([q1, q2]), [[r]], np.zeros((2, 2)))
+    lqr = needle.Lqr.at_equilibrium(DOUBLE_INTEGRATOR, cost, [0.0, 0.0])
+    p12 = np.sqrt(q1 * r)
+    p22 = np.sqrt(r * (q2 + 2.0 * p12))
+    np.testing.assert_allclose(lqr.gain, [[p12 / r, p22 / r]], rtol=1e-12)
+    np.testing.assert_allclose(lqr.cost_to_go, [[p12 * p22 / r, p12], [p12, p22]], rtol=1e-12)
+
+
+def jacobians(model, x, u, h=1e-6):
+    a = np.column_stack([(model.dynamics(x + h * e, u) - model.dynamics(x - h * e, u)) / (2 * h)
+                         for e in np.eye(len(x))])
+    b = np.column_stack([(model.dynamics(x, u + h * e) - model.dynamics(x, u - h * e)) / (2 * h)
+                         for e in np.eye(len(u))])
+    return a, b
+
+
+def test_the_cart_pendulum_lqr_solves_the_riccati_equation_of_its_finite_difference_linearization():
+    model = needle.models.cart_pendulum()
+    q, r = np.diag([20.0, 1.0, 5.0, 1.0]), np.array([[0.3]])
+    cost = needle.QuadraticCost(q, r, np.zeros((4, 4)), angles=["theta"])
+    lqr = needle.Lqr(model, cost, np.zeros(4))
+    a, b = jacobians(model, np.zeros(4), np.zeros(1))
+    p = lqr.cost_to_go
+    residual = a.T @ p + p @ a - p @ b @ np.linalg.solve(r, b.T) @ p + q
+    assert np.abs(residual).max() < 1e-5 * np.abs(q).max()
+    assert np.linalg.eigvals(a - b @ lqr.gain).real.max() < 0
+    assert lqr.angles == [0]
+    x = np.array([2 * np.pi + 0.1, 0.0, 0.0, 0.0])  # the angle error wraps to 0.1
+    np.testing.assert_allclose(lqr.control(x), -lqr.gain[:, 0] * 0.1, rtol=1e-12)
+
+
+def test_bad_goals_and_gains_are_typed_errors():
+    model = needle.models.cart_pendulum()
+    cost = needle.QuadraticCost(np.eye(4), [[0.3]], np.zeros((4, 4)), angles=["theta"])
+    with pytest.raises(needle.NeedleError) as e:
+        needle.Lqr(model, cost, [0.5, 0.0, 0.0, 0.0])  # leaning: not an equilibrium
+    assert e.value.kind == "NotEquilibrium"
+    with pytest.raises(needle.NeedleError) as e:
+        needle.Lqr(model, cost, [float("nan"), 0.0, 0.0, 0.0])
+    assert e.value.kind == "NonFinite"
+    with pytest.raises(needle.NeedleError) as e:
+        needle.Lqr(model, needle.QuadraticCost(np.eye(4), [[0.0]], np.zeros((4, 4))), np.zeros(4))
+    assert e.value.kind == "InvalidWeight"
+    with pytest.raises(ValueError):
+        needle.Lqr(model, cost, np.zeros(3))
+    with pytest.raises(needle.NeedleError):
+        needle.Lqr.from_gain([[np.inf, 0.0]], [0.0, 0.0])
+    with pytest.raises(ValueError):
+        needle.Lqr.from_gain([[1.0, 0.0]], [0.0, 0.0], angles=[2])
+    two_states = needle.Lqr.from_gain([[1.0, 1.0]], [0.0, 0.0])
+    with pytest.raises(ValueError, match="2 states"):
+        needle.Controller(model, cost, default_policy=two_states)
+    with pytest.raises(TypeError):
+        needle.Controller(model, cost, default_policy="lqr")
+
+
+def test_an_lqr_and_a_controller_over_it_pickle():
+    model = needle.models.cart_pendulum()
+    cost = needle.QuadraticCost(np.diag([20.0, 1.0, 5.0, 1.0]), [[0.3]], np.zeros((4, 4)), angles=["theta"])
+    lqr = needle.Lqr(model, cost, np.zeros(4))
+    again = pickle.loads(pickle.dumps(lqr))
+    np.testing.assert_array_equal(again.gain, lqr.gain)
+    assert again.angles == lqr.angles
+    ctrl = needle.Controller(model, cost, horizon=0.5, dt=0.01, bounds=([-20.0], [20.0]), default_policy=lqr)
+    copy = pickle.loads(pickle.dumps(ctrl))
+    x0 = [0.3, 0.0, 0.0, 0.0]
+    np.testing.assert_array_equal(copy.run(x0, 1.0).states, ctrl.run(x0, 1.0).states)
+
+
+def test_the_plant_receives_the_lqr_where_no_action_is_stored_and_the_loop_holds_upright():
+    # The pendubot: the zero default cannot hold it upright (static gains only); over
+    # the LQR, with its cost-to-go as the terminal weight, the closed loop does, from a
+    # 0.1 rad offset.
+    model = needle.models.pendubot()
+    upright = np.array([np.pi, 0.0, 0.0, 0.0])  # theta1 from hanging
+    q = np.diag([10.0, 10.0, 1.0, 1.0])
+    cost = needle.QuadraticCost(q, [[1.0]], np.zeros((4, 4)), target=upright, angles=[0, 1])
+    lqr = needle.Lqr(model, cost, upright)
+    cost = needle.QuadraticCost(q, [[1.0]], lqr.cost_to_go, target=upright, angles=[0, 1])
+    ctrl = needle.Controller(model, cost, horizon=0.5, dt=0.01, bounds=([-15.0], [15.0]), default_policy=lqr)
+    x0 = upright + [0.1, -0.1, 0.0, 0.0]
+    report = ctrl.step(0.0, x0)
+    if not report.accepted:
+        np.testing.assert_allclose(ctrl.controls[0], np.clip(lqr.control(x0), -15, 15), rtol=1e-12)
+    run = ctrl.run(x0, 5.0)
+    assert np.abs(run.states[-1] - upright).max() < 1e-3
+    open_loop = needle.Controller(model, cost, horizon=0.5, dt=0.01, bounds=([-15.0], [15.0])).run(x0, 5.0)
+    miss = np.abs(np.remainder(open_loop.states[-1][:2] - upright[:2] + np.pi, 2 * np.pi) - np.pi).max()
+    assert miss > 10 * np.abs(run.states[-1] - upright).max()
