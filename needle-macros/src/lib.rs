@@ -3,6 +3,7 @@
 //! The DSL is documented in the README of the `needle` crate ("DSL reference"). This
 //! crate holds the entry points and the code generation; parsing and validation are
 //! the shared front end in `needle-dsl`.
+#![deny(missing_docs)]
 
 mod cost;
 mod expand;

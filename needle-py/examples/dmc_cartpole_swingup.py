@@ -11,10 +11,15 @@ minus the task's smooth reward (upright x centered x small velocity), with the r
 control factor as the quadratic control weight.
 """
 
-import math
 import os
 
+# One BLAS thread: numpy's idle BLAS workers spin on a small machine and steal the
+# controller's core (the control loop itself makes no BLAS call worth a thread).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# Headless: no window, no OpenGL context.
 os.environ.setdefault("MUJOCO_GL", "disable")
+
+import math
 
 import numpy as np
 from dm_control import suite
@@ -83,6 +88,7 @@ class Plant:
     steps = 1000
     period = PERIOD
     bounds = BOUNDS
+    angles = (1,)
 
     def __init__(self, seed):
         self.env = suite.load("cartpole", "swingup", task_kwargs={"random": seed})

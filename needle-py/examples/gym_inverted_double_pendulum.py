@@ -18,6 +18,12 @@ for 0.05 s), since the continuous-time LQR's gains are too fast for that hold an
 iLQR-MPC plans from scratch each period, warm-started from its previous plan.
 """
 
+import os
+
+# One BLAS thread: numpy's idle BLAS workers spin on a small machine and steal the
+# controller's core (the control loop itself makes no BLAS call worth a thread).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import math
 
 import gymnasium as gym
@@ -98,6 +104,7 @@ class Plant:
     steps = 1000
     period = PERIOD
     bounds = BOUNDS
+    angles = (1, 2)
 
     def __init__(self, seed):
         self.env = gym.make("InvertedDoublePendulum-v5")

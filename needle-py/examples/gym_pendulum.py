@@ -9,9 +9,16 @@ then the angle with the new rate) and the rate clipped to |omega| <= 8. needle i
 a continuous model, so the example writes the *modified equation* of that Euler step
 (what it integrates exactly to first order in dt): theta' = omega + dt/2 * a,
 omega' = a - dt/2 * (d a / d theta) * omega, with a = 3 g / (2 l) sin(theta) + 3 u/(m l^2).
-Its one-step prediction error is in the JSON; the plain ODE's is about 40 times larger.
+Its one-step prediction error is in the JSON; the plain ODE's is 17 times larger
+(median over random controls).
 The cost is the environment's own: wrap(theta)^2 + 0.1 omega^2 + 0.001 u^2 per step.
 """
+
+import os
+
+# One BLAS thread: numpy's idle BLAS workers spin on a small machine and steal the
+# controller's core (the control loop itself makes no BLAS call worth a thread).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import math
 
@@ -59,6 +66,7 @@ class Plant:
     steps = 200
     period = PERIOD
     bounds = BOUNDS
+    angles = (0,)
 
     def __init__(self, seed):
         self.env = gym.make("Pendulum-v1")

@@ -108,7 +108,10 @@ def run_episodes(make_plant, loop, episodes, seed, model=None, period=None, dt=N
                 u = -u
             x_next, reward, done = plant.step(u)
             if model is not None and not done:
-                errors.append(float(np.max(np.abs(predict(model, x, np.clip(u, *plant.bounds), period, dt) - x_next))))
+                miss = predict(model, x, np.clip(u, *plant.bounds), period, dt) - x_next
+                for k in plant.angles:
+                    miss[k] = wrapped(miss[k])
+                errors.append(float(np.max(np.abs(miss))))
             total += reward
             t += plant.period
             x = x_next

@@ -2,6 +2,8 @@
 //! for Python. The Python package `needle` re-exports these classes; the pure-Python
 //! layer adds the exception classes and the bundled-model constructors.
 
+#![deny(missing_docs)]
+
 mod solvers;
 mod spec;
 

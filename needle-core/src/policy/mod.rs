@@ -53,7 +53,7 @@ mod lqr;
 mod riccati;
 mod sampled;
 
-pub use lqr::Lqr;
+pub use lqr::{EQUILIBRIUM_TOLERANCE, Lqr};
 pub use riccati::solve_continuous_riccati;
 pub use sampled::{solve_discrete_riccati, zero_order_hold};
 
