@@ -9,7 +9,7 @@
 //! closed loop both ways).
 
 use crate::derivatives::Derivatives;
-use crate::mode_insertion::PointJacobians;
+use crate::point::PointJacobians;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 

@@ -23,6 +23,7 @@ pub mod horizon;
 mod integrate;
 mod layout;
 pub mod mode_insertion;
+mod point;
 pub mod policy;
 pub mod rollout;
 pub mod system;

@@ -19,7 +19,7 @@ use crate::control_law::{ControlLaw, LawPoint};
 use crate::cost::Cost;
 use crate::error::Error;
 use crate::layout::{DerivativeLayout, DriftAndFields, DynamicsEntries, StructuredPoint};
-use crate::mode_insertion::PointJacobians;
+use crate::point::PointJacobians;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
