@@ -94,6 +94,8 @@ GOAL = np.zeros(6)
 
 NEEDLE = dict(order=2, horizon=0.5, dt=PERIOD, bounds=BOUNDS)
 ILQR = dict(horizon=1.0, dt=PERIOD, bounds=BOUNDS, iterations=1)
+# What the measured runs showed (docs/mujoco.md), carried into the JSON.
+SHORTFALLS = 'iLQR-MPC-1 loses: from its zero warm start one iteration per sample needs several samples to converge and the pendulum falls in about 0.5 s; needle scores 15 below the bare sampled LQR (9359.9), whose closed loop it models continuously'
 REFERENCE = {"value": 9100.0, "label": "solved: 9100"}
 
 
@@ -138,6 +140,7 @@ def main():
     compare("InvertedDoublePendulum-v5", Plant, MODEL, COST, NEEDLE, ILQR, args, prediction_dt=0.01,
             plotted=(0, 1, 2), default_policy=lqr, extra={
                 "reference": REFERENCE,
+                "shortfalls": SHORTFALLS,
                 "goal": "mean return >= 9300",
             })
 

@@ -56,6 +56,8 @@ NEEDLE = dict(order=2, horizon=0.8, dt=PERIOD, bounds=BOUNDS)
 ILQR = dict(horizon=1.0, dt=PERIOD, bounds=BOUNDS, iterations=1)
 
 # rl-baselines3-zoo's best published agent on Pendulum-v1 (TD3, 750 episodes).
+# What the measured runs showed (docs/mujoco.md), carried into the JSON.
+SHORTFALLS = 'needle trails iLQR-MPC-1 by about 4 % of the return: in 3 of 100 seeded starts (17, 32, 55) its one action per sample pumps once more before catching the pendulum (about -250 against -120); within 5 of each other on 78 starts'
 REFERENCE = {"value": -151.9, "label": "TD3 (rl-zoo): -151.9"}
 
 
@@ -89,6 +91,7 @@ def main():
     args = arguments(__doc__, episodes=100)
     compare("Pendulum-v1", Plant, MODEL, COST, NEEDLE, ILQR, args, prediction_dt=PERIOD, plotted=(0, 1), extra={
         "reference": REFERENCE,
+        "shortfalls": SHORTFALLS,
         "goal": "mean return above TD3's -151.9",
     })
 

@@ -196,6 +196,18 @@ def report(title, rows, args, extra, state_names=(), plotted=()):
             f"step {row['step_us_median']:7.0f} us median, {row['step_us_max']:7.0f} us max"
         )
     document = {"environment": title, **extra, "methods": rows}
+    needle_rows = [row for row in rows if row["method"].startswith("needle")]
+    if needle_rows:
+        ours = needle_rows[0]
+        document["against_peers"] = [
+            {
+                "peer": row["method"],
+                "mean_return_difference": ours["mean_return"] - row["mean_return"],
+                "needle_loses": ours["mean_return"] < row["mean_return"],
+                "step_us_median_ratio": ours["step_us_median"] / row["step_us_median"],
+            }
+            for row in rows if row is not ours
+        ]
     if rows:
         document.update({k: rows[0][k] for k in ("episodes", "mean_return", "min_return", "returns",
                                                  "step_us_median", "step_us_max")})
