@@ -16,6 +16,7 @@ mod policy;
 mod reproducibility;
 mod rollout_reuse;
 mod runtime;
+mod runtime_fuzz;
 mod shards;
 mod structured_derivatives;
 mod support;
