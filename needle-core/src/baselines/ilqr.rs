@@ -305,7 +305,7 @@ where
         max_iterations: usize,
         iterations: &mut Vec<IlqrIteration>,
     ) -> Result<(), Error> {
-        #[cfg(target_arch = "x86_64")]
+        #[cfg(all(target_arch = "x86_64", feature = "avx2"))]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the processor supports AVX2, as just checked.
             return unsafe { self.solve_at_with_avx2(t0, x0, initial, max_iterations, iterations) };
@@ -314,7 +314,7 @@ where
     }
 
     /// [`solve_at`](Self::solve_at) compiled for AVX2.
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(target_arch = "x86_64", feature = "avx2"))]
     #[target_feature(enable = "avx2")]
     fn solve_at_with_avx2(
         &mut self,
@@ -791,7 +791,7 @@ mod tests {
 
     /// The AVX2 build of the iterations must compute what the portable one computes,
     /// bit for bit (30 iterations of the pendulum swing-up, compared printed exactly).
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(target_arch = "x86_64", feature = "avx2"))]
     #[test]
     fn the_avx2_iterations_and_the_portable_ones_agree_bit_for_bit() {
         if !std::arch::is_x86_feature_detected!("avx2") {

@@ -233,10 +233,10 @@ where
     /// [`NonConvexPolicy::Error`].
     ///
     /// On an x86-64 processor with AVX2 the step runs as code compiled for it (chosen
-    /// at run time); the numbers are the same bit for bit, only the time differs
-    /// (`docs/performance.md`).
+    /// at run time, with the default feature `avx2`); the numbers are the same bit for
+    /// bit, only the time differs (`docs/performance.md`).
     pub fn step(&mut self, t0: f64, x0: &SVector<f64, NX>) -> Result<StepReport<NU>, Error> {
-        #[cfg(target_arch = "x86_64")]
+        #[cfg(all(target_arch = "x86_64", feature = "avx2"))]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the processor supports AVX2, as just checked.
             return unsafe { self.step_with_avx2(t0, x0) };
@@ -247,7 +247,7 @@ where
     /// [`step`](Self::step) compiled for AVX2: IEEE arithmetic is the same at every
     /// vector width and nothing is contracted into fused multiply-adds, so the results
     /// equal [`step_portable`](Self::step_portable)'s bit for bit.
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(target_arch = "x86_64", feature = "avx2"))]
     #[target_feature(enable = "avx2")]
     fn step_with_avx2(&mut self, t0: f64, x0: &SVector<f64, NX>) -> Result<StepReport<NU>, Error> {
         self.step_portable(t0, x0)
@@ -811,7 +811,7 @@ mod tests {
     /// The AVX2 build of a step must compute what the portable one computes, bit for
     /// bit: 300 receding-horizon steps of a pendulum swing-up through each, compared by
     /// their reports and stored controls printed exactly.
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(target_arch = "x86_64", feature = "avx2"))]
     #[test]
     fn the_avx2_step_and_the_portable_step_agree_bit_for_bit() {
         if !std::arch::is_x86_feature_detected!("avx2") {

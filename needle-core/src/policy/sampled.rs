@@ -60,7 +60,8 @@ pub fn zero_order_hold<const NX: usize, const NU: usize>(
 /// use nalgebra::SMatrix;
 /// // x' = 2x + u, Q = R = 1: P solves p² − 4p − 1 = 0, so p = 2 + √5.
 /// let one = SMatrix::<f64, 1, 1>::new(1.0);
-/// let p = needle_core::policy::solve_discrete_riccati(&SMatrix::new(2.0), &one, &one, &one)?;
+/// let a = SMatrix::<f64, 1, 1>::new(2.0);
+/// let p = needle_core::policy::solve_discrete_riccati(&a, &one, &one, &one)?;
 /// assert!((p[(0, 0)] - (2.0 + 5f64.sqrt())).abs() < 1e-12);
 /// # Ok::<(), needle_core::Error>(())
 /// ```
