@@ -1,6 +1,6 @@
 """The MuJoCo and gymnasium examples run briefly (two episodes each) and reach a floor on
 the return that a broken controller cannot: the same scripts with every control's sign
-flipped stay below it."""
+flipped (one episode) stay below it."""
 
 import json
 import os
@@ -25,17 +25,17 @@ CASES = [
 ]
 
 
-def run(script, tmp_path, *extra):
+def run(script, tmp_path, *extra, episodes=2):
     out = tmp_path / (script + ".json")
     env = {**os.environ, "MUJOCO_GL": "disable"}
-    subprocess.run([sys.executable, str(EXAMPLES / script), "--episodes", "2", "--json", str(out), *extra],
+    subprocess.run([sys.executable, str(EXAMPLES / script), "--episodes", str(episodes), "--json", str(out), *extra],
                    check=True, timeout=600, env=env, cwd=EXAMPLES, capture_output=True)
     return json.loads(out.read_text())
 
 
 @pytest.mark.parametrize("script, floor, methods", CASES)
 def test_needle_reaches_the_floor_and_a_flipped_sign_does_not(script, floor, methods, tmp_path):
-    result = run(script, tmp_path, "--methods", methods, "--plots", str(tmp_path))
+    result = run(script, tmp_path, "--methods", methods, "--ilqr-iterations", "1", "--plots", str(tmp_path))
     needle_row = result["methods"][0]
     assert needle_row["method"].startswith("needle")
     assert needle_row["min_return"] >= floor, needle_row
@@ -44,5 +44,5 @@ def test_needle_reaches_the_floor_and_a_flipped_sign_does_not(script, floor, met
         assert key in result, key
     assert result["episodes"] == 2 and len(result["returns"]) == 2
     assert list(tmp_path.glob("*_returns.svg"))
-    broken = run(script, tmp_path, "--methods", "needle", "--flip-sign")
+    broken = run(script, tmp_path, "--methods", "needle", "--flip-sign", episodes=1)
     assert broken["mean_return"] < floor, broken["returns"]

@@ -4,6 +4,7 @@ README's Python example run as written."""
 import _thread
 import pathlib
 import re
+import signal
 import subprocess
 import sys
 import threading
@@ -44,12 +45,19 @@ def test_a_run_releases_the_gil():
 
 
 def test_ctrl_c_interrupts_a_run_within_a_tenth_of_a_second():
-    timer = threading.Timer(0.2, _thread.interrupt_main)
-    start = time.perf_counter()
-    timer.start()
-    with pytest.raises(KeyboardInterrupt):
-        long_controller().run([3.1, 0, 0, 0], duration=600.0)
-    assert time.perf_counter() - start < 0.2 + 0.1
+    # Python's own Ctrl-C handler, even where the process started with SIGINT ignored
+    # (a job started in the background by a non-interactive shell): without a handler
+    # interrupt_main does nothing.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        timer = threading.Timer(0.2, _thread.interrupt_main)
+        start = time.perf_counter()
+        timer.start()
+        with pytest.raises(KeyboardInterrupt):
+            long_controller().run([3.1, 0, 0, 0], duration=600.0)
+        assert time.perf_counter() - start < 0.2 + 0.1
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def test_the_sweep_example_runs_over_a_process_pool():
