@@ -212,10 +212,10 @@ fn generic_cost(c: &mut Criterion) {
     through_ad.run(x0, 1.0).unwrap();
     let mut derived = build(DerivedSwingUp);
     derived.run(x0, 1.0).unwrap();
-    let mut energy = build(needle::paper::CartPendulumEnergy::default());
+    let mut energy = build(needle::energy::CartPendulumEnergy::default());
     energy
         .run(
-            Vector4::new(needle::paper::ENERGY_THETA0, 0.0, 0.0, 0.0),
+            Vector4::new(needle::energy::ENERGY_THETA0, 0.0, 0.0, 0.0),
             1.0,
         )
         .unwrap();
@@ -480,9 +480,11 @@ fn quadrotor(c: &mut Criterion) {
     start[2] = -0.5;
     start[5] = 0.5;
     for order in [Order::First, Order::Second] {
-        let controller =
-            needle::paper::quadrotor_controller(order, needle::paper::quadrotor_cost(&model, None))
-                .unwrap();
+        let controller = needle::quadrotor::quadrotor_controller(
+            order,
+            needle::quadrotor::quadrotor_cost(&model, None),
+        )
+        .unwrap();
         let (warm, x) = warmed(controller, start, 1.0);
         bench_step(
             &mut group,
@@ -548,18 +550,18 @@ fn runtime_models(c: &mut Criterion) {
     start[1] = 1.0;
     start[2] = -0.5;
     start[5] = 0.5;
-    let bounds = needle::paper::quadrotor_bounds(&q);
+    let bounds = needle::quadrotor::quadrotor_bounds(&q);
     for order in [Order::First, Order::Second] {
-        let cost = || needle::paper::quadrotor_cost(&q, None);
+        let cost = || needle::quadrotor::quadrotor_cost(&q, None);
         let (derived, x) = warmed(
-            needle::paper::quadrotor_builder(q.clone(), bounds, order, cost())
+            needle::quadrotor::quadrotor_builder(q.clone(), bounds, order, cost())
                 .build()
                 .unwrap(),
             start,
             1.0,
         );
         let (text, x_text) = warmed(
-            needle::paper::quadrotor_builder(quad.clone(), bounds, order, cost())
+            needle::quadrotor::quadrotor_builder(quad.clone(), bounds, order, cost())
                 .build()
                 .unwrap(),
             start,

@@ -13,6 +13,7 @@ use needle::models::CartPendulum;
 use needle::nalgebra::{SVector, Vector4};
 use needle::paper;
 use needle::prelude::*;
+use needle::{energy, robustness};
 use plotters::prelude::*;
 use rayon::prelude::*;
 use serde_json::json;
@@ -71,7 +72,7 @@ enum Scenario {
         #[arg(long, default_value_t = 1e-3)]
         lambda: f64,
         /// Initial angle (rad); at exactly π the energy cost gives no direction
-        #[arg(long, default_value_t = paper::ENERGY_THETA0)]
+        #[arg(long, default_value_t = energy::ENERGY_THETA0)]
         theta0: f64,
     },
     /// Not in the paper: every receding-horizon controller a user would pick (needle,
@@ -232,7 +233,7 @@ fn cart_task(config: &FrontConfig) -> FrontTask<CartPendulum, 4, 1> {
             ..model.clone()
         },
         reached_from: paper::time_to_invert,
-        succeeded: |run| paper::time_to_invert_within(run, paper::ROBUST_BAND).is_some(),
+        succeeded: |run| paper::time_to_invert_within(run, robustness::ROBUST_BAND).is_some(),
     }
 }
 
@@ -851,7 +852,7 @@ type RobustnessTrial = (
     usize,
     usize,
     usize,
-    paper::RobustnessCase,
+    robustness::RobustnessCase,
     u64,
 );
 
@@ -864,15 +865,15 @@ struct RobustnessGrid {
 
 const ROBUSTNESS_NOISES: [f64; 3] = [0.0, 0.01, 0.05];
 const ROBUSTNESS_DELAYS: [usize; 2] = [0, 1];
-const ROBUSTNESS_METHODS: [(paper::Method, &str); 3] = [
-    (paper::Method::First, "first_order"),
-    (paper::Method::Second, "second_order"),
-    (paper::Method::IlqrMpc, "ilqr_mpc"),
+const ROBUSTNESS_METHODS: [(robustness::Method, &str); 3] = [
+    (robustness::Method::First, "first_order"),
+    (robustness::Method::Second, "second_order"),
+    (robustness::Method::IlqrMpc, "ilqr_mpc"),
 ];
 
 impl RobustnessGrid {
     fn new(config: RobustnessConfig) -> Self {
-        use paper::RobustnessCase;
+        use robustness::RobustnessCase;
         let quick = config.quick;
         let noises = ROBUSTNESS_NOISES;
         let delays = ROBUSTNESS_DELAYS;
@@ -931,11 +932,11 @@ impl Sweep for RobustnessGrid {
 
     fn run_trial(&self, i: usize) -> Result<serde_json::Value, TrialError> {
         let (m, _, _, _, _, case, seed) = self.trials[i];
-        let tuning = paper::NeedleTuning {
+        let tuning = robustness::NeedleTuning {
             lambda: self.config.lambda,
             actions_per_sample: self.config.actions,
         };
-        let t = paper::cart_pendulum_robustness_trial_tuned(
+        let t = robustness::cart_pendulum_robustness_trial_tuned(
             ROBUSTNESS_METHODS[m].0,
             case,
             seed,
@@ -994,7 +995,7 @@ impl Sweep for RobustnessGrid {
         let mut report = serde_json::Map::new();
         out.say(format!(
             "cart pendulum swing-up robustness: plant mass, length × {:?}; noise on θ σ ∈ {noises:?} rad; delay ∈ {delays:?} samples; success = |θ| ≤ {} rad to the end of 10 s",
-            scales, paper::ROBUST_BAND
+            scales, robustness::ROBUST_BAND
         ));
         out.say(format!(
             "{:<14} {:>8} {:>7} {:>10} {:>16}",
@@ -1049,7 +1050,7 @@ impl Sweep for RobustnessGrid {
 }
 
 fn energy(out: &Output, lambda: f64, theta0: f64) -> Result<(), Box<dyn std::error::Error>> {
-    let run = |order, theta| paper::cart_pendulum_energy_swing_up_from(order, lambda, theta);
+    let run = |order, theta| energy::cart_pendulum_energy_swing_up_from(order, lambda, theta);
     let first = run(Order::First, theta0)?;
     let second = run(Order::Second, theta0)?;
     let exact_first = run(Order::First, std::f64::consts::PI)?;

@@ -13,6 +13,7 @@ use needle::core::baselines::IlqrSolution;
 use needle::core::cost::wrap_angle;
 use needle::models::DiffDrive;
 use needle::nalgebra::{SVector, Vector3};
+use needle::obstacle;
 use needle::paper;
 use needle::prelude::*;
 use rayon::prelude::*;
@@ -770,9 +771,9 @@ fn to_target(out: &Output, wheel_limit: f64) -> Result<(), Box<dyn std::error::E
 }
 
 fn obstacle(out: &Output) -> Result<(), Box<dyn std::error::Error>> {
-    let first = paper::diff_drive_obstacle(Order::First)?;
-    let second = paper::diff_drive_obstacle(Order::Second)?;
-    let ilqr = paper::diff_drive_obstacle_ilqr()?;
+    let first = obstacle::diff_drive_obstacle(Order::First)?;
+    let second = obstacle::diff_drive_obstacle(Order::Second)?;
+    let ilqr = obstacle::diff_drive_obstacle_ilqr()?;
     let ilqr_times: Vec<f64> = (0..ilqr.states.len())
         .map(|k| k as f64 * paper::DT)
         .collect();
@@ -787,14 +788,14 @@ fn obstacle(out: &Output) -> Result<(), Box<dyn std::error::Error>> {
             total_cost: ilqr.total_cost,
         },
     ];
-    let cost = paper::AroundObstacle::default();
-    let (cx, cy, radius) = paper::OBSTACLE;
+    let cost = obstacle::AroundObstacle::default();
+    let (cx, cy, radius) = obstacle::OBSTACLE;
     out.say(format!(
         "differential drive (m) from the origin to ({}, {}) past an obstacle at ({cx}, {cy}), radius {radius} m; T = 1 s, λ₀ = 0.1, |u| ≤ {} rad/s, {} s",
         cost.gx,
         cost.gy,
-        paper::OBSTACLE_WHEEL_LIMIT,
-        paper::OBSTACLE_DURATION
+        obstacle::OBSTACLE_WHEEL_LIMIT,
+        obstacle::OBSTACLE_DURATION
     ));
     out.say(format!(
         "{:<14} {:>18} {:>20} {:>10} {:>12}",
@@ -805,7 +806,7 @@ fn obstacle(out: &Output) -> Result<(), Box<dyn std::error::Error>> {
     let mut poses = Vec::new();
     for (m, row) in rows.iter().enumerate() {
         let x = row.states.last().expect("states");
-        let clearance = paper::obstacle_clearance(row.states);
+        let clearance = obstacle::obstacle_clearance(row.states);
         let error = ((x[0] - cost.gx).powi(2) + (x[1] - cost.gy).powi(2)).sqrt();
         out.say(format!(
             "{:<14} {clearance:>18.3} {error:>20.3} {:>10} {:>12.4}",
@@ -854,7 +855,7 @@ fn obstacle(out: &Output) -> Result<(), Box<dyn std::error::Error>> {
         &paths,
         &poses,
         Some((cost.gx, cost.gy)),
-        Some(paper::OBSTACLE),
+        Some(obstacle::OBSTACLE),
     )?;
     report.insert("units".to_owned(), json!("m"));
     out.json(&serde_json::Value::Object(report));

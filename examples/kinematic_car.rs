@@ -7,7 +7,7 @@
 mod support;
 
 use clap::{Parser, Subcommand};
-use needle::paper;
+use needle::parking;
 use needle::prelude::*;
 use serde_json::json;
 use support::{Output, Series, line_plot, path_plot};
@@ -53,7 +53,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     .into_iter()
     .enumerate()
     {
-        let run = paper::kinematic_car_parking(order, duration)?;
+        let run = parking::kinematic_car_parking(order, duration)?;
         out.csv(
             &format!("trajectory_{label}"),
             &["t", "x", "y", "theta", "v", "omega"],

@@ -17,6 +17,7 @@ use needle::models::Quadrotor;
 use needle::nalgebra::SVector;
 use needle::paper;
 use needle::prelude::*;
+use needle::{quadrotor, robustness};
 use serde_json::json;
 use std::time::Instant;
 use support::{Output, Series, line_plot, median, path_plot, time_us};
@@ -96,7 +97,7 @@ fn needle_loop(
 ) -> Result<Run, needle::Error> {
     let model = Quadrotor::default();
     let mut controller =
-        paper::quadrotor_controller(order, paper::quadrotor_cost(&model, reference))?;
+        quadrotor::quadrotor_controller(order, quadrotor::quadrotor_cost(&model, reference))?;
     let mut run = Run::new(name, x0);
     let mut x = x0;
     for i in 0..STEPS {
@@ -114,20 +115,20 @@ fn needle_loop(
 /// The same loop with iLQR as MPC, two iterations per sample, warm-started and shifted.
 fn ilqr_loop(x0: SVector<f64, 12>, reference: Reference) -> Result<Run, needle::Error> {
     let model = Quadrotor::default();
-    let bounds = paper::quadrotor_bounds(&model);
-    let cost = paper::quadrotor_cost(&model, reference);
+    let bounds = quadrotor::quadrotor_bounds(&model);
+    let cost = quadrotor::quadrotor_cost(&model, reference);
     let mut ilqr = Ilqr::new(
         model.clone(),
         cost,
         Horizon::new(1.0, paper::DT)?,
         Some(bounds),
     )?;
-    let mut log = Vec::with_capacity(paper::ILQR_MPC_ITERATIONS);
+    let mut log = Vec::with_capacity(robustness::ILQR_MPC_ITERATIONS);
     let mut run = Run::new("ilqr_mpc", x0);
     let mut x = x0;
     for i in 0..STEPS {
         let t = i as f64 * paper::DT;
-        run.timed(|| ilqr.mpc_step(t, &x, paper::ILQR_MPC_ITERATIONS, &mut log))?;
+        run.timed(|| ilqr.mpc_step(t, &x, robustness::ILQR_MPC_ITERATIONS, &mut log))?;
         let u = ilqr.controls()[0];
         x = rk4_step(&model, &x, &u, paper::DT);
         ilqr.shift(1);
@@ -178,8 +179,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         Scenario::Track => (
             "track",
-            paper::quadrotor_circle(0.0),
-            Some(paper::quadrotor_circle),
+            quadrotor::quadrotor_circle(0.0),
+            Some(quadrotor::quadrotor_circle),
         ),
     };
     let out = Output::new("quadrotor", scenario, &cli.output)?;

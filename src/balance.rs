@@ -2,21 +2,20 @@
 //! equilibrium, with needle actions inserted into an LQR default policy, and the
 //! one-iteration iLQR-MPC they are measured against. Not in the paper.
 //!
-//! The cost is the swing-up cost of [`paper::double_pendulum_swing_up`] (Q = diag(20,
+//! [`double_pendulum_swing_up`] is the task with needle's default (zero) policy, which
+//! swings up but does not hold. The balancing cost is its swing-up cost (Q = diag(20,
 //! 10, 1, 1) on (θ₁ − π, θ₂, ω₁, ω₂), angles wrapped, R = 0.1, |τ| ≤ 15) with
 //! the terminal weight P₁ = P, the LQR's cost-to-go at upright, so that the horizon
 //! sees past its end; the default policy is that LQR, acting everywhere (clamped to
 //! the box). Near upright no action beats the policy (MIG = ½‖u − μ‖²_R ≥ 0 on the
 //! linearization), so the LQR holds what the actions swung up.
-//!
-//! [`paper::double_pendulum_swing_up`]: crate::paper::double_pendulum_swing_up
 
 use crate::core::baselines::Ilqr;
 use crate::core::cost::wrap_angle;
 use crate::core::policy::Lqr;
 use crate::core::{
-    ControlAffine, Error, Horizon, LineSearch, NeedleController, NeedleControllerBuilder, Order,
-    QuadraticCost,
+    ClosedLoop, ControlAffine, Error, Horizon, LineSearch, NeedleController,
+    NeedleControllerBuilder, Order, QuadraticCost,
 };
 use crate::nalgebra::{SMatrix, SVector, Vector4};
 use std::f64::consts::PI;
@@ -113,6 +112,41 @@ pub fn ilqr_mpc<M: ControlAffine<4, 1>>(
             SVector::from([TORQUE_LIMIT]),
         )),
     )
+}
+
+/// A swing-up task for the double pendulums (not in the paper): from θ = (0.1, 0)
+/// (hanging) to upright θ = (π, 0), Q = P₁ = diag(20, 10, 1, 1) on wrapped angles,
+/// R = 0.1, |τ| ≤ 15 N·m, T = 2 s, λ₀ = 0.01 s, line search from 0.3 s.
+pub fn double_pendulum_swing_up<M>(
+    model: M,
+    order: Order,
+    duration: f64,
+) -> Result<ClosedLoop<4, 1>, Error>
+where
+    M: ControlAffine<4, 1> + Clone,
+{
+    let weights = SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 10.0, 1.0, 1.0));
+    let cost = QuadraticCost::new(
+        weights,
+        SMatrix::<f64, 1, 1>::new(0.1),
+        weights,
+        Vector4::new(PI, 0.0, 0.0, 0.0),
+    )?
+    .with_angles(&[0, 1])?;
+    NeedleController::builder(model, cost)
+        .order(order)
+        .horizon(2.0)
+        .dt(DT)
+        .sample_time(DT)
+        .lambda(0.01)
+        .bounds(SVector::from([-15.0]), SVector::from([15.0]))
+        .line_search(LineSearch::Duration {
+            initial: 0.3,
+            halvings: 12,
+            armijo: 1e-3,
+        })
+        .build()?
+        .run(Vector4::new(0.1, 0.0, 0.0, 0.0), duration)
 }
 
 /// max(|θ₁ − π|, |θ₂|), angles wrapped.

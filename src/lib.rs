@@ -18,7 +18,12 @@ pub use needle_core::Error;
 pub use needle_macros::{ControlAffine, Cost};
 
 pub mod balance;
+pub mod energy;
+pub mod obstacle;
 pub mod paper;
+pub mod parking;
+pub mod quadrotor;
+pub mod robustness;
 
 /// Everything a user imports: `use needle::prelude::*;`.
 pub mod prelude {

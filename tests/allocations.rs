@@ -111,9 +111,11 @@ fn a_quadrotor_step_does_not_allocate() {
     use needle::models::Quadrotor;
     for order in [Order::First, Order::Second] {
         let model = Quadrotor::default();
-        let mut controller =
-            needle::paper::quadrotor_controller(order, needle::paper::quadrotor_cost(&model, None))
-                .unwrap();
+        let mut controller = needle::quadrotor::quadrotor_controller(
+            order,
+            needle::quadrotor::quadrotor_cost(&model, None),
+        )
+        .unwrap();
         let mut x = SVector::<f64, 12>::zeros();
         x[0] = 1.0;
         x[1] = 1.0;
@@ -363,11 +365,12 @@ fn a_step_on_the_quadrotor_read_from_text_does_not_allocate() {
     ];
     let model: RuntimeModel<12, 4> = RuntimeModel::parse(text, &parameters).unwrap();
     for order in [Order::First, Order::Second] {
-        let cost = needle::paper::quadrotor_cost(&q, None);
-        let bounds = needle::paper::quadrotor_bounds(&q);
-        let mut controller = needle::paper::quadrotor_builder(model.clone(), bounds, order, cost)
-            .build()
-            .unwrap();
+        let cost = needle::quadrotor::quadrotor_cost(&q, None);
+        let bounds = needle::quadrotor::quadrotor_bounds(&q);
+        let mut controller =
+            needle::quadrotor::quadrotor_builder(model.clone(), bounds, order, cost)
+                .build()
+                .unwrap();
         let mut x = SVector::<f64, 12>::zeros();
         x[0] = 1.0;
         x[2] = -0.5;

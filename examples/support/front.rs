@@ -516,7 +516,8 @@ where
             cells[(i - points) % cells.len()],
         );
         let plant = (task.mismatched)(&task.model, a, b);
-        let mut measure = needle::paper::noisy_measurement(FRONT_NOISE, task.noisy_state, seed)?;
+        let mut measure =
+            needle::robustness::noisy_measurement(FRONT_NOISE, task.noisy_state, seed)?;
         let success = match closed_loop(task, self.methods[m], &plant, &mut measure, delay, None) {
             Ok(run) => (task.succeeded)(&run),
             Err(Error::Diverged { .. }) => false,

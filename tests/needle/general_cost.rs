@@ -453,9 +453,9 @@ fn the_constant_state_hessian_of_a_quadratic_cost_is_its_hessian_everywhere() {
         );
     }
     let quadrotor = needle::models::Quadrotor::default();
-    check(&needle::paper::quadrotor_cost(
+    check(&needle::quadrotor::quadrotor_cost(
         &quadrotor,
-        Some(needle::paper::quadrotor_circle),
+        Some(needle::quadrotor::quadrotor_circle),
     ));
     check(&needle::paper::cart_pendulum_swing_up_cost(0.3));
     let coupled = QuadraticCost::new(

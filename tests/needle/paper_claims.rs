@@ -4,6 +4,7 @@
 
 use needle::nalgebra::SVector;
 use needle::paper;
+use needle::parking;
 use needle::prelude::*;
 use rayon::prelude::*;
 
@@ -119,8 +120,8 @@ fn diff_drive_first_order_does_not_turn_and_second_order_reaches_the_target() {
 /// The kinematic car: first order has no descent direction from a sideways offset.
 #[test]
 fn kinematic_car_second_order_parks_where_first_order_stalls() {
-    let first = paper::kinematic_car_parking(Order::First, 10.0).unwrap();
-    let second = paper::kinematic_car_parking(Order::Second, 10.0).unwrap();
+    let first = parking::kinematic_car_parking(Order::First, 10.0).unwrap();
+    let second = parking::kinematic_car_parking(Order::Second, 10.0).unwrap();
     let start = SVector::<f64, 3>::new(0.0, 0.5, 0.0);
     assert!(
         first.states.iter().all(|x| (x - start).norm() < 1e-9),

@@ -546,7 +546,7 @@ fn the_lqr_solves_the_riccati_equation_of_the_bundled_models() {
     );
     let quadrotor = needle::models::Quadrotor::default();
     let hover = SVector::from([quadrotor.hover_thrust(), 0.0, 0.0, 0.0]);
-    let quadrotor_cost = needle::paper::quadrotor_cost(&quadrotor, None);
+    let quadrotor_cost = needle::quadrotor::quadrotor_cost(&quadrotor, None);
     check(
         "Quadrotor",
         &quadrotor,

@@ -5,11 +5,11 @@
 use needle::core::derivatives::point_derivatives_by_ad;
 use needle::models::{Acrobot, CartPendulum, DiffDrive, KinematicCar, Pendubot, Quadrotor};
 use needle::nalgebra::{SMatrix, SVector};
-use needle::paper::{
-    cart_pendulum_swing_up_cost, quadrotor_bounds, quadrotor_builder, quadrotor_controller,
-    quadrotor_cost,
-};
+use needle::paper::cart_pendulum_swing_up_cost;
 use needle::prelude::*;
+use needle::quadrotor::{
+    quadrotor_bounds, quadrotor_builder, quadrotor_controller, quadrotor_cost,
+};
 use needle::runtime::{
     CostDefinition, CostParts, Error as TextError, ModelDefinition, ModelParts, RuntimeCost,
     RuntimeModel,

@@ -367,8 +367,8 @@ without_structure!(CartPendulumWithoutStructure, CartPendulum, 4, 1);
 #[test]
 fn the_structured_backward_pass_equals_the_dense_one_bit_for_bit() {
     let model = Quadrotor::default();
-    let (lo, hi) = needle::paper::quadrotor_bounds(&model);
-    let cost = needle::paper::quadrotor_cost(&model, None);
+    let (lo, hi) = needle::quadrotor::quadrotor_bounds(&model);
+    let cost = needle::quadrotor::quadrotor_cost(&model, None);
     let mut start = SVector::<f64, 12>::zeros();
     start[0] = 1.0;
     start[1] = -0.5;

@@ -1,0 +1,91 @@
+//! The quadrotor's scenarios (not in the paper): its input bounds, its tracking cost,
+//! the tuned controller of the `quadrotor` example and the circle it tracks.
+
+use crate::core::{
+    ControlAffine, Error, LineSearch, NeedleController, NeedleControllerBuilder, Order,
+    QuadraticCost,
+};
+use crate::models::Quadrotor;
+use crate::nalgebra::{SMatrix, SVector};
+use crate::paper::DT;
+
+/// The quadrotor's input bounds: thrust in [0, 2·m·g], each torque within ±0.1 N·m.
+pub fn quadrotor_bounds(model: &Quadrotor) -> (SVector<f64, 4>, SVector<f64, 4>) {
+    let t = 0.1;
+    (
+        SVector::from([0.0, -t, -t, -t]),
+        SVector::from([2.0 * model.hover_thrust(), t, t, t]),
+    )
+}
+
+/// The quadrotor's tracking cost (not in the paper): Q = P₁ = diag(10·I₃ position,
+/// 1, 1, 2 roll-pitch-yaw (wrapped), 1·I₃ velocity, 0.1·I₃ body rates), R = diag(0.5,
+/// 1, 1, 1), the effort measured from hover thrust (the cost's control
+/// reference), the state reference `reference` (constant or time-varying).
+pub fn quadrotor_cost(
+    model: &Quadrotor,
+    reference: Option<fn(f64) -> SVector<f64, 12>>,
+) -> QuadraticCost<12, 4> {
+    let q = SMatrix::<f64, 12, 12>::from_diagonal(&SVector::from([
+        10.0, 10.0, 10.0, 1.0, 1.0, 2.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1,
+    ]));
+    let r = SMatrix::<f64, 4, 4>::from_diagonal(&SVector::from([0.5, 1.0, 1.0, 1.0]));
+    let cost = QuadraticCost::new(q, r, q, SVector::zeros())
+        .and_then(|c| c.with_angles(&[3, 4, 5]))
+        .and_then(|c| {
+            c.with_control_reference(SVector::from([model.hover_thrust(), 0.0, 0.0, 0.0]))
+        })
+        .expect("valid weights");
+    match reference {
+        Some(f) => cost.with_reference(f),
+        None => cost,
+    }
+}
+
+/// The quadrotor controller of the `quadrotor` example: T = 1 s, dt = tₛ = 0.01 s,
+/// λ₀ = 1e-3, [`quadrotor_bounds`], and the line search
+/// [`LineSearch::SensitivityGuidedDuration`] (0.1 s, 12 halvings, c = 1e-3, trust 4):
+/// for first order it tries 2.6 durations per step in the 8 s hover instead of 5.9,
+/// with the same closed loop; second order is as under the default.
+pub fn quadrotor_controller(
+    order: Order,
+    cost: QuadraticCost<12, 4>,
+) -> Result<NeedleController<Quadrotor, 12, 4>, Error> {
+    let model = Quadrotor::default();
+    let (lo, hi) = quadrotor_bounds(&model);
+    quadrotor_builder(model, (lo, hi), order, cost).build()
+}
+
+/// The settings of [`quadrotor_controller`] for any 12-state, 4-input `model` (a
+/// quadrotor read from text at run time, say) with its input `bounds`.
+pub fn quadrotor_builder<M: ControlAffine<12, 4>>(
+    model: M,
+    bounds: (SVector<f64, 4>, SVector<f64, 4>),
+    order: Order,
+    cost: QuadraticCost<12, 4>,
+) -> NeedleControllerBuilder<M, 12, 4> {
+    NeedleController::builder(model, cost)
+        .order(order)
+        .horizon(1.0)
+        .dt(DT)
+        .sample_time(DT)
+        .lambda(1e-3)
+        .bounds(bounds.0, bounds.1)
+        .line_search(LineSearch::SensitivityGuidedDuration {
+            initial: 0.1,
+            halvings: 12,
+            armijo: 1e-3,
+            trust: 4.0,
+        })
+}
+
+/// The horizontal circle of the `quadrotor -- track` scenario: radius 1 m at height 0,
+/// 1 rad/s, with its velocity, level and yaw 0.
+pub fn quadrotor_circle(t: f64) -> SVector<f64, 12> {
+    let mut x = SVector::<f64, 12>::zeros();
+    x[0] = t.cos();
+    x[1] = t.sin();
+    x[6] = -t.sin();
+    x[7] = t.cos();
+    x
+}
