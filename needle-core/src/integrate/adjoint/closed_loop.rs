@@ -12,12 +12,13 @@
 //! midpoint by cubic Hermite interpolation of the closed loop.
 
 use super::{
-    AdjointTrajectory, AdjointWorkspace, Simulator, StagePoint, all_finite, dynamics_jacobian,
-    hermite_midpoint, omega_rate, rho_rate, stage_input,
+    AdjointTrajectory, AdjointWorkspace, StagePoint, dynamics_jacobian, hermite_midpoint,
+    omega_rate, rho_rate, stage_input,
 };
 use crate::control_law::{ControlLaw, LawPoint};
 use crate::cost::Cost;
 use crate::error::Error;
+use crate::integrate::{Simulator, all_finite};
 use crate::layout::{DerivativeLayout, DriftAndFields, DynamicsEntries, StructuredPoint};
 use crate::point::PointJacobians;
 use crate::system::ControlAffine;
