@@ -2,7 +2,8 @@
 //! `control_weight`) on top of the shared state, input and define resolution, and
 //! generation of the `Cost` impl (or `compile_error!`s plus a stub impl).
 
-use crate::expand::{Emitter, crate_root};
+use crate::emit::Emitter;
+use crate::expand::crate_root;
 use needle_dsl::cost::{CostModel, resolve_cost};
 use needle_dsl::resolve::Node;
 use needle_dsl::structure::{define_structures, structure};

@@ -6,7 +6,9 @@
 #![deny(missing_docs)]
 
 mod cost;
+mod emit;
 mod expand;
+mod structured;
 
 use proc_macro::TokenStream;
 
