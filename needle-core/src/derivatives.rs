@@ -6,104 +6,12 @@
 //! Lie brackets follow the convention **[X, Y] = (DₓY)·X − (DₓX)·Y**, the one under
 //! which eq. (9) of the paper holds.
 
+pub use crate::ad::seeded_pair;
+pub use crate::point::PointDerivatives;
+pub use crate::structure::DerivativeStructure;
 use crate::system::ControlAffine;
 use nalgebra::{Const, SMatrix, SVector, U1};
 use num_dual::{Derivative, Dual2SVec64, DualSVec64, HyperDual64, hessian};
-
-/// Everything the adjoint and action computations need of a model at one state x:
-/// g, h, Dₓg and every Dₓhᵢ, obtained in a single forward-mode pass.
-///
-/// Quantities that depend on the default control v (f₁ = g + h·v, its Jacobian, the
-/// bracket [f₁, hⱼ]) are assembled from these by the methods below without
-/// re-evaluating the model.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct PointDerivatives<const NX: usize, const NU: usize> {
-    /// The drift g(x).
-    pub drift: SVector<f64, NX>,
-    /// The input fields h(x), one column per input.
-    pub fields: SMatrix<f64, NX, NU>,
-    /// Dₓg(x).
-    pub drift_jacobian: SMatrix<f64, NX, NX>,
-    /// Dₓhᵢ(x) for every input i.
-    pub field_jacobians: [SMatrix<f64, NX, NX>; NU],
-}
-
-impl<const NX: usize, const NU: usize> PointDerivatives<NX, NU> {
-    /// f(x, v) = g + h·v.
-    pub fn dynamics(&self, v: &SVector<f64, NU>) -> SVector<f64, NX> {
-        self.drift + self.fields * v
-    }
-
-    /// Dₓf(x, v) = Dₓg + Σᵢ vᵢ·Dₓhᵢ.
-    pub fn dynamics_jacobian(&self, v: &SVector<f64, NU>) -> SMatrix<f64, NX, NX> {
-        let mut a = self.drift_jacobian;
-        // In place, entry by entry: the same a + (Dₓhᵢ)·vᵢ as the matrix expression,
-        // without its temporary matrix and copies.
-        for (vi, dhi) in v.iter().zip(&self.field_jacobians) {
-            for (entry, d) in a.as_mut_slice().iter_mut().zip(dhi.as_slice()) {
-                *entry += d * vi;
-            }
-        }
-        a
-    }
-
-    /// hᵢ, the field of input `i`.
-    pub fn field(&self, i: usize) -> SVector<f64, NX> {
-        self.fields.column(i).into_owned()
-    }
-
-    /// [g, hᵢ] = (Dₓhᵢ)·g − (Dₓg)·hᵢ.
-    pub fn lie_bracket_drift(&self, i: usize) -> SVector<f64, NX> {
-        let hi = self.field(i);
-        self.field_jacobians[i] * self.drift - self.drift_jacobian * hi
-    }
-
-    /// [hᵢ, hⱼ] = (Dₓhⱼ)·hᵢ − (Dₓhᵢ)·hⱼ.
-    pub fn lie_bracket_fields(&self, i: usize, j: usize) -> SVector<f64, NX> {
-        self.field_jacobians[j] * self.field(i) - self.field_jacobians[i] * self.field(j)
-    }
-
-    /// [f₁, hⱼ] = [g, hⱼ] + Σᵢ vᵢ·[hᵢ, hⱼ] for f₁ = g + h·v.
-    pub fn lie_bracket_dynamics(&self, v: &SVector<f64, NU>, j: usize) -> SVector<f64, NX> {
-        let mut b = self.lie_bracket_drift(j);
-        // [hⱼ, hⱼ] = 0: only the other fields contribute.
-        for (i, vi) in v.iter().enumerate() {
-            if *vi != 0.0 && i != j {
-                b += self.lie_bracket_fields(i, j) * *vi;
-            }
-        }
-        b
-    }
-}
-
-/// Which entries of a model's first and second derivatives can be nonzero at some
-/// state: the structure `#[derive(ControlAffine)]` reads off the model's expressions
-/// (as [`ControlAffine::DERIVATIVE_STRUCTURE`]), so that the solvers compute and
-/// multiply only those. F₀ = g and F₁₊ᵢ = hᵢ name the functions.
-///
-/// # Example
-/// ```
-/// use needle_core::ControlAffine;
-/// use needle_models::DiffDrive;
-///
-/// // ẋ = r cos θ (u_r + u_l), ẏ = r sin θ (u_r + u_l), θ̇ = r (u_r − u_l)/w: no drift,
-/// // and each field depends on θ (state 2) through its first two rows only.
-/// let structure = DiffDrive::DERIVATIVE_STRUCTURE.unwrap();
-/// assert_eq!(structure.jacobian_entries, &[(1, 0, 2), (1, 1, 2), (2, 0, 2), (2, 1, 2)]);
-/// // ∂²/∂θ² of the same four entries.
-/// assert_eq!(
-///     structure.second_derivative_entries,
-///     &[(2, 2, 1, 0), (2, 2, 1, 1), (2, 2, 2, 0), (2, 2, 2, 1)]
-/// );
-/// ```
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct DerivativeStructure {
-    /// Every Jacobian entry that can be nonzero, as (F, row, column): ∂F^row/∂x_column.
-    pub jacobian_entries: &'static [(usize, usize, usize)],
-    /// Every second derivative that can be nonzero, as (i, j, F, row) with i ≤ j:
-    /// ∂²F^row/∂xᵢ∂xⱼ, sorted by (i, j).
-    pub second_derivative_entries: &'static [(usize, usize, usize, usize)],
-}
 
 /// Exact derivatives of any [`ControlAffine`] model, implemented for all of them.
 ///
@@ -322,23 +230,7 @@ pub fn point_derivatives_by_ad<M, const NX: usize, const NU: usize>(
 where
     M: ControlAffine<NX, NU> + ?Sized,
 {
-    let seeded: SVector<DualSVec64<NX>, NX> = SVector::from_fn(|k, _| {
-        DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NX>, U1, k))
-    });
-    let g = model.drift(&seeded);
-    let h = model.fields(&seeded);
-    // Each Jacobian entry written once, straight from the dual parts (an entry whose
-    // dual part is absent is zero): no zeroed matrices filled afterwards.
-    let entry = |d: &DualSVec64<NX>, c: usize| d.eps.0.as_ref().map_or(0.0, |eps| eps[c]);
-    let drift_jacobian = SMatrix::<f64, NX, NX>::from_fn(|k, c| entry(&g[k], c));
-    let field_jacobians: [SMatrix<f64, NX, NX>; NU] =
-        std::array::from_fn(|i| SMatrix::from_fn(|k, c| entry(&h[(k, i)], c)));
-    PointDerivatives {
-        drift: g.map(|d| d.re),
-        fields: h.map(|d| d.re),
-        drift_jacobian,
-        field_jacobians,
-    }
+    crate::ad::point_derivatives(|x| model.drift(x), |x| model.fields(x), x)
 }
 
 /// g, h and the Jacobian entries of `model` at `x` that the solvers store (its
@@ -356,32 +248,11 @@ pub fn structured_derivatives_by_ad<M, const NX: usize, const NU: usize>(
 where
     M: ControlAffine<NX, NU> + ?Sized,
 {
-    let d = model.derivatives_at(x);
-    let of = |f: usize| {
-        if f == 0 {
-            &d.drift_jacobian
-        } else {
-            &d.field_jacobians[f - 1]
-        }
-    };
-    match model.derivative_structure() {
-        Some(structure) => {
-            for (out, &(f, r, c)) in jacobian.iter_mut().zip(structure.jacobian_entries) {
-                *out = of(f)[(r, c)];
-            }
-        }
-        None => {
-            let mut out = jacobian.iter_mut();
-            for f in 0..=NU {
-                for r in 0..NX {
-                    for c in 0..NX {
-                        *out.next().expect("a buffer for every entry") = of(f)[(r, c)];
-                    }
-                }
-            }
-        }
-    }
-    (d.drift, d.fields)
+    crate::ad::structured_from_point(
+        model.derivatives_at(x),
+        model.derivative_structure(),
+        jacobian,
+    )
 }
 
 /// The second derivatives of `model`'s [`ControlAffine::DERIVATIVE_STRUCTURE`] at `x`
@@ -399,21 +270,13 @@ pub fn structured_second_derivatives_by_ad<M, const NX: usize, const NU: usize>(
 ) where
     M: ControlAffine<NX, NU> + ?Sized,
 {
-    let Some(structure) = model.derivative_structure() else {
-        return;
-    };
-    let mut out = out.iter_mut();
-    for same_pair in structure
-        .second_derivative_entries
-        .chunk_by(|a, b| (a.0, a.1) == (b.0, b.1))
-    {
-        let xd = seeded_pair(x, same_pair[0].0, same_pair[0].1);
-        let (g, h) = (model.drift(&xd), model.fields(&xd));
-        for &(_, _, f, c) in same_pair {
-            let value = if f == 0 { g[c] } else { h[(c, f - 1)] };
-            *out.next().expect("a buffer for every entry") = value.eps1eps2;
-        }
-    }
+    crate::ad::structured_second_derivatives(
+        model.derivative_structure(),
+        |x| model.drift(x),
+        |x| model.fields(x),
+        x,
+        out,
+    )
 }
 
 /// The second derivatives of g and of every hₖ of `model` at `x` on `pairs`, one
@@ -431,18 +294,7 @@ pub fn pair_second_derivatives_by_ad<M, const NX: usize, const NU: usize>(
 ) where
     M: ControlAffine<NX, NU> + ?Sized,
 {
-    for (p, &(i, j)) in pairs.iter().enumerate() {
-        let xd = seeded_pair(x, i, j);
-        let g = model.drift(&xd);
-        let h = model.fields(&xd);
-        let base = p * (1 + NU) * NX;
-        for c in 0..NX {
-            out[base + c] = g[c].eps1eps2;
-            for k in 0..NU {
-                out[base + (1 + k) * NX + c] = h[(c, k)].eps1eps2;
-            }
-        }
-    }
+    crate::ad::pair_second_derivatives(|x| model.drift(x), |x| model.fields(x), x, pairs, out)
 }
 
 /// Σ_c ρ_c D²ₓf^c for f = g + h·u, from second derivatives on `pairs` laid out as by
@@ -486,23 +338,6 @@ pub(crate) fn weighted_pair_value<const NX: usize, const NU: usize>(
         s += r * dc;
     }
     s
-}
-
-/// x as hyper-dual numbers seeded for ∂²/∂xᵢ∂xⱼ (ε₁ on xᵢ, ε₂ on xⱼ): also what the
-/// second derivatives that `#[derive(ControlAffine)]` emits per pair are evaluated on.
-pub fn seeded_pair<const NX: usize>(
-    x: &SVector<f64, NX>,
-    i: usize,
-    j: usize,
-) -> SVector<HyperDual64, NX> {
-    SVector::from_fn(|k, _| {
-        HyperDual64::new(
-            x[k],
-            if k == i { 1.0 } else { 0.0 },
-            if k == j { 1.0 } else { 0.0 },
-            0.0,
-        )
-    })
 }
 
 /// Generic probe states for [`Derivatives::hessian_pairs`]: four deterministic states

@@ -13,6 +13,7 @@
 //! | MIG, MIH | mode insertion gradient dJ/dλ⁺ (eq. 4) and Hessian d²J/dλ⁺² (eq. 5) |
 #![deny(missing_docs)]
 
+mod ad;
 pub mod baselines;
 mod control_law;
 pub mod controller;
@@ -26,6 +27,7 @@ pub mod mode_insertion;
 mod point;
 pub mod policy;
 pub mod rollout;
+mod structure;
 pub mod system;
 #[cfg(test)]
 mod test_models;

@@ -3,8 +3,73 @@
 //! ([`layout`](crate::layout)) and a dense one ([`PointDerivatives`]) give the same
 //! numbers to the insertion terms ([`mode_insertion`](crate::mode_insertion)).
 
-use crate::derivatives::PointDerivatives;
 use nalgebra::{SMatrix, SVector};
+
+/// Everything the adjoint and action computations need of a model at one state x:
+/// g, h, Dₓg and every Dₓhᵢ, obtained in a single forward-mode pass.
+///
+/// Quantities that depend on the default control v (f₁ = g + h·v, its Jacobian, the
+/// bracket [f₁, hⱼ]) are assembled from these by the methods below without
+/// re-evaluating the model.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PointDerivatives<const NX: usize, const NU: usize> {
+    /// The drift g(x).
+    pub drift: SVector<f64, NX>,
+    /// The input fields h(x), one column per input.
+    pub fields: SMatrix<f64, NX, NU>,
+    /// Dₓg(x).
+    pub drift_jacobian: SMatrix<f64, NX, NX>,
+    /// Dₓhᵢ(x) for every input i.
+    pub field_jacobians: [SMatrix<f64, NX, NX>; NU],
+}
+
+impl<const NX: usize, const NU: usize> PointDerivatives<NX, NU> {
+    /// f(x, v) = g + h·v.
+    pub fn dynamics(&self, v: &SVector<f64, NU>) -> SVector<f64, NX> {
+        self.drift + self.fields * v
+    }
+
+    /// Dₓf(x, v) = Dₓg + Σᵢ vᵢ·Dₓhᵢ.
+    pub fn dynamics_jacobian(&self, v: &SVector<f64, NU>) -> SMatrix<f64, NX, NX> {
+        let mut a = self.drift_jacobian;
+        // In place, entry by entry: the same a + (Dₓhᵢ)·vᵢ as the matrix expression,
+        // without its temporary matrix and copies.
+        for (vi, dhi) in v.iter().zip(&self.field_jacobians) {
+            for (entry, d) in a.as_mut_slice().iter_mut().zip(dhi.as_slice()) {
+                *entry += d * vi;
+            }
+        }
+        a
+    }
+
+    /// hᵢ, the field of input `i`.
+    pub fn field(&self, i: usize) -> SVector<f64, NX> {
+        self.fields.column(i).into_owned()
+    }
+
+    /// [g, hᵢ] = (Dₓhᵢ)·g − (Dₓg)·hᵢ.
+    pub fn lie_bracket_drift(&self, i: usize) -> SVector<f64, NX> {
+        let hi = self.field(i);
+        self.field_jacobians[i] * self.drift - self.drift_jacobian * hi
+    }
+
+    /// [hᵢ, hⱼ] = (Dₓhⱼ)·hᵢ − (Dₓhᵢ)·hⱼ.
+    pub fn lie_bracket_fields(&self, i: usize, j: usize) -> SVector<f64, NX> {
+        self.field_jacobians[j] * self.field(i) - self.field_jacobians[i] * self.field(j)
+    }
+
+    /// [f₁, hⱼ] = [g, hⱼ] + Σᵢ vᵢ·[hᵢ, hⱼ] for f₁ = g + h·v.
+    pub fn lie_bracket_dynamics(&self, v: &SVector<f64, NU>, j: usize) -> SVector<f64, NX> {
+        let mut b = self.lie_bracket_drift(j);
+        // [hⱼ, hⱼ] = 0: only the other fields contribute.
+        for (i, vi) in v.iter().enumerate() {
+            if *vi != 0.0 && i != j {
+                b += self.lie_bracket_fields(i, j) * *vi;
+            }
+        }
+        b
+    }
+}
 
 /// A model's g, h and first derivatives at one point, as the mode insertion formulas
 /// use them: through the products ρᵀDₓF only, so that a point that stores just the

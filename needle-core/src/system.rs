@@ -56,7 +56,7 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
     /// nonzero and find the second derivatives' pairs at probe states
     /// ([`hessian_pairs`](crate::Derivatives::hessian_pairs)). An entry left out must be
     /// zero at every state: the solvers never read it.
-    const DERIVATIVE_STRUCTURE: Option<crate::derivatives::DerivativeStructure> = None;
+    const DERIVATIVE_STRUCTURE: Option<crate::structure::DerivativeStructure> = None;
 
     /// Whether [`derivative_structure`](Self::derivative_structure) is known only per
     /// instance (a model read from text at run time): the solvers then decide their
@@ -67,7 +67,7 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
     /// This model's derivative structure: [`DERIVATIVE_STRUCTURE`](Self::DERIVATIVE_STRUCTURE)
     /// unless the model is one whose structure is known only per instance
     /// ([`STRUCTURE_PER_INSTANCE`](Self::STRUCTURE_PER_INSTANCE)). What the solvers read.
-    fn derivative_structure(&self) -> Option<crate::derivatives::DerivativeStructure> {
+    fn derivative_structure(&self) -> Option<crate::structure::DerivativeStructure> {
         Self::DERIVATIVE_STRUCTURE
     }
 
@@ -107,8 +107,8 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
     /// cost of automatic differentiation).
     ///
     /// [`point_derivatives_by_ad`]: crate::derivatives::point_derivatives_by_ad
-    fn derivatives_at(&self, x: &SVector<f64, NX>) -> crate::derivatives::PointDerivatives<NX, NU> {
-        crate::derivatives::point_derivatives_by_ad(self, x)
+    fn derivatives_at(&self, x: &SVector<f64, NX>) -> crate::point::PointDerivatives<NX, NU> {
+        crate::ad::point_derivatives(|x| self.drift(x), |x| self.fields(x), x)
     }
 
     /// The second derivatives ∂²F^c/∂xᵢ∂xⱼ of F₀ = g and of every F₁₊ₖ = hₖ at x, for
@@ -123,7 +123,7 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
         pairs: &[(usize, usize)],
         out: &mut [f64],
     ) {
-        crate::derivatives::pair_second_derivatives_by_ad(self, x, pairs, out)
+        crate::ad::pair_second_derivatives(|x| self.drift(x), |x| self.fields(x), x, pairs, out)
     }
 
     /// g(x), h(x) and the Jacobian entries the solvers store, into `jacobian` in order:
@@ -139,7 +139,11 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
         x: &SVector<f64, NX>,
         jacobian: &mut [f64],
     ) -> (SVector<f64, NX>, SMatrix<f64, NX, NU>) {
-        crate::derivatives::structured_derivatives_by_ad(self, x, jacobian)
+        crate::ad::structured_from_point(
+            self.derivatives_at(x),
+            self.derivative_structure(),
+            jacobian,
+        )
     }
 
     /// The second derivatives of [`DERIVATIVE_STRUCTURE`](Self::DERIVATIVE_STRUCTURE)
@@ -151,7 +155,13 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
     ///
     /// [`structured_second_derivatives_by_ad`]: crate::derivatives::structured_second_derivatives_by_ad
     fn structured_second_derivatives_at(&self, x: &SVector<f64, NX>, out: &mut [f64]) {
-        crate::derivatives::structured_second_derivatives_by_ad(self, x, out)
+        crate::ad::structured_second_derivatives(
+            self.derivative_structure(),
+            |x| self.drift(x),
+            |x| self.fields(x),
+            x,
+            out,
+        )
     }
 
     /// Dₓf = Dₓg + Σᵢ vᵢ·Dₓhᵢ at the control `v`, densely, from the Jacobian entries
