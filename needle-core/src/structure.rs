@@ -3,7 +3,7 @@
 
 /// Which entries of a model's first and second derivatives can be nonzero at some
 /// state: the structure `#[derive(ControlAffine)]` reads off the model's expressions
-/// (as [`ControlAffine::DERIVATIVE_STRUCTURE`]), so that the solvers compute and
+/// (as [`ControlAffine::DERIVATIVE_STRUCTURE`](crate::ControlAffine::DERIVATIVE_STRUCTURE)), so that the solvers compute and
 /// multiply only those. F₀ = g and F₁₊ᵢ = hᵢ name the functions.
 ///
 /// # Example

@@ -56,7 +56,7 @@ where
     /// # Errors
     /// [`Error::NonFinite`] for a non-finite `x0` or `t0`; [`Error::Diverged`] if the
     /// default control's rollout diverges; [`Error::NotConvex`] under
-    /// [`NonConvexPolicy::Error`].
+    /// [`NonConvexPolicy::Error`](super::NonConvexPolicy::Error).
     ///
     /// On an x86-64 processor with AVX2 the step runs as code compiled for it (chosen
     /// at run time, with the default feature `avx2`); the numbers are the same bit for
