@@ -48,6 +48,9 @@ enum Scenario {
         /// λ₀ values of the Fig. 8 sweep
         #[arg(long, value_delimiter = ',', default_value = "1e-4,1e-3,1e-2,1e-1")]
         lambdas: Vec<f64>,
+        /// Also write `animation.gif`: first order (top lane), second order (bottom)
+        #[arg(long)]
+        animate: bool,
     },
     /// Swing-up success rate and time to invert against plant mismatch (mass, length
     /// × 0.7…1.3), measurement noise (σ = 0, 0.01, 0.05 rad) and a one-sample actuator
@@ -114,10 +117,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             &Output::new("cart_pendulum", "near-equilibrium", &cli.output)?,
             iterations,
         ),
-        Scenario::Inversion { lambda, lambdas } => inversion(
+        Scenario::Inversion {
+            lambda,
+            lambdas,
+            animate,
+        } => inversion(
             &Output::new("cart_pendulum", "inversion", &cli.output)?,
             lambda,
             &lambdas,
+            animate,
         ),
         Scenario::Robustness {
             quick,
@@ -430,7 +438,12 @@ fn trajectory_rows(run: &ClosedLoop<4, 1>) -> impl Iterator<Item = Vec<f64>> + '
         })
 }
 
-fn inversion(out: &Output, lambda: f64, lambdas: &[f64]) -> Result<(), Box<dyn std::error::Error>> {
+fn inversion(
+    out: &Output,
+    lambda: f64,
+    lambdas: &[f64],
+    animate: bool,
+) -> Result<(), Box<dyn std::error::Error>> {
     let first = paper::cart_pendulum_inversion(Order::First, lambda)?;
     let second = paper::cart_pendulum_inversion(Order::Second, lambda)?;
     // Fig. 8's λ₀ sweep, both orders, in parallel.
@@ -588,6 +601,18 @@ fn inversion(out: &Output, lambda: f64, lambdas: &[f64]) -> Result<(), Box<dyn s
         &out.svg("snapshots"),
         &[("first order", &first), ("second order", &second)],
     )?;
+    if animate {
+        support::animate::cart_pendulum(
+            &out.gif("animation"),
+            &[(&first.states, 0), (&second.states, 1)],
+            CartPendulum::default().l,
+            paper::DT,
+        )?;
+        out.say(format!(
+            "animation: {} (top: first order, bottom: second order)",
+            out.gif("animation").display()
+        ));
+    }
 
     let headline = |run: &ClosedLoop<4, 1>| {
         let time = paper::time_to_invert(run);

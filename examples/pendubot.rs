@@ -27,18 +27,30 @@ enum Scenario {
         /// Seed of the random starts near hanging
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Also write `animation.gif`, one panel per method (link 2 drawn 2·lc2 long)
+        #[arg(long)]
+        animate: bool,
     },
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cli = Cli::parse();
     match cli.scenario {
-        Scenario::SwingUp { duration, seed } => support::double_pendulum::swing_up(
-            &Output::new("pendubot", "swing-up", &cli.output)?,
-            "Pendubot",
-            Pendubot::default(),
+        Scenario::SwingUp {
             duration,
             seed,
-        ),
+            animate,
+        } => {
+            let model = Pendubot::default();
+            let links = (model.l1, 2.0 * model.lc2);
+            support::double_pendulum::swing_up(
+                &Output::new("pendubot", "swing-up", &cli.output)?,
+                "Pendubot",
+                model,
+                duration,
+                seed,
+                animate.then_some(links),
+            )
+        }
     }
 }

@@ -34,7 +34,12 @@ struct Cli {
 #[derive(Subcommand)]
 enum Scenario {
     /// From (1, 1, −0.5) m (1.5 m off) with yaw 0.5 rad to hover at the origin, 8 s
-    Hover,
+    Hover {
+        /// Also write `animation.gif`: top view (x, y) and side view (x, z), every
+        /// method with its trail
+        #[arg(long)]
+        animate: bool,
+    },
     /// Along a horizontal circle of radius 1 m at 1 rad/s (a time-varying reference), 8 s
     Track,
 }
@@ -168,8 +173,9 @@ fn forward_simulation_us() -> f64 {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cli = Cli::parse();
+    let animate = matches!(cli.scenario, Scenario::Hover { animate: true });
     let (scenario, x0, reference): (&str, SVector<f64, 12>, Reference) = match cli.scenario {
-        Scenario::Hover => {
+        Scenario::Hover { .. } => {
             let mut x0 = SVector::zeros();
             x0[0] = 1.0;
             x0[1] = 1.0;
@@ -382,6 +388,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         false,
     )?;
     report.insert("forward_simulation_us".to_owned(), json!(forward));
+    if animate {
+        let shown: Vec<_> = runs
+            .iter()
+            .zip(0..)
+            .map(|(r, c)| (&r.states[..], c))
+            .collect();
+        support::animate::quadrotor(&out.gif("animation"), &shown, 0.2, paper::DT)?;
+        let names: Vec<&str> = runs.iter().map(|r| r.name).collect();
+        out.say(format!(
+            "animation: {} (top view and side view; {} in the plots' colours)",
+            out.gif("animation").display(),
+            names.join(", ")
+        ));
+    }
     out.json(&serde_json::Value::Object(report));
     out.say(format!("wrote {}", out.dir.display()));
     Ok(())

@@ -134,11 +134,13 @@ pub fn swing_up<M>(
     model: M,
     duration: f64,
     seed: u64,
+    animate: Option<(f64, f64)>,
 ) -> Result<(), Box<dyn std::error::Error>>
 where
     M: ControlAffine<4, 1> + Clone + Send + Sync,
 {
     let mut report = serde_json::Map::new();
+    let mut animated = Vec::new();
     let mut distance_series = Vec::new();
     out.say(format!(
         "{name} swing-up and balance from hanging, |τ| ≤ 15, {duration} s: needle (T = {} s, λ₀ = 0.01) over an \
@@ -161,12 +163,13 @@ where
             )
         })
         .collect();
-    for method in [
+    let methods = [
         Method::Needle(Order::First),
         Method::Needle(Order::Second),
         Method::IlqrMpc,
         Method::IlqrMpcLqrTerminal,
-    ] {
+    ];
+    for method in methods {
         let label = method.label();
         let run = run_method(&model, method, Vector4::new(0.1, 0.0, 0.0, 0.0), duration)?;
         let balanced = balance::balanced_from(&run.times, &run.states);
@@ -226,6 +229,9 @@ where
                 .zip(distances.iter().copied())
                 .collect(),
         ));
+        if animate.is_some() {
+            animated.push(run.states.clone());
+        }
         let shown = |b: Option<f64>| b.map_or("never".to_owned(), |t| format!("{t:.2}"));
         out.say(format!(
             "{label:<24} {:>16} {:>11}/{RANDOM_STARTS} {:>12.2} {step_median:>12.1} {step_max:>12.1}",
@@ -260,6 +266,16 @@ where
         &distance_series,
         false,
     )?;
+    if let Some(lengths) = animate {
+        let runs: Vec<_> = animated.iter().zip(0..).map(|(s, c)| (&s[..], c)).collect();
+        super::animate::double_pendulum(&out.gif("animation"), &runs, lengths, balance::DT)?;
+        let order: Vec<&str> = methods.iter().map(|m| m.label()).collect();
+        out.say(format!(
+            "animation: {} (left to right: {})",
+            out.gif("animation").display(),
+            order.join(", ")
+        ));
+    }
     out.json(&serde_json::Value::Object(report));
     out.say(format!("wrote {}", out.dir.display()));
     Ok(())

@@ -2,6 +2,7 @@
 //! progress bars. (A module of each example, not an example itself.)
 #![allow(dead_code)]
 
+pub mod animate;
 pub mod double_pendulum;
 pub mod forward_by_hand;
 pub mod front;
@@ -82,6 +83,11 @@ impl Output {
     /// The path of `<dir>/<name>.svg`.
     pub fn svg(&self, name: &str) -> PathBuf {
         self.dir.join(format!("{name}.svg"))
+    }
+
+    /// The path of GIF `name` in the folder.
+    pub fn gif(&self, name: &str) -> PathBuf {
+        self.dir.join(format!("{name}.gif"))
     }
 
     /// Prints the table line unless JSON was asked for.

@@ -1,5 +1,6 @@
 //! Integration tests of needle, in one binary to keep link time low.
 
+mod animation;
 mod box_qp;
 mod controller;
 mod cost_dsl;
