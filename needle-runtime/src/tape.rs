@@ -49,6 +49,24 @@ pub enum Instruction {
     Powf(u32, f64),
     /// aᵇ = exp(b·ln a) for an exponent b that depends on the state.
     PowfValue(u32, u32),
+    /// sin a, with cos a written ahead into value `cosine` (whose own instruction is
+    /// [`Written`](Self::Written)): one sin-cos evaluation where the expressions take
+    /// both, as the derive's straight-line code gets from the compiler.
+    SineAndCosine {
+        /// a.
+        argument: u32,
+        /// Where cos a goes.
+        cosine: u32,
+    },
+    /// cos a, with sin a written ahead into value `sine`.
+    CosineAndSine {
+        /// a.
+        argument: u32,
+        /// Where sin a goes.
+        sine: u32,
+    },
+    /// A value an earlier instruction wrote.
+    Written,
 }
 
 /// A compiled set of expressions that share their defines: the instructions and one
@@ -95,8 +113,10 @@ impl<'a> TapeBuilder<'a> {
         self.tape.outputs.push(operand);
     }
 
-    /// The tape of every output added.
-    pub fn finish(self) -> Tape {
+    /// The tape of every output added, a sine and a cosine of the same value fused
+    /// into one evaluation.
+    pub fn finish(mut self) -> Tape {
+        self.tape.fuse_sines_and_cosines();
         self.tape
     }
 
@@ -260,6 +280,40 @@ fn unary<S: Scalar>(func: Func, a: S) -> S {
 }
 
 impl Tape {
+    /// Rewrites the first of each sin a / cos a pair (the same value a) into one
+    /// instruction that computes both, the second into [`Instruction::Written`]. The
+    /// values are the same bit for bit: `sin_cos` computes each as `sin` and `cos` do.
+    fn fuse_sines_and_cosines(&mut self) {
+        let mut first_of: Vec<(u32, Func, usize)> = Vec::new();
+        for i in 0..self.instructions.len() {
+            let Instruction::Unary(func @ (Func::Sin | Func::Cos), argument) = self.instructions[i]
+            else {
+                continue;
+            };
+            let partner = first_of
+                .iter()
+                .position(|&(a, f, _)| a == argument && f != func);
+            match partner {
+                Some(p) => {
+                    let (_, first_func, first) = first_of.swap_remove(p);
+                    self.instructions[first] = if first_func == Func::Sin {
+                        Instruction::SineAndCosine {
+                            argument,
+                            cosine: i as u32,
+                        }
+                    } else {
+                        Instruction::CosineAndSine {
+                            argument,
+                            sine: i as u32,
+                        }
+                    };
+                    self.instructions[i] = Instruction::Written;
+                }
+                None => first_of.push((argument, func, i)),
+            }
+        }
+    }
+
     /// How many outputs the tape has.
     pub fn output_count(&self) -> usize {
         self.outputs.len()
@@ -309,6 +363,17 @@ impl Tape {
         for (i, instruction) in self.instructions.iter().enumerate() {
             let v = |j: u32| values[j as usize];
             values[i] = match *instruction {
+                Instruction::SineAndCosine { argument, cosine } => {
+                    let (sine, cos) = v(argument).sin_cos();
+                    values[cosine as usize] = cos;
+                    sine
+                }
+                Instruction::CosineAndSine { argument, sine } => {
+                    let (sin, cosine) = v(argument).sin_cos();
+                    values[sine as usize] = sin;
+                    cosine
+                }
+                Instruction::Written => continue,
                 Instruction::State(k) => x(k as usize),
                 Instruction::Lift(c) => c,
                 Instruction::Neg(a) => -v(a),
@@ -337,10 +402,22 @@ impl Tape {
     /// The tape over any scalar.
     #[inline]
     fn evaluate_generic<S: Scalar>(&self, x: &[S], mut out: impl FnMut(usize, S)) {
-        let mut values: SmallVec<[S; STACK_VALUES]> = SmallVec::new();
-        for instruction in &self.instructions {
+        let mut values: SmallVec<[S; STACK_VALUES]> =
+            SmallVec::from_elem(S::from(0.0), self.instructions.len());
+        for (i, instruction) in self.instructions.iter().enumerate() {
             let v = |i: &u32| values[*i as usize];
             let value = match instruction {
+                Instruction::SineAndCosine { argument, cosine } => {
+                    let (sine, cos) = v(argument).sin_cos();
+                    values[*cosine as usize] = cos;
+                    sine
+                }
+                Instruction::CosineAndSine { argument, sine } => {
+                    let (sin, cosine) = v(argument).sin_cos();
+                    values[*sine as usize] = sin;
+                    cosine
+                }
+                Instruction::Written => continue,
                 Instruction::State(i) => x[*i as usize],
                 Instruction::Lift(c) => S::from(*c),
                 Instruction::Neg(a) => -v(a),
@@ -370,7 +447,7 @@ impl Tape {
                 Instruction::Powf(a, p) => v(a).powf(*p),
                 Instruction::PowfValue(a, p) => (v(p) * v(a).ln()).exp(),
             };
-            values.push(value);
+            values[i] = value;
         }
         for (k, output) in self.outputs.iter().enumerate() {
             let value = match output {
@@ -379,5 +456,71 @@ impl Tape {
             };
             out(k, value);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use num_dual::{Dual64, DualNum};
+
+    /// sin θ and cos θ of one value become one sin-cos evaluation, and its values are
+    /// those of `sin` and `cos` apart, bit for bit, over f64 and over dual numbers.
+    #[test]
+    fn a_sine_and_a_cosine_of_one_value_are_computed_once_with_the_same_bits() {
+        let source = quote_nodes();
+        let mut builder = TapeBuilder::new(2, &[], &|_| 0.0);
+        for node in &source {
+            builder.output(Some(node));
+        }
+        let tape = builder.finish();
+        let fused = tape
+            .instructions
+            .iter()
+            .filter(|i| matches!(i, Instruction::SineAndCosine { .. }))
+            .count();
+        let written = tape
+            .instructions
+            .iter()
+            .filter(|i| matches!(i, Instruction::Written))
+            .count();
+        assert_eq!((fused, written), (1, 1), "{:?}", tape.instructions);
+        for (theta, omega) in [(0.3, -1.7), (2.9, 0.01), (-4.2, 7.5)] {
+            let mut got = [0.0; 2];
+            tape.evaluate(&[theta, omega], |k, v: f64| got[k] = v);
+            let expected = [theta.sin() * 2.0 + theta.cos(), theta.cos() - omega.sin()];
+            assert_eq!(got.map(f64::to_bits), expected.map(f64::to_bits));
+            let x = [Dual64::new(theta, 1.0), Dual64::new(omega, 0.0)];
+            let mut dual = [Dual64::from(0.0); 2];
+            tape.evaluate(&x, |k, v| dual[k] = v);
+            let expected = [x[0].sin() * 2.0 + x[0].cos(), x[0].cos() - x[1].sin()];
+            for (d, e) in dual.iter().zip(&expected) {
+                assert_eq!(
+                    (d.re.to_bits(), d.eps.to_bits()),
+                    (e.re.to_bits(), e.eps.to_bits())
+                );
+            }
+        }
+    }
+
+    /// sin θ·2 + cos θ and cos θ − sin ω over the states (θ, ω), as resolved nodes.
+    fn quote_nodes() -> Vec<Node> {
+        let call = |f, k| Node::Call(f, vec![Node::State(k)]);
+        vec![
+            Node::Binary(
+                Op::Add,
+                Box::new(Node::Binary(
+                    Op::Mul,
+                    Box::new(call(Func::Sin, 0)),
+                    Box::new(Node::Literal(2.0)),
+                )),
+                Box::new(call(Func::Cos, 0)),
+            ),
+            Node::Binary(
+                Op::Sub,
+                Box::new(call(Func::Cos, 0)),
+                Box::new(call(Func::Sin, 1)),
+            ),
+        ]
     }
 }
