@@ -402,22 +402,30 @@ impl Tape {
     /// The tape over any scalar.
     #[inline]
     fn evaluate_generic<S: Scalar>(&self, x: &[S], mut out: impl FnMut(usize, S)) {
-        let mut values: SmallVec<[S; STACK_VALUES]> =
-            SmallVec::from_elem(S::from(0.0), self.instructions.len());
-        for (i, instruction) in self.instructions.iter().enumerate() {
+        let mut values: SmallVec<[S; STACK_VALUES]> = SmallVec::new();
+        // The second values of fused sin-cos pairs, until their own place comes.
+        let mut ahead: SmallVec<[(u32, S); 4]> = SmallVec::new();
+        for instruction in &self.instructions {
             let v = |i: &u32| values[*i as usize];
             let value = match instruction {
                 Instruction::SineAndCosine { argument, cosine } => {
                     let (sine, cos) = v(argument).sin_cos();
-                    values[*cosine as usize] = cos;
+                    ahead.push((*cosine, cos));
                     sine
                 }
                 Instruction::CosineAndSine { argument, sine } => {
                     let (sin, cosine) = v(argument).sin_cos();
-                    values[*sine as usize] = sin;
+                    ahead.push((*sine, sin));
                     cosine
                 }
-                Instruction::Written => continue,
+                Instruction::Written => {
+                    let here = values.len() as u32;
+                    let k = ahead
+                        .iter()
+                        .position(|(at, _)| *at == here)
+                        .expect("a fused pair wrote this value");
+                    ahead.swap_remove(k).1
+                }
                 Instruction::State(i) => x[*i as usize],
                 Instruction::Lift(c) => S::from(*c),
                 Instruction::Neg(a) => -v(a),
@@ -447,7 +455,7 @@ impl Tape {
                 Instruction::Powf(a, p) => v(a).powf(*p),
                 Instruction::PowfValue(a, p) => (v(p) * v(a).ln()).exp(),
             };
-            values[i] = value;
+            values.push(value);
         }
         for (k, output) in self.outputs.iter().enumerate() {
             let value = match output {
