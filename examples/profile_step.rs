@@ -6,9 +6,14 @@
 //! `cargo bench --bench control_step` times: the controller warmed up over 1 s of the
 //! swing-up, cloned, and stepped at the state reached. `--no-reuse` turns off the reuse
 //! of the predicted rollout (`reuse_rollout(false)`), as the benchmark's cold step does.
-use needle::nalgebra::Vector4;
+//! `--text` steps the same model read from its derive text at run time
+//! (`needle::runtime`), for the tape's instruction count against the derived model's.
+use needle::core::{ControlAffine, NeedleControllerBuilder};
+use needle::models::CartPendulum;
+use needle::nalgebra::{SVector, Vector4};
 use needle::paper;
 use needle::prelude::*;
+use needle::runtime::RuntimeModel;
 
 const STEPS: usize = 3000;
 
@@ -19,10 +24,34 @@ fn main() -> Result<(), needle::Error> {
     } else {
         Order::Second
     };
+    if args.iter().any(|a| a == "--text") {
+        let text = needle::models::derive_text("CartPendulum").expect("a bundled model");
+        let p = CartPendulum::default();
+        let parameters = [("m", p.m), ("l", p.l), ("b", p.b), ("g", p.g)];
+        let model: RuntimeModel<4, 1> =
+            RuntimeModel::parse(text, &parameters).map_err(|e| needle::Error::InvalidArgument {
+                what: "model text",
+                reason: e.to_string(),
+            })?;
+        let builder = NeedleController::builder(model, paper::cart_pendulum_swing_up_cost(0.3))
+            .order(order)
+            .horizon(1.2)
+            .dt(paper::DT)
+            .sample_time(paper::DT)
+            .lambda(1e-3)
+            .bounds(SVector::from([-20.0]), SVector::from([20.0]));
+        return profile(builder, &args);
+    }
+    profile(paper::cart_pendulum_builder(order, 1.2, 0.3, 1e-3), &args)
+}
+
+/// The steps the arguments ask for, with the controller `builder` builds.
+fn profile<M: ControlAffine<4, 1> + Clone>(
+    builder: NeedleControllerBuilder<M, 4, 1>,
+    args: &[String],
+) -> Result<(), needle::Error> {
     let reuse = !args.iter().any(|a| a == "--no-reuse");
-    let mut controller = paper::cart_pendulum_builder(order, 1.2, 0.3, 1e-3)
-        .reuse_rollout(reuse)
-        .build()?;
+    let mut controller = builder.reuse_rollout(reuse).build()?;
     let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
     if args.iter().any(|a| a == "--bench-state") {
         let warm_up = controller.run(x0, 1.0)?;

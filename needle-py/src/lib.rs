@@ -7,7 +7,7 @@
 mod solvers;
 mod spec;
 
-use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1};
 use pyo3::exceptions::{PyKeyError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple};
@@ -178,7 +178,10 @@ fn matrix<'py>(
     rows: usize,
     columns: usize,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    PyArray1::from_vec(py, values).reshape([rows, columns])
+    // One array object, owning the values (not a 1-d array and its reshaped view).
+    numpy::ndarray::Array2::from_shape_vec((rows, columns), values)
+        .map(|a| a.into_pyarray(py))
+        .map_err(|e| PyValueError::new_err(e.to_string()))
 }
 
 fn params_of(params: Option<&Bound<'_, PyDict>>) -> PyResult<Vec<(String, f64)>> {
@@ -698,6 +701,9 @@ pub struct StepReport {
     line_search_trials: u32,
     /// Whether the step ran out of its time budget.
     budget_exhausted: bool,
+    /// How long the step took inside Rust (µs), without Python's share of the call;
+    /// NaN for the steps of a `run` (not timed one by one).
+    compute_us: f64,
 }
 
 impl From<Report> for StepReport {
@@ -716,6 +722,7 @@ impl From<Report> for StepReport {
             accepted: r.accepted,
             line_search_trials: r.line_search_trials,
             budget_exhausted: r.budget_exhausted,
+            compute_us: r.compute_us,
         }
     }
 }

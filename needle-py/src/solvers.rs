@@ -56,6 +56,8 @@ pub struct Report {
     pub accepted: bool,
     pub line_search_trials: u32,
     pub budget_exhausted: bool,
+    /// The step's own time inside Rust (µs); NaN where it was not timed.
+    pub compute_us: f64,
 }
 
 impl<const NU: usize> From<&StepReport<NU>> for Report {
@@ -78,6 +80,7 @@ impl<const NU: usize> From<&StepReport<NU>> for Report {
             accepted: r.accepted,
             line_search_trials: r.line_search_trials,
             budget_exhausted: r.budget_exhausted,
+            compute_us: f64::NAN,
         }
     }
 }
@@ -287,7 +290,13 @@ where
     }
     fn step(&mut self, t: f64, x: &[f64]) -> Result<Report, Failure> {
         let x = vector::<NX>(x, "the state")?;
-        Ok(Report::from(&self.controller.step(t, &x)?))
+        let start = std::time::Instant::now();
+        let report = self.controller.step(t, &x)?;
+        let compute_us = start.elapsed().as_secs_f64() * 1e6;
+        Ok(Report {
+            compute_us,
+            ..Report::from(&report)
+        })
     }
     fn controls(&self) -> Vec<f64> {
         self.controller

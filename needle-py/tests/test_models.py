@@ -1,6 +1,7 @@
 """Models read from text at run time against the same models compiled in Rust."""
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -81,13 +82,19 @@ def test_a_plant_other_than_the_model():
 def test_step_controls_and_advance():
     ctrl = needle.Controller(needle.models.cart_pendulum(), swing_up_cost(), horizon=1.2, dt=0.01,
                              sample_time=0.02, bounds=([-20.0], [20.0]))
+    start = time.perf_counter()
     report = ctrl.step(0.0, np.array([0.5, 0.0, 0.0, 0.0]))
+    wall_us = (time.perf_counter() - start) * 1e6
     assert report.accepted and report.kind == "second_order" and len(report.action) == 1
+    # The step's own time inside Rust: positive, and less than the whole call's.
+    assert 0.0 < report.compute_us < wall_us
     controls = ctrl.controls
     assert controls.shape == (120, 1) and np.any(controls != 0.0)
     assert ctrl.sample_cells == 2
     ctrl.advance()
     np.testing.assert_array_equal(ctrl.controls[:-2], controls[2:])
+    # A run's steps are not timed one by one.
+    assert all(math.isnan(r.compute_us) for r in ctrl.run(np.array([0.5, 0.0, 0.0, 0.0]), 0.1).reports)
 
 
 def test_ilqr_solves_the_swing_up():

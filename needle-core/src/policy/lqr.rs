@@ -116,9 +116,7 @@ impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
                 reason: format!("{sample_time} must be a positive number of seconds"),
             });
         }
-        if !(x_goal.iter().all(|v| v.is_finite()) && u_goal.iter().all(|v| v.is_finite())) {
-            return Err(Error::NonFinite { what: "LQR goal" });
-        }
+        check_goal(&x_goal, &u_goal)?;
         let (ad, bd) = zero_order_hold(a, b, sample_time);
         let (qd, rd) = (q * sample_time, r * sample_time);
         let cost_to_go = solve_discrete_riccati(&ad, &bd, &qd, &rd)?;
@@ -149,9 +147,7 @@ impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
         u_goal: SVector<f64, NU>,
         angles: [bool; NX],
     ) -> Result<Self, Error> {
-        if !(x_goal.iter().all(|v| v.is_finite()) && u_goal.iter().all(|v| v.is_finite())) {
-            return Err(Error::NonFinite { what: "LQR goal" });
-        }
+        check_goal(&x_goal, &u_goal)?;
         let cost_to_go = solve_continuous_riccati(a, b, q, r)?;
         let gain = r
             .cholesky()
@@ -179,9 +175,7 @@ impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
         u_goal: SVector<f64, NU>,
         angles: [bool; NX],
     ) -> Result<Self, Error> {
-        if !(x_goal.iter().all(|v| v.is_finite()) && u_goal.iter().all(|v| v.is_finite())) {
-            return Err(Error::NonFinite { what: "LQR goal" });
-        }
+        check_goal(&x_goal, &u_goal)?;
         if !gain.iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite { what: "LQR gain" });
         }
@@ -275,9 +269,7 @@ where
     M: ControlAffine<NX, NU>,
     C: Cost<NX, NU>,
 {
-    if !(x_goal.iter().all(|v| v.is_finite()) && u_goal.iter().all(|v| v.is_finite())) {
-        return Err(Error::NonFinite { what: "LQR goal" });
-    }
+    check_goal(&x_goal, &u_goal)?;
     let derivatives = model.point_derivatives(x_goal);
     let f = derivatives.dynamics(u_goal);
     let residual = f.amax();
@@ -290,4 +282,16 @@ where
     let a = derivatives.dynamics_jacobian(u_goal);
     let (_, q) = cost.state_cost_gradient_hessian(0.0, x_goal);
     Ok((a, derivatives.fields, q, cost.control_weight()))
+}
+
+/// [`Error::NonFinite`] unless every entry of the goal state and control is finite.
+fn check_goal<const NX: usize, const NU: usize>(
+    x_goal: &SVector<f64, NX>,
+    u_goal: &SVector<f64, NU>,
+) -> Result<(), Error> {
+    if x_goal.iter().chain(u_goal.iter()).all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::NonFinite { what: "LQR goal" })
+    }
 }

@@ -87,6 +87,7 @@ class StepReport:
     accepted: bool
     line_search_trials: int
     budget_exhausted: bool
+    compute_us: float
 
 class Run:
     """A closed loop or an iLQR trajectory."""
