@@ -269,7 +269,7 @@ where
     M: ControlAffine<NX, NU>,
     C: Cost<NX, NU>,
 {
-    check_goal(&x_goal, &u_goal)?;
+    check_goal(x_goal, u_goal)?;
     let derivatives = model.point_derivatives(x_goal);
     let f = derivatives.dynamics(u_goal);
     let residual = f.amax();
