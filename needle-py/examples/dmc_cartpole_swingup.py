@@ -25,7 +25,7 @@ import numpy as np
 from dm_control import suite
 
 import needle
-from plant_loop import arguments, compare
+from plant_loop import NeedleLoop, arguments, compare, render_strip, write_png
 
 PERIOD = 0.01
 BOUNDS = ([-1.0], [1.0])
@@ -109,14 +109,28 @@ class Plant:
         return self.state(step.observation), float(step.reward), step.last()
 
 
+# The times of the rendered strip (`--frames`): hanging, swinging, caught, held.
+FRAME_TIMES = (0.0, 1.0, 2.0, 3.0, 6.0)
+
+
 def main():
-    args = arguments(__doc__, episodes=10)
+    args = arguments(__doc__, episodes=10, frames=True)
     compare("dm_control cartpole swingup", Plant, MODEL, COST, NEEDLE, ILQR, args, prediction_dt=PERIOD,
             plotted=(0, 1), extra={
                 "reference": REFERENCE,
                 "shortfalls": SHORTFALLS,
                 "goal": "mean return >= 850 and >= the iLQR-MPC peer's",
             })
+    if args.frames:
+        loop = NeedleLoop(MODEL, COST, PERIOD, **NEEDLE)
+        try:
+            strip = render_strip(Plant, loop, args.seed, FRAME_TIMES,
+                                 lambda plant: plant.env.physics.render(240, 320, camera_id=0))
+        except Exception as e:  # MuJoCo without a renderer raises its own kinds
+            raise SystemExit(f"--frames: MuJoCo cannot render with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r} "
+                             f"(set MUJOCO_GL=osmesa or egl): {e}") from e
+        write_png(args.frames, strip)
+        print(f"frames at t = {', '.join(f'{t:g}' for t in FRAME_TIMES)} s: {args.frames}")
 
 if __name__ == "__main__":
     main()

@@ -11,7 +11,9 @@ import argparse
 import json
 import math
 import pathlib
+import struct
 import time
+import zlib
 
 import numpy as np
 
@@ -143,8 +145,8 @@ def summary(name, returns, step_us, errors=None, period=None):
     return row
 
 
-def arguments(doc, episodes, ilqr_iterations="1"):
-    """The examples' command line."""
+def arguments(doc, episodes, ilqr_iterations="1", frames=False):
+    """The examples' command line (`frames`: also `--frames`, for a plant that renders)."""
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=episodes, help=f"episodes per method (default {episodes})")
     parser.add_argument("--seed", type=int, default=0, help="the first episode's seed (default 0)")
@@ -154,7 +156,45 @@ def arguments(doc, episodes, ilqr_iterations="1"):
     parser.add_argument("--ilqr-iterations", default=ilqr_iterations,
                         help=f"iLQR iterations per sample of the iLQR-MPC peer, a comma-separated list (default {ilqr_iterations})")
     parser.add_argument("--flip-sign", action="store_true", help="negate every control (a broken controller)")
+    if frames:
+        parser.add_argument("--frames", type=pathlib.Path,
+                            help="render needle's first episode at a few times into this PNG (needs a MuJoCo "
+                                 "renderer: MUJOCO_GL=osmesa or egl)")
     return parser.parse_args()
+
+
+def write_png(path, image):
+    """Writes an (height, width, 3) uint8 image as an 8-bit RGB PNG (no filter, one
+    zlib stream), with the standard library only."""
+    image = np.ascontiguousarray(image, dtype=np.uint8)
+    height, width, _ = image.shape
+    rows = b"".join(b"\x00" + image[r].tobytes() for r in range(height))
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(rows, 9)) + chunk(b"IEND", b"")
+    pathlib.Path(path).write_bytes(png)
+
+
+def render_strip(make_plant, loop, seed, times, render):
+    """One episode of `loop` on `make_plant(seed)`, `render(plant)` (an image) taken at
+    each of `times` (s), side by side."""
+    plant = make_plant(seed)
+    loop.reset()
+    x = plant.reset()
+    wanted = {int(round(t / plant.period)) for t in times}
+    images = []
+    for k in range(plant.steps + 1):
+        if k in wanted:
+            images.append(render(plant))
+        if k == plant.steps:
+            break
+        x, _, done = plant.step(loop.act(k * plant.period, x))
+        if done:
+            break
+    return np.hstack(images)
 
 
 def compare(title, plant, model, cost, needle_settings, ilqr_settings, args, prediction_dt, extra,

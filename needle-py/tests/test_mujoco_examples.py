@@ -46,3 +46,40 @@ def test_needle_reaches_the_floor_and_a_flipped_sign_does_not(script, floor, met
     assert list(tmp_path.glob("*_returns.svg"))
     broken = run(script, tmp_path, "--methods", "needle", "--flip-sign", episodes=1)
     assert broken["mean_return"] < floor, broken["returns"]
+
+
+def test_the_frames_png_is_the_image_by_the_png_format(tmp_path):
+    """`write_png` (the `--frames` writer) read back by the PNG format's own rules: the
+    signature, IHDR's size and colour type, each chunk's CRC, and the unfiltered rows of
+    the zlib stream equal to the image."""
+    import struct
+    import zlib
+
+    import numpy as np
+
+    sys.path.insert(0, str(EXAMPLES))
+    try:
+        from plant_loop import write_png
+    finally:
+        sys.path.remove(str(EXAMPLES))
+    image = np.random.default_rng(3).integers(0, 256, size=(7, 5, 3), dtype=np.uint8)
+    path = tmp_path / "frames.png"
+    write_png(path, image)
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    chunks, at = {}, 8
+    while at < len(data):
+        (length,) = struct.unpack(">I", data[at:at + 4])
+        kind, body = data[at + 4:at + 8], data[at + 8:at + 8 + length]
+        (crc,) = struct.unpack(">I", data[at + 8 + length:at + 12 + length])
+        assert crc == zlib.crc32(kind + body), kind
+        chunks[kind] = body
+        at += 12 + length
+    width, height, depth, colour, _, _, _ = struct.unpack(">IIBBBBB", chunks[b"IHDR"])
+    assert (width, height, depth, colour) == (5, 7, 8, 2)
+    raw = zlib.decompress(chunks[b"IDAT"])
+    rows = [raw[r * (1 + 3 * width):(r + 1) * (1 + 3 * width)] for r in range(height)]
+    assert all(row[0] == 0 for row in rows)
+    decoded = np.frombuffer(b"".join(row[1:] for row in rows), dtype=np.uint8).reshape(height, width, 3)
+    np.testing.assert_array_equal(decoded, image)
+    assert b"IEND" in chunks
