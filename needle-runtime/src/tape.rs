@@ -13,6 +13,11 @@ use smallvec::SmallVec;
 /// of the cart pendulum or the quadrotor read from text does).
 pub const STACK_VALUES: usize = 64;
 
+/// At most this many fused sin-cos pairs wait for their second value's place at any
+/// point of a tape: the generic evaluation keeps those values on the stack, so a pair
+/// that would exceed it stays two instructions (no allocation per evaluation).
+pub const FUSED_PAIRS_AHEAD: usize = 4;
+
 /// An operand: a value computed earlier on the tape, or a constant.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Operand {
@@ -281,10 +286,13 @@ fn unary<S: Scalar>(func: Func, a: S) -> S {
 
 impl Tape {
     /// Rewrites the first of each sin a / cos a pair (the same value a) into one
-    /// instruction that computes both, the second into [`Instruction::Written`]. The
-    /// values are the same bit for bit: `sin_cos` computes each as `sin` and `cos` do.
+    /// instruction that computes both, the second into [`Instruction::Written`], as long
+    /// as no more than [`FUSED_PAIRS_AHEAD`] fused pairs are open at any instruction.
+    /// The values are the same bit for bit: `sin_cos` computes each as `sin` and `cos` do.
     fn fuse_sines_and_cosines(&mut self) {
         let mut first_of: Vec<(u32, Func, usize)> = Vec::new();
+        // How many fused pairs are open just before each instruction.
+        let mut open = vec![0usize; self.instructions.len()];
         for i in 0..self.instructions.len() {
             let Instruction::Unary(func @ (Func::Sin | Func::Cos), argument) = self.instructions[i]
             else {
@@ -293,24 +301,30 @@ impl Tape {
             let partner = first_of
                 .iter()
                 .position(|&(a, f, _)| a == argument && f != func);
-            match partner {
-                Some(p) => {
-                    let (_, first_func, first) = first_of.swap_remove(p);
-                    self.instructions[first] = if first_func == Func::Sin {
-                        Instruction::SineAndCosine {
-                            argument,
-                            cosine: i as u32,
-                        }
-                    } else {
-                        Instruction::CosineAndSine {
-                            argument,
-                            sine: i as u32,
-                        }
-                    };
-                    self.instructions[i] = Instruction::Written;
-                }
-                None => first_of.push((argument, func, i)),
+            let Some(p) = partner else {
+                first_of.push((argument, func, i));
+                continue;
+            };
+            let (_, first_func, first) = first_of[p];
+            if open[first + 1..=i].iter().any(|n| *n >= FUSED_PAIRS_AHEAD) {
+                continue;
             }
+            first_of.swap_remove(p);
+            for n in &mut open[first + 1..=i] {
+                *n += 1;
+            }
+            self.instructions[first] = if first_func == Func::Sin {
+                Instruction::SineAndCosine {
+                    argument,
+                    cosine: i as u32,
+                }
+            } else {
+                Instruction::CosineAndSine {
+                    argument,
+                    sine: i as u32,
+                }
+            };
+            self.instructions[i] = Instruction::Written;
         }
     }
 
@@ -404,7 +418,7 @@ impl Tape {
     fn evaluate_generic<S: Scalar>(&self, x: &[S], mut out: impl FnMut(usize, S)) {
         let mut values: SmallVec<[S; STACK_VALUES]> = SmallVec::new();
         // The second values of fused sin-cos pairs, until their own place comes.
-        let mut ahead: SmallVec<[(u32, S); 4]> = SmallVec::new();
+        let mut ahead: SmallVec<[(u32, S); FUSED_PAIRS_AHEAD]> = SmallVec::new();
         for instruction in &self.instructions {
             let v = |i: &u32| values[*i as usize];
             let value = match instruction {
@@ -530,5 +544,33 @@ mod tests {
                 Box::new(call(Func::Sin, 1)),
             ),
         ]
+    }
+
+    /// Six sines, then six cosines of the same six states: only as many pairs fuse as
+    /// can wait on the stack, and every value is still the plain sin or cos.
+    #[test]
+    fn no_more_fused_pairs_wait_than_the_stack_holds() {
+        let call = |f, k| Node::Call(f, vec![Node::State(k)]);
+        let mut builder = TapeBuilder::new(6, &[], &|_| 0.0);
+        for k in 0..6 {
+            builder.output(Some(&call(Func::Sin, k)));
+        }
+        for k in 0..6 {
+            builder.output(Some(&call(Func::Cos, k)));
+        }
+        let tape = builder.finish();
+        let fused = tape
+            .instructions
+            .iter()
+            .filter(|i| matches!(i, Instruction::SineAndCosine { .. }))
+            .count();
+        assert_eq!(fused, FUSED_PAIRS_AHEAD);
+        let x: Vec<Dual64> = (0..6).map(|k| Dual64::new(0.3 + k as f64, 1.0)).collect();
+        let mut got = [Dual64::from(0.0); 12];
+        tape.evaluate(&x, |k, v| got[k] = v);
+        for k in 0..6 {
+            assert_eq!(got[k], x[k].sin());
+            assert_eq!(got[6 + k], x[k].cos());
+        }
     }
 }
