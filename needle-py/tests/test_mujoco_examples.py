@@ -83,3 +83,15 @@ def test_the_frames_png_is_the_image_by_the_png_format(tmp_path):
     decoded = np.frombuffer(b"".join(row[1:] for row in rows), dtype=np.uint8).reshape(height, width, 3)
     np.testing.assert_array_equal(decoded, image)
     assert b"IEND" in chunks
+
+
+def test_frames_without_a_renderer_is_a_one_line_error(tmp_path):
+    """`--frames` under MUJOCO_GL=disable: a message naming the setting, no traceback."""
+    env = {**os.environ, "MUJOCO_GL": "disable"}
+    done = subprocess.run([sys.executable, str(EXAMPLES / "dmc_cartpole_swingup.py"), "--episodes", "1",
+                           "--methods", "needle", "--frames", str(tmp_path / "frames.png")],
+                          timeout=600, env=env, cwd=EXAMPLES, capture_output=True, text=True)
+    assert done.returncode != 0
+    assert "--frames: MuJoCo cannot render with MUJOCO_GL='disable'" in done.stderr
+    assert "Traceback" not in done.stderr
+    assert not (tmp_path / "frames.png").exists()
