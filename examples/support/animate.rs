@@ -15,11 +15,37 @@ pub const FRAMES_PER_SECOND: f64 = 20.0;
 /// One panel's world coordinates: x to the right, y up (m).
 type World<'a> = DrawingArea<BitMapBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
-/// Which samples the frames show, for `samples` states `dt` s apart: every how many
-/// samples one frame is drawn (one per 1/[`FRAMES_PER_SECOND`] s), and how many frames.
-fn frame_samples(samples: usize, dt: f64) -> (usize, usize) {
-    let every = ((1.0 / FRAMES_PER_SECOND) / dt).round().max(1.0) as usize;
-    (every, samples.div_ceil(every))
+/// Which samples the frames of an animation show.
+struct Frames {
+    /// One frame every this many samples (one per 1/[`FRAMES_PER_SECOND`] s).
+    every: usize,
+    /// How many frames.
+    count: usize,
+    /// How many samples the longest run has.
+    samples: usize,
+}
+
+impl Frames {
+    /// The frames of runs of `lengths` samples, `dt` s apart.
+    fn of(lengths: impl Iterator<Item = usize>, dt: f64) -> Self {
+        let samples = lengths.max().unwrap_or(0);
+        let every = ((1.0 / FRAMES_PER_SECOND) / dt).round().max(1.0) as usize;
+        Frames {
+            every,
+            count: samples.div_ceil(every),
+            samples,
+        }
+    }
+
+    /// The sample frame `frame` shows.
+    fn sample(&self, frame: usize) -> usize {
+        frame * self.every
+    }
+
+    /// How far through the run frame `frame` is (0 to 1).
+    fn done(&self, frame: usize) -> f64 {
+        self.sample(frame) as f64 / (self.samples - 1).max(1) as f64
+    }
 }
 
 /// Writes `frames` frames of `size` pixels to the GIF at `path`, each drawn by `draw`
@@ -74,16 +100,15 @@ pub fn cart_pendulum(
     length: f64,
     dt: f64,
 ) -> Result<(), Box<dyn Error>> {
-    let samples = runs.iter().map(|(s, _)| s.len()).max().unwrap_or(0);
-    let (every, frames) = frame_samples(samples, dt);
+    let frames = Frames::of(runs.iter().map(|(s, _)| s.len()), dt);
     let lane_height = 150;
     let size = (480, lane_height * runs.len() as u32);
     // The same scale on both axes.
     let half_height = 1.25 * length;
     let half_width = half_height * size.0 as f64 / lane_height as f64;
     let (x_range, y_range) = ((-half_width, half_width), (-half_height, half_height));
-    write_gif(path, size, frames, |frame, root| {
-        let k = frame * every;
+    write_gif(path, size, frames.count, |frame, root| {
+        let k = frames.sample(frame);
         let lanes = root.split_evenly((runs.len(), 1));
         for (lane, (states, c)) in lanes.iter().zip(runs) {
             let x = states[k.min(states.len() - 1)];
@@ -106,7 +131,7 @@ pub fn cart_pendulum(
             ))?;
             w.draw(&Circle::new(bob, 7, ink.filled()))?;
             w.draw(&Circle::new((cart, 0.0), 3, BLACK.filled()))?;
-            progress_bar(lane, k as f64 / (samples - 1).max(1) as f64)?;
+            progress_bar(lane, frames.done(frame))?;
         }
         Ok(())
     })
@@ -121,13 +146,12 @@ pub fn double_pendulum(
     lengths: (f64, f64),
     dt: f64,
 ) -> Result<(), Box<dyn Error>> {
-    let samples = runs.iter().map(|(s, _)| s.len()).max().unwrap_or(0);
-    let (every, frames) = frame_samples(samples, dt);
+    let frames = Frames::of(runs.iter().map(|(s, _)| s.len()), dt);
     let reach = 1.1 * (lengths.0 + lengths.1);
     let panel = 200;
     let size = (panel * runs.len() as u32, panel);
-    write_gif(path, size, frames, |frame, root| {
-        let k = frame * every;
+    write_gif(path, size, frames.count, |frame, root| {
+        let k = frames.sample(frame);
         let panels = root.split_evenly((1, runs.len()));
         for (area, (states, c)) in panels.iter().zip(runs) {
             let x = states[k.min(states.len() - 1)];
@@ -150,7 +174,7 @@ pub fn double_pendulum(
             w.draw(&Circle::new(elbow, 4, BLACK.filled()))?;
             w.draw(&Circle::new(tip, 6, ink.filled()))?;
             w.draw(&Circle::new((0.0, 0.0), 4, BLACK.filled()))?;
-            progress_bar(area, k as f64 / (samples - 1).max(1) as f64)?;
+            progress_bar(area, frames.done(frame))?;
         }
         Ok(())
     })
@@ -165,11 +189,10 @@ pub fn quadrotor(
     arm: f64,
     dt: f64,
 ) -> Result<(), Box<dyn Error>> {
-    let samples = runs.iter().map(|(s, _)| s.len()).max().unwrap_or(0);
-    let (every, frames) = frame_samples(samples, dt);
+    let frames = Frames::of(runs.iter().map(|(s, _)| s.len()), dt);
     let (lo, hi) = (-1.7, 1.7);
-    write_gif(path, (640, 320), frames, |frame, root| {
-        let k = frame * every;
+    write_gif(path, (640, 320), frames.count, |frame, root| {
+        let k = frames.sample(frame);
         let views = root.split_evenly((1, 2));
         // Top view: (x, y); side view: (x, z).
         for (view, area) in views.iter().enumerate() {
@@ -200,7 +223,7 @@ pub fn quadrotor(
                 }
                 w.draw(&Circle::new(project(centre), 3, ink.filled()))?;
             }
-            progress_bar(area, k as f64 / (samples - 1).max(1) as f64)?;
+            progress_bar(area, frames.done(frame))?;
         }
         Ok(())
     })
