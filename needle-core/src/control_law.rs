@@ -18,12 +18,21 @@ pub(crate) trait ControlLaw<const NX: usize, const NU: usize> {
     /// actions' share of a feedback law.
     fn stored(&self, k: usize) -> &SVector<f64, NU>;
 
+    /// Whether cells `k` and `j` hold the same law (the same stored numbers, bit for
+    /// bit): then their controls and derivatives at a point are the same.
+    fn same_cells(&self, k: usize, j: usize) -> bool;
+
     /// The control of cell k at (t, x).
     fn control(&self, k: usize, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NU>;
 
     /// The control of cell k at (t, x), its Jacobian in x (zero rows where clamped),
     /// and its rate ∂ₜ.
     fn linearize(&self, k: usize, t: f64, x: &SVector<f64, NX>) -> LawPoint<NX, NU>;
+
+    /// Whether some cell's control may have second derivatives in x (false for an
+    /// open-loop law and an affine policy): else
+    /// [`weighted_hessian`](Self::weighted_hessian) is `None` everywhere.
+    fn has_curvature(&self) -> bool;
 
     /// Σⱼ wⱼ·D²ₓu₁ⱼ of cell k at (t, x), or `None` where it is zero.
     fn weighted_hessian(
@@ -33,6 +42,13 @@ pub(crate) trait ControlLaw<const NX: usize, const NU: usize> {
         x: &SVector<f64, NX>,
         weights: &SVector<f64, NU>,
     ) -> Option<SMatrix<f64, NX, NX>>;
+}
+
+/// Whether two samples are the same floating-point numbers, bit for bit.
+fn same_bits<const NU: usize>(a: &SVector<f64, NU>, b: &SVector<f64, NU>) -> bool {
+    a.iter()
+        .zip(b.iter())
+        .all(|(p, q)| p.to_bits() == q.to_bits())
 }
 
 /// A cell's control at one point and its first derivatives.
@@ -66,6 +82,12 @@ impl<const NX: usize, const NU: usize> ControlLaw<NX, NU> for [SVector<f64, NU>]
     #[inline(always)]
     fn stored(&self, k: usize) -> &SVector<f64, NU> {
         &self[k]
+    }
+    fn same_cells(&self, k: usize, j: usize) -> bool {
+        same_bits(&self[k], &self[j])
+    }
+    fn has_curvature(&self) -> bool {
+        false
     }
     #[inline(always)]
     fn control(&self, k: usize, _t: f64, _x: &SVector<f64, NX>) -> SVector<f64, NU> {
@@ -121,6 +143,13 @@ where
     #[inline(always)]
     fn stored(&self, k: usize) -> &SVector<f64, NU> {
         &self.stored[k]
+    }
+    fn same_cells(&self, k: usize, j: usize) -> bool {
+        self.shares[k].to_bits() == self.shares[j].to_bits()
+            && same_bits(&self.stored[k], &self.stored[j])
+    }
+    fn has_curvature(&self) -> bool {
+        !self.policy.is_affine()
     }
     #[inline(always)]
     fn control(&self, k: usize, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NU> {

@@ -214,7 +214,7 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     pub fn running(&self, t: f64, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> f64 {
         let e = self.state_error(t, x);
         let d = u - self.control_reference;
-        0.5 * (e.dot(&(self.q * e)) + d.dot(&(self.r * d)))
+        0.5 * (e.dot(&self.q_times(&e)) + d.dot(&(self.r * d)))
     }
 
     /// The state part of the running cost, ½‖x − x_d‖²_Q.

@@ -223,6 +223,7 @@ impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
 }
 
 impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for Lqr<NX, NU> {
+    #[inline(always)]
     fn control<S: Scalar>(&self, _t: f64, x: &SVector<S, NX>) -> SVector<S, NU> {
         let e = self.error(x);
         SVector::from_fn(|i, _| {
@@ -239,6 +240,7 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for Lqr<NX, NU> {
     fn is_affine(&self) -> bool {
         true
     }
+    #[inline(always)]
     fn control_and_jacobian(
         &self,
         t: f64,

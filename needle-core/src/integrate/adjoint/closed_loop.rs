@@ -10,10 +10,15 @@
 //! the Hessian of ρ·(g + h·c(x)) with ρ fixed (`METHOD.md`, "A feedback default
 //! policy"). The same RK4 on the same grid as the open-loop pass, with x at the step's
 //! midpoint by cubic Hermite interpolation of the closed loop.
+//!
+//! Dₓf₁ is kept as its two parts: A₀ = Dₓf(x, c) on the layout's entries (sparse for a
+//! model that lists them) and the rank-NU term h·Dₓc, never formed densely. So
+//! Dₓf₁ᵀρ = A₀ᵀρ + Dₓcᵀ(hᵀρ), and ΩDₓf₁ plus the cross terms Σⱼ aⱼ·Dₓcⱼ are
+//! ΩA₀ + (Ωh + [a₁ … a_NU])·Dₓc: O(NX²·NU) per stage instead of a dense O(NX³).
 
 use super::{
     AdjointTrajectory, AdjointWorkspace, StagePoint, dynamics_jacobian, hermite_midpoint,
-    omega_rate, rho_rate, stage_input,
+    omega_rate_from_product, omega_times_dynamics, rho_rate, stage_input,
 };
 use crate::control_law::{ControlLaw, LawPoint};
 use crate::cost::Cost;
@@ -30,47 +35,52 @@ struct ClosedLoopPoint<const NX: usize, const NU: usize> {
     t: f64,
     x: SVector<f64, NX>,
     law: LawPoint<NX, NU>,
-    /// Dₓf₁ of the closed loop, dense.
+    /// A₀ = Dₓf at the point's control, on the layout's entries (dense or listed).
     a: SMatrix<f64, NX, NX>,
-    /// ∇ℓ₁ and ∇²ℓ₁ (without the policy's second derivatives, which the stages add with
-    /// their σ).
+    /// h at the point.
+    fields: SMatrix<f64, NX, NU>,
+    /// ∇ℓ₁.
     gradient: SVector<f64, NX>,
+    /// ∇²ℓ of a cost whose state Hessian is not constant (zeros otherwise, or without
+    /// Ω). The policy's part of ∇²ℓ₁, DₓcᵀRDₓc, enters the stages through
+    /// `half_weighted`, and its second derivatives with each stage's σ.
     hessian: SMatrix<f64, NX, NX>,
+    /// ½·DₓcᵀR: ΩDₓf₁'s product gains ½·DₓcᵀR·Dₓc, whose symmetric part is DₓcᵀRDₓc.
+    half_weighted: SMatrix<f64, NX, NU>,
     /// R(c − u_ref).
     control_gradient: SVector<f64, NU>,
 }
 
-/// Dₓf at the point's control, dense, from its stored Jacobian entries, plus h·Dₓc.
-fn closed_loop_jacobian<M, const NX: usize, const NU: usize>(
+/// A₀ = Dₓf at the point's control from its stored Jacobian entries, in the format
+/// `entries` says.
+#[inline(always)]
+fn control_jacobian<M, const NX: usize, const NU: usize>(
     model: &M,
     layout: &DerivativeLayout,
+    entries: DynamicsEntries<'_>,
     jacobian: &[f64],
-    values: &DriftAndFields<NX, NU>,
     law: &LawPoint<NX, NU>,
 ) -> SMatrix<f64, NX, NX>
 where
     M: ControlAffine<NX, NU>,
 {
-    let entries = layout.dynamics_entries(const { crate::layout::dense_dynamics::<M, NX, NU>() });
     let mut stored = SMatrix::<f64, NX, NX>::zeros();
     dynamics_jacobian(model, layout, entries, jacobian, &law.control, &mut stored);
-    let mut a = match entries {
-        DynamicsEntries::Dense => stored,
-        DynamicsEntries::Listed(positions) => {
-            let mut a = SMatrix::<f64, NX, NX>::zeros();
-            for (&value, &(row, column)) in stored.as_slice().iter().zip(positions) {
-                a[(row, column)] = value;
-            }
-            a
-        }
-    };
-    a += values.fields * law.jacobian;
-    a
+    stored
+}
+
+/// The layout's format of A₀ for model `M`.
+#[inline(always)]
+fn dynamics_entries<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+    layout: &DerivativeLayout,
+) -> DynamicsEntries<'_> {
+    layout.dynamics_entries(const { crate::layout::dense_dynamics::<M, NX, NU>() })
 }
 
 impl<M, C> Simulator<'_, M, C> {
     /// The closed-loop point at (t, x) of cell `k`: its control and the rates' terms.
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     fn closed_loop_point<L, const NX: usize, const NU: usize>(
         &self,
         law: &L,
@@ -89,29 +99,30 @@ impl<M, C> Simulator<'_, M, C> {
     {
         let cost = self.cost;
         let point = law.linearize(k, t, x);
-        let a = closed_loop_jacobian(self.model, layout, jacobian, values, &point);
+        let entries = dynamics_entries::<M, NX, NU>(layout);
+        let a = control_jacobian(self.model, layout, entries, jacobian, &point);
         let r = cost.control_weight();
         let control_gradient = r * (point.control - cost.control_reference(t));
-        let (state_gradient, state_hessian) = if with_hessian {
-            match cost.constant_state_cost_hessian() {
-                Some(h) => (cost.state_cost_gradient(t, x), *h),
-                None => cost.state_cost_gradient_hessian(t, x),
-            }
-        } else {
-            (cost.state_cost_gradient(t, x), SMatrix::zeros())
-        };
+        let (state_gradient, state_hessian) =
+            if with_hessian && cost.constant_state_cost_hessian().is_none() {
+                cost.state_cost_gradient_hessian(t, x)
+            } else {
+                (cost.state_cost_gradient(t, x), SMatrix::zeros())
+            };
         let m = &point.jacobian;
         ClosedLoopPoint {
             t,
             x: *x,
             law: point,
             gradient: state_gradient + m.tr_mul(&control_gradient),
-            hessian: if with_hessian {
-                state_hessian + m.tr_mul(&(r * m))
+            hessian: state_hessian,
+            half_weighted: if with_hessian {
+                m.tr_mul(&r) * 0.5
             } else {
-                state_hessian
+                SMatrix::zeros()
             },
             a,
+            fields: values.fields,
             control_gradient,
         }
     }
@@ -120,6 +131,7 @@ impl<M, C> Simulator<'_, M, C> {
     /// `law` on the grid of `states` (node 0 at absolute time `t0`), as
     /// [`adjoints`](Self::adjoints) does for an open-loop law; `node_laws[k]` receives
     /// cell k's control and its derivatives at node k.
+    #[inline(always)]
     pub(crate) fn closed_loop_adjoints<L, const NX: usize, const NU: usize>(
         &self,
         t0: f64,
@@ -179,6 +191,9 @@ impl<M, C> Simulator<'_, M, C> {
                 layout.second_with_control(second, v, rows);
             }
         };
+        let constant_hessian = cost.constant_state_cost_hessian();
+        // Cell k + 1's point at node k + 1, from the previous pass of the loop.
+        let mut later: Option<ClosedLoopPoint<NX, NU>> = None;
         for k in (0..n).rev() {
             let (t_k, t_mid, t_next) = (
                 t0 + k as f64 * dt,
@@ -193,11 +208,20 @@ impl<M, C> Simulator<'_, M, C> {
                 layout.evaluate_second(model, x_k, second_here);
             }
             let (values_k, values_next) = (node_points[k], node_points[k + 1]);
-            let point = |t: f64, x: &SVector<f64, NX>, values, jacobian: &[f64]| {
-                self.closed_loop_point(law, k, t, x, values, jacobian, layout, with_omega)
+            // Macros rather than closures here and below, so that everything is
+            // inlined (and compiled for AVX2 with the step that calls it).
+            macro_rules! point {
+                ($t:expr, $x:expr, $values:expr, $jacobian:expr) => {
+                    self.closed_loop_point(law, k, $t, $x, $values, $jacobian, layout, with_omega)
+                };
+            }
+            let here = point!(t_k, x_k, &values_k, jacobians_k);
+            // Cell k's point at node k + 1 is cell k + 1's there when the two cells hold
+            // the same law (every cell without an action).
+            let next = match later.take() {
+                Some(later) if k + 1 < n && law.same_cells(k, k + 1) => later,
+                _ => point!(t_next, x_next, &values_next, jacobians_next),
             };
-            let here = point(t_k, x_k, &values_k, jacobians_k);
-            let next = point(t_next, x_next, &values_next, jacobians_next);
             let x_mid = hermite_midpoint(
                 x_k,
                 x_next,
@@ -209,7 +233,7 @@ impl<M, C> Simulator<'_, M, C> {
             if with_omega {
                 layout.evaluate_second(model, &x_mid, second_mid);
             }
-            let mid = point(t_mid, &x_mid, &values_mid, jacobian_mid);
+            let mid = point!(t_mid, &x_mid, &values_mid, jacobian_mid);
             if with_omega {
                 second_rows(second_next, &next.law.control, rows_next);
                 second_rows(second_mid, &mid.law.control, rows_mid);
@@ -219,28 +243,35 @@ impl<M, C> Simulator<'_, M, C> {
                 StagePoint {
                     a: &next.a,
                     running_gradient: next.gradient,
-                    running_hessian: &next.hessian,
+                    running_hessian: constant_hessian.unwrap_or(&next.hessian),
                     second_rows: rows_next,
                 },
                 StagePoint {
                     a: &mid.a,
                     running_gradient: mid.gradient,
-                    running_hessian: &mid.hessian,
+                    running_hessian: constant_hessian.unwrap_or(&mid.hessian),
                     second_rows: rows_mid,
                 },
                 StagePoint {
                     a: &here.a,
                     running_gradient: here.gradient,
-                    running_hessian: &here.hessian,
+                    running_hessian: constant_hessian.unwrap_or(&here.hessian),
                     second_rows: rows_here,
                 },
             );
-            let dense = DynamicsEntries::Dense;
+            let a_entries = dynamics_entries::<M, NX, NU>(layout);
+            // ρ̇ = −∇ℓ₁ − A₀ᵀρ − Dₓcᵀ(hᵀρ).
+            macro_rules! rho_rate {
+                ($p:expr, $s:expr, $r:expr) => {{
+                    let (p, r): (&ClosedLoopPoint<NX, NU>, &SVector<f64, NX>) = ($p, $r);
+                    rho_rate($s, a_entries, r) - p.law.jacobian.tr_mul(&p.fields.tr_mul(r))
+                }};
+            }
             let rho1 = rho[k + 1];
-            let r1 = rho_rate(&s_next, dense, &rho1);
-            let r2 = rho_rate(&s_mid, dense, &(rho1 - r1 * (dt / 2.0)));
-            let r3 = rho_rate(&s_mid, dense, &(rho1 - r2 * (dt / 2.0)));
-            let r4 = rho_rate(&s_here, dense, &(rho1 - r3 * dt));
+            let r1 = rho_rate!(&next, &s_next, &rho1);
+            let r2 = rho_rate!(&mid, &s_mid, &(rho1 - r1 * (dt / 2.0)));
+            let r3 = rho_rate!(&mid, &s_mid, &(rho1 - r2 * (dt / 2.0)));
+            let r4 = rho_rate!(&here, &s_here, &(rho1 - r3 * dt));
             let rho_k = rho1 - (r1 + (r2 + r3) * 2.0 + r4) * (dt / 6.0);
             if !all_finite(&rho_k) {
                 return Err(Error::Diverged {
@@ -272,19 +303,26 @@ impl<M, C> Simulator<'_, M, C> {
                         layout,
                     },
                 );
-                let rate = |p: &ClosedLoopPoint<NX, NU>,
-                            s: &StagePoint<'_, NX>,
-                            v: &StructuredPoint<'_, M, NX, NU>,
-                            r_stage: &SVector<f64, NX>,
-                            o: &SMatrix<f64, NX, NX>,
-                            product: &mut SMatrix<f64, NX, NX>,
-                            out: &mut SMatrix<f64, NX, NX>| {
-                    omega_rate(model, s, dense, layout, r_stage, o, product, out);
-                    self.subtract_policy_terms(law, k, p, v, r_stage, out);
-                };
-                rate(&next, &s_next, &v_next, &rho1, omega1, product, o1);
+                // A macro rather than a closure, so that the rate is inlined (and
+                // compiled for AVX2 with the step that calls it).
+                macro_rules! rate {
+                    ($p:expr, $s:expr, $v:expr, $r_stage:expr, $o:expr, $product:expr, $out:expr $(,)?) => {{
+                        let (p, s, v, r_stage, o): (
+                            &ClosedLoopPoint<NX, NU>,
+                            &StagePoint<'_, NX>,
+                            &StructuredPoint<'_, M, NX, NU>,
+                            &SVector<f64, NX>,
+                            &SMatrix<f64, NX, NX>,
+                        ) = ($p, $s, $v, $r_stage, $o);
+                        omega_times_dynamics(s.a, a_entries, o, $product);
+                        add_policy_product(p, v, r_stage, o, $product);
+                        omega_rate_from_product(model, s, layout, r_stage, $product, $out);
+                        self.subtract_policy_curvature(law, k, p, v, r_stage, $out);
+                    }};
+                }
+                rate!(&next, &s_next, &v_next, &rho1, omega1, product, o1);
                 stage_input(omega1, o1, dt / 2.0, stage);
-                rate(
+                rate!(
                     &mid,
                     &s_mid,
                     &v_mid,
@@ -294,7 +332,7 @@ impl<M, C> Simulator<'_, M, C> {
                     o2,
                 );
                 stage_input(omega1, o2, dt / 2.0, stage);
-                rate(
+                rate!(
                     &mid,
                     &s_mid,
                     &v_mid,
@@ -304,7 +342,7 @@ impl<M, C> Simulator<'_, M, C> {
                     o3,
                 );
                 stage_input(omega1, o3, dt, stage);
-                rate(
+                rate!(
                     &here,
                     &s_here,
                     &v_here,
@@ -336,16 +374,16 @@ impl<M, C> Simulator<'_, M, C> {
             rho[k] = rho_k;
             node_gradients[k] = cost.state_cost_gradient(t_k, x_k);
             node_laws[k] = here.law;
+            later = Some(here);
             std::mem::swap(second_next, second_here);
         }
         Ok(())
     }
 
-    /// Ω̇ −= the policy's terms of Σᵢ ρᵢ·D²ₓf₁ⁱ and ∇²ℓ₁ that depend on the stage's ρ:
-    /// Σⱼ (aⱼ·Dₓcⱼ + Dₓcⱼᵀ·aⱼᵀ) with aⱼ = (Dₓhⱼ)ᵀρ, and Σⱼ σⱼ·D²ₓcⱼ with
-    /// σ = hᵀρ + R(c − u_ref).
-    #[allow(clippy::too_many_arguments)]
-    fn subtract_policy_terms<L, const NX: usize, const NU: usize>(
+    /// Ω̇ −= Σⱼ σⱼ·D²ₓcⱼ with σ = hᵀρ + R(c − u_ref): the policy's own curvature in
+    /// Σᵢ ρᵢ·D²ₓf₁ⁱ and ∇²ℓ₁ (nothing for an affine policy).
+    #[inline(always)]
+    fn subtract_policy_curvature<L, const NX: usize, const NU: usize>(
         &self,
         law: &L,
         k: usize,
@@ -357,22 +395,58 @@ impl<M, C> Simulator<'_, M, C> {
         M: ControlAffine<NX, NU>,
         L: ControlLaw<NX, NU> + ?Sized,
     {
-        let m = &point.law.jacobian;
-        for j in 0..NU {
-            let row = m.row(j);
-            if row.iter().all(|v| *v == 0.0) {
-                continue;
-            }
-            let a = values.rho_times(1 + j, rho);
-            for c in 0..NX {
-                for r in 0..NX {
-                    rate[(r, c)] -= a[r] * row[c] + row[r] * a[c];
-                }
-            }
+        if !law.has_curvature() {
+            return;
         }
         let sigma = values.fields().tr_mul(rho) + point.control_gradient;
         if let Some(h) = law.weighted_hessian(k, point.t, &point.x, &sigma) {
             *rate -= h;
+        }
+    }
+}
+
+/// `product` += (Ωh + [a₁ … a_NU] + ½·DₓcᵀR)·Dₓc with aⱼ = (Dₓhⱼ)ᵀρ: the closed loop's
+/// h·Dₓc in ΩDₓf₁, the cross terms Σⱼ aⱼ·Dₓcⱼ of Σᵢ ρᵢ·D²ₓf₁ⁱ and the policy's
+/// DₓcᵀRDₓc in ∇²ℓ₁, each through the symmetric part the rate takes, over the rows of
+/// Dₓc that are not zero.
+#[inline(always)]
+fn add_policy_product<M, const NX: usize, const NU: usize>(
+    point: &ClosedLoopPoint<NX, NU>,
+    values: &StructuredPoint<'_, M, NX, NU>,
+    rho: &SVector<f64, NX>,
+    omega: &SMatrix<f64, NX, NX>,
+    product: &mut SMatrix<f64, NX, NX>,
+) where
+    M: ControlAffine<NX, NU>,
+{
+    // Columns as arrays of known length (entry (r, c) is `.data.0[c][r]`), so the
+    // loops unroll and vectorize without bounds checks.
+    let m = &point.law.jacobian.data.0;
+    for j in 0..NU {
+        if m.iter().all(|column| column[j] == 0.0) {
+            continue;
+        }
+        // w = Ω·hⱼ + aⱼ + ½·(DₓcᵀR)ⱼ, over the nonzero entries of hⱼ (few, for most
+        // models).
+        let mut w = values.rho_times(1 + j, rho).data.0[0];
+        for (w_r, half) in w.iter_mut().zip(&point.half_weighted.data.0[j]) {
+            *w_r += half;
+        }
+        for (k, &h_kj) in point.fields.data.0[j].iter().enumerate() {
+            if h_kj != 0.0 {
+                let omega_k = &omega.data.0[k];
+                for r in 0..NX {
+                    w[r] += omega_k[r] * h_kj;
+                }
+            }
+        }
+        for (column, m_column) in product.data.0.iter_mut().zip(m) {
+            let m_jc = m_column[j];
+            if m_jc != 0.0 {
+                for r in 0..NX {
+                    column[r] += w[r] * m_jc;
+                }
+            }
         }
     }
 }

@@ -142,10 +142,23 @@ fn omega_rate<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
     product: &mut SMatrix<f64, NX, NX>,
     rate: &mut SMatrix<f64, NX, NX>,
 ) {
+    omega_times_dynamics(point.a, entries, omega, product);
+    omega_rate_from_product(model, point, layout, rho, product, rate);
+}
+
+/// `product` = Ω·A for A stored as [`DerivativeLayout::dynamics_jacobian`] writes it
+/// (densely, or one value per listed position), over its nonzero entries.
+#[inline(always)]
+fn omega_times_dynamics<const NX: usize>(
+    a: &SMatrix<f64, NX, NX>,
+    entries: DynamicsEntries<'_>,
+    omega: &SMatrix<f64, NX, NX>,
+    product: &mut SMatrix<f64, NX, NX>,
+) {
     product.as_mut_slice().fill(0.0);
     match entries {
         DynamicsEntries::Dense => {
-            for (i, a_column) in point.a.data.0.iter().enumerate() {
+            for (i, a_column) in a.data.0.iter().enumerate() {
                 for (k, &a_ki) in a_column.iter().enumerate() {
                     if a_ki != 0.0 {
                         add_scaled_column(product, omega, k, i, a_ki);
@@ -154,13 +167,25 @@ fn omega_rate<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
             }
         }
         DynamicsEntries::Listed(positions) => {
-            for (&a_ki, &(k, i)) in point.a.as_slice().iter().zip(positions) {
+            for (&a_ki, &(k, i)) in a.as_slice().iter().zip(positions) {
                 if a_ki != 0.0 {
                     add_scaled_column(product, omega, k, i, a_ki);
                 }
             }
         }
     }
+}
+
+/// Ω̇ = −(P + Pᵀ) − ∇²ℓ − Σᵢ ρᵢ D²ₓf₁ⁱ into `rate`, from P = ΩDₓf₁ in `product`.
+#[inline(always)]
+fn omega_rate_from_product<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+    model: &M,
+    point: &StagePoint<'_, NX>,
+    layout: &DerivativeLayout,
+    rho: &SVector<f64, NX>,
+    product: &SMatrix<f64, NX, NX>,
+    rate: &mut SMatrix<f64, NX, NX>,
+) {
     // Entry (r, c) of a matrix is `.data.0[c][r]`: columns as arrays of known length,
     // so these loops unroll and vectorize without bounds checks (cheaper, even on 12
     // states, than one triangle mirrored).
