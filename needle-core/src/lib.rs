@@ -34,8 +34,9 @@ mod test_models;
 
 pub use controller::{
     ActionKind, ApplicationTime, ClosedLoop, CsvObserver, FailurePolicy, FixedHorizonRun,
-    IterationRecord, LineSearch, NeedleController, NeedleControllerBuilder, NonConvexPolicy,
-    Observer, Order, RecedingHorizon, StepReport, Window, run_receding_horizon,
+    IterationRecord, LineSearch, NEGLIGIBLE_DECREASE_WITH_FEEDBACK, NeedleController,
+    NeedleControllerBuilder, NonConvexPolicy, Observer, Order, RecedingHorizon, StepReport, Window,
+    run_receding_horizon,
 };
 pub use cost::{Cost, QuadraticCost};
 pub use derivatives::{Derivatives, PointDerivatives};

@@ -725,3 +725,85 @@ fn a_non_finite_policy_and_a_singular_first_order_weight_are_typed_errors() {
             .is_ok()
     );
 }
+
+/// Under a feedback policy a step whose action promises less than
+/// `negligible_decrease`·J₀ (−MIG·d₀ with d₀ the first duration) searches nothing and
+/// stores nothing; with 0 it searches as Algorithm 1 does; far from the goal the
+/// default still acts; a negative or NaN ratio is refused at build.
+#[test]
+fn a_negligible_decrease_is_not_searched_for() {
+    let weights = SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 10.0, 1.0, 1.0));
+    let upright = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let cost = QuadraticCost::new(weights, SMatrix::<f64, 1, 1>::new(0.1), weights, upright)
+        .unwrap()
+        .with_angles(&[0, 1])
+        .unwrap();
+    let model = Pendubot::default();
+    let lqr = Lqr::at_equilibrium(&model, &cost, upright, SVector::zeros()).unwrap();
+    // The LQR's cost-to-go as P₁: near upright the LQR is then nearly optimal.
+    let cost = QuadraticCost::new(
+        weights,
+        SMatrix::<f64, 1, 1>::new(0.1),
+        *lqr.cost_to_go(),
+        upright,
+    )
+    .unwrap()
+    .with_angles(&[0, 1])
+    .unwrap();
+    let initial = 0.1;
+    let builder = |order: Order| {
+        NeedleController::builder(model.clone(), cost.clone())
+            .order(order)
+            .horizon(1.0)
+            .line_search(LineSearch::Duration {
+                initial,
+                halvings: 12,
+                armijo: 1e-3,
+            })
+            .bounds(SVector::from([-15.0]), SVector::from([15.0]))
+            .default_policy(lqr.clone())
+    };
+    let ratio = needle::core::NEGLIGIBLE_DECREASE_WITH_FEEDBACK;
+    for order in [Order::First, Order::Second] {
+        let (mut skipped, mut searched) = (0, 0);
+        for offset in [1e-6, 1e-4, 1e-2, 0.3] {
+            let x = upright + Vector4::new(offset, -offset, 0.0, 0.0);
+            let by_default = builder(order).build().unwrap().step(0.0, &x).unwrap();
+            let always = builder(order)
+                .negligible_decrease(0.0)
+                .build()
+                .unwrap()
+                .step(0.0, &x)
+                .unwrap();
+            assert_eq!(by_default.mig.to_bits(), always.mig.to_bits());
+            assert!(always.mig >= 0.0 || always.line_search_trials > 0);
+            let negligible = -by_default.mig * initial < ratio * by_default.cost_before;
+            if negligible {
+                skipped += 1;
+                assert_eq!(by_default.line_search_trials, 0, "{order:?} at {offset}");
+                assert!(!by_default.accepted);
+                assert_eq!(by_default.cost_after, by_default.cost_before);
+            } else {
+                searched += 1;
+                assert_eq!(
+                    by_default.line_search_trials, always.line_search_trials,
+                    "{order:?} at {offset}"
+                );
+            }
+        }
+        // Near the goal the step skips; 0.3 rad off it searches.
+        assert!(
+            skipped >= 1 && searched >= 1,
+            "{order:?}: {skipped} skipped, {searched} searched"
+        );
+    }
+    for bad in [-1e-3, f64::NAN, f64::INFINITY] {
+        assert!(matches!(
+            builder(Order::Second).negligible_decrease(bad).build(),
+            Err(needle::Error::InvalidArgument {
+                what: "negligible decrease",
+                ..
+            })
+        ));
+    }
+}

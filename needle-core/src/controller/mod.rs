@@ -231,6 +231,11 @@ pub struct ClosedLoop<const NX: usize, const NU: usize> {
     pub fallbacks: Vec<(f64, Error)>,
 }
 
+/// The default [`negligible_decrease`](NeedleControllerBuilder::negligible_decrease)
+/// under a feedback default policy: a step skips its line search when its action
+/// promises less than this fraction of J₀.
+pub const NEGLIGIBLE_DECREASE_WITH_FEEDBACK: f64 = 1e-6;
+
 /// The most sample times one run may have.
 pub const MAX_SAMPLES: usize = 100_000_000;
 
@@ -362,6 +367,7 @@ where
                 reuse_rollout: true,
                 step_budget: None,
                 actions_per_sample: 1,
+                negligible_decrease: None,
             },
         }
     }

@@ -29,6 +29,8 @@ pub(super) struct Options<const NU: usize> {
     pub(super) reuse_rollout: bool,
     pub(super) step_budget: Option<std::time::Duration>,
     pub(super) actions_per_sample: usize,
+    /// `None`: the default for the policy, resolved in `build`.
+    pub(super) negligible_decrease: Option<f64>,
 }
 
 /// The validated settings of a built controller: the builder's options plus the grid.
@@ -37,6 +39,8 @@ pub(super) struct Settings<const NU: usize> {
     pub(super) options: Options<NU>,
     pub(super) horizon: Horizon,
     pub(super) sample_time: f64,
+    /// The resolved [`NeedleControllerBuilder::negligible_decrease`].
+    pub(super) negligible_decrease: f64,
 }
 
 /// Builds a [`NeedleController`], validating every setting in [`build`](Self::build).
@@ -179,6 +183,22 @@ where
         self.options.actions_per_sample = actions;
         self
     }
+    /// The decrease too small to search for, as a fraction of J₀ (default
+    /// [`NEGLIGIBLE_DECREASE_WITH_FEEDBACK`](super::NEGLIGIBLE_DECREASE_WITH_FEEDBACK)
+    /// under a feedback [`default_policy`](Self::default_policy), 0 under the open-loop
+    /// default): a step whose chosen action promises, to first order over the line
+    /// search's longest duration d₀, a decrease −MIG·d₀ below `ratio`·J₀ runs no line
+    /// search and stores nothing, so the default control stands.
+    ///
+    /// Near a goal that a feedback policy holds, what is left to gain is J's
+    /// nonlinearity, orders of magnitude below J₀, and below what a simulation can
+    /// resolve once J₀ itself is small: every candidate of the line search would be
+    /// simulated only to be rejected. With 0, every step whose action promises any
+    /// decrease searches (the paper's Algorithm 1).
+    pub fn negligible_decrease(mut self, ratio: f64) -> Self {
+        self.options.negligible_decrease = Some(ratio);
+        self
+    }
     /// Whether a step may reuse the trajectory the previous step predicted instead of
     /// simulating the default control again (default true).
     ///
@@ -302,6 +322,17 @@ where
                 format!("{} must be ≥ 0", self.options.tolerance),
             ));
         }
+        let negligible_decrease = match self.options.negligible_decrease {
+            Some(ratio) if !ratio.is_finite() || ratio < 0.0 => {
+                return Err(invalid(
+                    "negligible decrease",
+                    format!("{ratio} must be finite and ≥ 0"),
+                ));
+            }
+            Some(ratio) => ratio,
+            None if self.policy.is_feedback() => super::NEGLIGIBLE_DECREASE_WITH_FEEDBACK,
+            None => 0.0,
+        };
         let n = horizon.steps();
         let x0 = SVector::<f64, NX>::zeros();
         let adjoint_workspace = integrate::AdjointWorkspace::new(&self.model);
@@ -311,6 +342,7 @@ where
                 options: self.options,
                 horizon,
                 sample_time: ts,
+                negligible_decrease,
             },
             model: self.model,
             policy: self.policy,

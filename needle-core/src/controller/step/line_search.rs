@@ -96,6 +96,17 @@ where
         }
     }
 
+    /// The longest duration the line search tries: its initial one (λ₀ for
+    /// [`LineSearch::Magnitude`], whose candidates all last λ₀).
+    pub(super) fn longest_duration(&self) -> f64 {
+        match self.settings.options.line_search {
+            LineSearch::Duration { initial, .. }
+            | LineSearch::ModelGuidedDuration { initial, .. }
+            | LineSearch::SensitivityGuidedDuration { initial, .. } => initial,
+            LineSearch::Magnitude { .. } => self.settings.options.lambda,
+        }
+    }
+
     /// The MIH that guides the line search (J₀ + d·MIG + ½d²·MIH): second order's own;
     /// under [`LineSearch::SensitivityGuidedDuration`] first order's estimate (its
     /// Ω term by a forward sensitivity); otherwise 0, which guides nothing.

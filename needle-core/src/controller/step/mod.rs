@@ -99,7 +99,9 @@ where
         self.integrate_adjoints(t0)?;
         let (k, action) = self.choose_application_time(t0)?;
         let mut report = self.report_at(t0, j0, k, &action)?;
-        if action.predicted >= 0.0 && report.mig >= 0.0 {
+        let ratio = self.settings.negligible_decrease;
+        let negligible = ratio > 0.0 && -report.mig * self.longest_duration() < ratio * j0.abs();
+        if (action.predicted >= 0.0 && report.mig >= 0.0) || negligible {
             self.prediction = predicting.then_some(0);
             self.apply_policy(t0);
             return Ok(report);
