@@ -107,15 +107,16 @@ impl ControlAffine<4, 1> for CartPendulumByHand {
 }
 
 /// One control step of a clone of `controller` from `x` at time `t`, as benchmark `name`.
-fn bench_step<S, C, const NX: usize, const NU: usize>(
+fn bench_step<S, C, P, const NX: usize, const NU: usize>(
     group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
     name: impl Into<String>,
-    controller: &NeedleController<S, NX, NU, C>,
+    controller: &NeedleController<S, NX, NU, C, P>,
     t: f64,
     x: &SVector<f64, NX>,
 ) where
     S: ControlAffine<NX, NU> + Clone,
     C: Cost<NX, NU> + Clone,
+    P: DefaultPolicy<NX, NU> + Clone,
 {
     group.bench_function(name.into(), |b| {
         b.iter_batched_ref(
@@ -497,6 +498,136 @@ fn quadrotor(c: &mut Criterion) {
     group.finish();
 }
 
+/// A step over an LQR default policy beside the same step over the open-loop default,
+/// from the same state: the open-loop controller's closed loop for 1 s from the
+/// benchmark's start, the policy's controller stepped along the same measured states
+/// (so each holds its own stored actions). Quadrotor: [`needle::quadrotor::
+/// hovering_controller`] against [`needle::quadrotor::quadrotor_controller`], from the
+/// hover start; cart pendulum: the benchmarked cart configuration with and without the
+/// LQR at upright (P₁ = its cost-to-go for both), 1 s into the swing-up. How many
+/// durations each step simulates is printed once (it differs between the two).
+fn policy_overhead(c: &mut Criterion) {
+    use needle::core::policy::Lqr;
+    use needle::models::Quadrotor;
+    fn warmed_alike<S, C, P, const NX: usize, const NU: usize>(
+        mut open: NeedleController<S, NX, NU, C>,
+        mut policy: NeedleController<S, NX, NU, C, P>,
+        x0: SVector<f64, NX>,
+        seconds: f64,
+    ) -> (
+        NeedleController<S, NX, NU, C>,
+        NeedleController<S, NX, NU, C, P>,
+        SVector<f64, NX>,
+    )
+    where
+        S: ControlAffine<NX, NU> + Clone,
+        C: Cost<NX, NU> + Clone,
+        P: DefaultPolicy<NX, NU> + Clone,
+    {
+        let run = open.run(x0, seconds).unwrap();
+        for (k, x) in run.states[..run.states.len() - 1].iter().enumerate() {
+            policy.step(run.times[k], x).unwrap();
+            policy.advance();
+        }
+        (open, policy, *run.states.last().unwrap())
+    }
+    fn trials<S, C, P, const NX: usize, const NU: usize>(
+        c: &NeedleController<S, NX, NU, C, P>,
+        t: f64,
+        x: &SVector<f64, NX>,
+    ) -> u32
+    where
+        S: ControlAffine<NX, NU> + Clone,
+        C: Cost<NX, NU> + Clone,
+        P: DefaultPolicy<NX, NU> + Clone,
+    {
+        c.clone().step(t, x).unwrap().line_search_trials
+    }
+    let mut group = c.benchmark_group("policy_overhead_quadrotor_T1_dt0.01");
+    let model = Quadrotor::default();
+    let mut start = SVector::<f64, 12>::zeros();
+    start[0] = 1.0;
+    start[1] = 1.0;
+    start[2] = -0.5;
+    start[5] = 0.5;
+    for order in [Order::First, Order::Second] {
+        let open = needle::quadrotor::quadrotor_controller(
+            order,
+            needle::quadrotor::quadrotor_cost(&model, None),
+        )
+        .unwrap();
+        let policy = needle::quadrotor::hovering_controller(order).unwrap();
+        let (open, policy, x) = warmed_alike(open, policy, start, 1.0);
+        eprintln!(
+            "quadrotor {order:?}: durations simulated, open-loop default {}, LQR default {}",
+            trials(&open, 1.0, &x),
+            trials(&policy, 1.0, &x)
+        );
+        bench_step(
+            &mut group,
+            format!("{order:?}_open_loop_default"),
+            &open,
+            1.0,
+            &x,
+        );
+        bench_step(
+            &mut group,
+            format!("{order:?}_lqr_default"),
+            &policy,
+            1.0,
+            &x,
+        );
+    }
+    group.finish();
+    let mut group = c.benchmark_group("policy_overhead_cart_pendulum_T1.2_dt0.01");
+    let cart = CartPendulum::default();
+    let lqr = Lqr::at_equilibrium(&cart, &cart_cost(), SVector::zeros(), SVector::zeros()).unwrap();
+    let swing_up = cart_cost();
+    let cost = QuadraticCost::new(
+        *swing_up.q(),
+        *swing_up.r(),
+        *lqr.cost_to_go(),
+        SVector::zeros(),
+    )
+    .unwrap()
+    .with_angles(&[0])
+    .unwrap();
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    for order in [Order::First, Order::Second] {
+        let builder = || {
+            NeedleController::builder(cart.clone(), cost.clone())
+                .order(order)
+                .horizon(1.2)
+                .dt(0.01)
+                .lambda(1e-3)
+                .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+        };
+        let open = builder().build().unwrap();
+        let policy = builder().default_policy(lqr.clone()).build().unwrap();
+        let (open, policy, x) = warmed_alike(open, policy, x0, 1.0);
+        eprintln!(
+            "cart pendulum {order:?}: durations simulated, open-loop default {}, LQR default {}",
+            trials(&open, 1.0, &x),
+            trials(&policy, 1.0, &x)
+        );
+        bench_step(
+            &mut group,
+            format!("{order:?}_open_loop_default"),
+            &open,
+            1.0,
+            &x,
+        );
+        bench_step(
+            &mut group,
+            format!("{order:?}_lqr_default"),
+            &policy,
+            1.0,
+            &x,
+        );
+    }
+    group.finish();
+}
+
 /// The same models read from text at run time against the derived ones, side by side:
 /// one control step of the cart pendulum (1 s into the swing-up) and of the quadrotor
 /// (1 s into the hover), both orders.
@@ -626,6 +757,7 @@ criterion_group!(
     runtime_models,
     front::peers,
     quadrotor,
+    policy_overhead,
     scaling_in_inputs,
     line_search_choices,
     ad_overhead,

@@ -18,6 +18,7 @@ use needle::nalgebra::SVector;
 use needle::paper;
 use needle::prelude::*;
 use needle::{quadrotor, robustness};
+use rayon::prelude::*;
 use serde_json::json;
 use std::time::Instant;
 use support::{Output, Series, line_plot, median, path_plot, time_us};
@@ -33,12 +34,21 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Scenario {
-    /// From (1, 1, −0.5) m (1.5 m off) with yaw 0.5 rad to hover at the origin, 8 s
+    /// From (1, 1, −0.5) m (1.5 m off) with yaw 0.5 rad to hover at the origin, 8 s,
+    /// then from seeded random starts: needle of both orders over the LQR at hover
+    /// (and over the open-loop default) and iLQR-MPC
     Hover {
         /// Also write `animation.gif`: top view (x, y) and side view (x, z), every
         /// method with its trail
         #[arg(long)]
         animate: bool,
+        /// How many random starts (offsets ≤ 1.2 m, yaw ≤ 1 rad, tilt ≤ 0.2 rad) every
+        /// method flies from; 0 for none
+        #[arg(long, default_value_t = quadrotor::RANDOM_HOVER_STARTS)]
+        random_starts: usize,
+        /// The seed of the random starts
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
     },
     /// Along a horizontal circle of radius 1 m at 1 rad/s (a time-varying reference), 8 s
     Track,
@@ -48,6 +58,8 @@ enum Scenario {
 type Reference = Option<fn(f64) -> SVector<f64, 12>>;
 
 const DURATION: f64 = 8.0;
+/// A tilt above which a flight counts as flipped (rad).
+const FLIP_TILT: f64 = 1.2;
 const STEPS: usize = (DURATION / paper::DT) as usize;
 
 /// One closed loop: the plant's states, the applied controls and every step's time,
@@ -77,8 +89,8 @@ impl Run {
     }
 
     /// Runs and times one step — wall clock and thread CPU time (NaN where the thread's
-    /// CPU clock cannot be read) — then times one run of the unit beside it.
-    fn timed<T>(&mut self, step: impl FnOnce() -> T) -> T {
+    /// CPU clock cannot be read) — then, with `unit`, times one run of the unit beside it.
+    fn timed<T>(&mut self, unit: bool, step: impl FnOnce() -> T) -> T {
         let cpu = ThreadTime::try_now().ok();
         let start = Instant::now();
         let result = step();
@@ -87,60 +99,100 @@ impl Run {
             .and_then(|c| c.try_elapsed().ok())
             .map_or(f64::NAN, |d| d.as_secs_f64() * 1e6);
         self.step_cpu_us.push(cpu_us);
-        self.forward_us.push(time_forward_once());
+        if unit {
+            self.forward_us.push(time_forward_once());
+        }
         result
     }
 }
 
-/// The loop a robot runs with a needle controller: measure (here: the simulated
-/// plant's state), step, apply the first control cell for one sample, advance.
-fn needle_loop(
-    name: &'static str,
-    order: Order,
+/// A controller of the comparison: needle of either order over the LQR at hover or over
+/// the open-loop default, or iLQR as MPC.
+#[derive(Clone, Copy)]
+enum Method {
+    /// Needle over [`quadrotor::hovering_controller`]'s LQR default policy.
+    NeedleOverLqr(Order),
+    /// Needle over the open-loop default ([`quadrotor::quadrotor_controller`]).
+    NeedleOpenLoop(Order),
+    /// iLQR as MPC, warm-started and shifted.
+    IlqrMpc,
+}
+
+/// One sample of a controller: from the measured state at time t, the control the
+/// plant holds for the next sample (the controller then moves on by one sample).
+type Planner = Box<dyn FnMut(f64, &SVector<f64, 12>) -> Result<SVector<f64, 4>, needle::Error>>;
+
+/// The controller of `method` as the loop a robot runs with it: measure (here: the
+/// simulated plant's state), step, apply the first control cell, advance.
+fn planner(method: Method, reference: Reference) -> Result<Planner, needle::Error> {
+    let model = Quadrotor::default();
+    Ok(match method {
+        Method::NeedleOverLqr(order) => {
+            let mut c = quadrotor::hovering_controller(order)?;
+            Box::new(move |t, x| {
+                c.step(t, x)?;
+                let u = c.controls()[0];
+                c.advance();
+                Ok(u)
+            })
+        }
+        Method::NeedleOpenLoop(order) => {
+            let mut c = quadrotor::quadrotor_controller(
+                order,
+                quadrotor::quadrotor_cost(&model, reference),
+            )?;
+            Box::new(move |t, x| {
+                c.step(t, x)?;
+                let u = c.controls()[0];
+                c.advance();
+                Ok(u)
+            })
+        }
+        Method::IlqrMpc => {
+            let bounds = quadrotor::quadrotor_bounds(&model);
+            let cost = quadrotor::quadrotor_cost(&model, reference);
+            let mut ilqr = Ilqr::new(model, cost, Horizon::new(1.0, paper::DT)?, Some(bounds))?;
+            let mut log = Vec::with_capacity(robustness::ILQR_MPC_ITERATIONS);
+            Box::new(move |t, x| {
+                ilqr.mpc_step(t, x, robustness::ILQR_MPC_ITERATIONS, &mut log)?;
+                let u = ilqr.controls()[0];
+                ilqr.shift(1);
+                Ok(u)
+            })
+        }
+    })
+}
+
+/// The closed loop of `method` from `x0` for the scenario's duration on the plant
+/// (RK4 of the model), every step timed; with `unit`, one run of the unit is timed
+/// after every step.
+fn fly(
+    (method, name): (Method, &'static str),
     x0: SVector<f64, 12>,
     reference: Reference,
+    unit: bool,
 ) -> Result<Run, needle::Error> {
     let model = Quadrotor::default();
-    let mut controller =
-        quadrotor::quadrotor_controller(order, quadrotor::quadrotor_cost(&model, reference))?;
+    let mut plan = planner(method, reference)?;
     let mut run = Run::new(name, x0);
     let mut x = x0;
     for i in 0..STEPS {
         let t = i as f64 * paper::DT;
-        run.timed(|| controller.step(t, &x))?;
-        let u = controller.controls()[0];
+        let u = run.timed(unit, || plan(t, &x))?;
         x = rk4_step(&model, &x, &u, paper::DT);
-        controller.advance();
         run.controls.push(u);
         run.states.push(x);
     }
     Ok(run)
 }
 
-/// The same loop with iLQR as MPC, two iterations per sample, warm-started and shifted.
-fn ilqr_loop(x0: SVector<f64, 12>, reference: Reference) -> Result<Run, needle::Error> {
-    let model = Quadrotor::default();
-    let bounds = quadrotor::quadrotor_bounds(&model);
-    let cost = quadrotor::quadrotor_cost(&model, reference);
-    let mut ilqr = Ilqr::new(
-        model.clone(),
-        cost,
-        Horizon::new(1.0, paper::DT)?,
-        Some(bounds),
-    )?;
-    let mut log = Vec::with_capacity(robustness::ILQR_MPC_ITERATIONS);
-    let mut run = Run::new("ilqr_mpc", x0);
-    let mut x = x0;
-    for i in 0..STEPS {
-        let t = i as f64 * paper::DT;
-        run.timed(|| ilqr.mpc_step(t, &x, robustness::ILQR_MPC_ITERATIONS, &mut log))?;
-        let u = ilqr.controls()[0];
-        x = rk4_step(&model, &x, &u, paper::DT);
-        ilqr.shift(1);
-        run.controls.push(u);
-        run.states.push(x);
+/// From when the distance stays below 5 cm to the end (s), if it does.
+fn within_5cm_from(distances: &[f64]) -> Option<f64> {
+    match distances.iter().rposition(|d| *d >= 0.05) {
+        None => Some(0.0),
+        Some(k) if k + 1 < distances.len() => Some((k + 1) as f64 * paper::DT),
+        Some(_) => None,
     }
-    Ok(run)
 }
 
 /// The time of one [`forward_by_hand`] from a fixed state (µs).
@@ -173,7 +225,14 @@ fn forward_simulation_us() -> f64 {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cli = Cli::parse();
-    let animate = matches!(cli.scenario, Scenario::Hover { animate: true });
+    let (animate, random_starts, seed) = match cli.scenario {
+        Scenario::Hover {
+            animate,
+            random_starts,
+            seed,
+        } => (animate, random_starts, seed),
+        Scenario::Track => (false, 0, 0),
+    };
     let (scenario, x0, reference): (&str, SVector<f64, 12>, Reference) = match cli.scenario {
         Scenario::Hover { .. } => {
             let mut x0 = SVector::zeros();
@@ -191,11 +250,32 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let out = Output::new("quadrotor", scenario, &cli.output)?;
     let forward = forward_simulation_us();
-    let runs = [
-        needle_loop("first_order", Order::First, x0, reference)?,
-        needle_loop("second_order", Order::Second, x0, reference)?,
-        ilqr_loop(x0, reference)?,
-    ];
+    let methods: Vec<(Method, &'static str)> = if reference.is_none() {
+        vec![
+            (Method::NeedleOverLqr(Order::First), "first_order"),
+            (Method::NeedleOverLqr(Order::Second), "second_order"),
+            (
+                Method::NeedleOpenLoop(Order::First),
+                "first_order_open_loop_default",
+            ),
+            (
+                Method::NeedleOpenLoop(Order::Second),
+                "second_order_open_loop_default",
+            ),
+            (Method::IlqrMpc, "ilqr_mpc"),
+        ]
+    } else {
+        // An LQR at hover would pull toward the origin, off the circle.
+        vec![
+            (Method::NeedleOpenLoop(Order::First), "first_order"),
+            (Method::NeedleOpenLoop(Order::Second), "second_order"),
+            (Method::IlqrMpc, "ilqr_mpc"),
+        ]
+    };
+    let runs = methods
+        .iter()
+        .map(|m| fly(*m, x0, reference, true))
+        .collect::<Result<Vec<Run>, _>>()?;
     let target = |t: f64| reference.map_or(SVector::zeros(), |f| f(t));
     let distance = |k: usize, x: &SVector<f64, 12>| {
         (x.fixed_rows::<3>(0) - target(k as f64 * paper::DT).fixed_rows::<3>(0)).norm()
@@ -204,7 +284,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "quadrotor {scenario}: T = 1 s, dt = tₛ = 0.01 s, λ₀ = 1e-3, {DURATION} s; one hand-written forward RK4 simulation of the horizon: {forward:.1} µs before the runs (× forward: to the same simulation timed after every step of the run)"
     ));
     out.say(format!(
-        "{:<14} {:>14} {:>16} {:>13} {:>14} {:>12} {:>10} {:>10} {:>13}",
+        "{:<30} {:>14} {:>16} {:>13} {:>14} {:>12} {:>10} {:>10} {:>13}",
         "method",
         "final dist (m)",
         "within 5 cm (s)",
@@ -226,16 +306,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .enumerate()
             .map(|(k, x)| distance(k, x))
             .collect();
-        let within = match distances.iter().rposition(|d| *d >= 0.05) {
-            None => Some(0.0),
-            Some(k) if k + 1 < distances.len() => Some((k + 1) as f64 * paper::DT),
-            Some(_) => None,
-        };
-        let tilt = run
-            .states
-            .iter()
-            .map(|x| (x[3].cos() * x[4].cos()).clamp(-1.0, 1.0).acos())
-            .fold(0.0, f64::max);
+        let within = within_5cm_from(&distances);
+        let tilt = run.states.iter().map(quadrotor::tilt).fold(0.0, f64::max);
         let rms = (distances.iter().map(|d| d * d).sum::<f64>() / distances.len() as f64).sqrt();
         let mut times = run.step_us.clone();
         let step_median = median(&mut times);
@@ -247,7 +319,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let cpu_max = cpu_times.iter().copied().fold(0.0, f64::max);
         let final_distance = *distances.last().expect("states");
         out.say(format!(
-            "{:<14} {final_distance:>14.4} {:>16} {tilt:>13.3} {rms:>14.4} {step_median:>12.1} {step_max:>10.1} {:>10.1} {:>13}",
+            "{:<30} {final_distance:>14.4} {:>16} {tilt:>13.3} {rms:>14.4} {step_median:>12.1} {step_max:>10.1} {:>10.1} {:>13}",
             run.name,
             within.map_or("-".to_owned(), |t| format!("{t:.2}")),
             step_median / run_forward,
@@ -388,6 +460,68 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         false,
     )?;
     report.insert("forward_simulation_us".to_owned(), json!(forward));
+    if random_starts > 0 {
+        let starts = quadrotor::random_hover_starts(seed, random_starts);
+        out.say(format!(
+            "from {random_starts} random starts (seed {seed}; offsets ≤ 1.2 m, yaw ≤ 1 rad, tilt ≤ 0.2 rad, at rest), {DURATION} s each:"
+        ));
+        out.say(format!(
+            "{:<30} {:>8} {:>22} {:>16}",
+            "method", "flips", "within 5 cm by 4 s", "final dist max"
+        ));
+        let mut random = serde_json::Map::new();
+        for &(method, name) in &methods {
+            let flights: Vec<Option<(f64, Option<f64>, f64)>> = starts
+                .par_iter()
+                .map(|x0| {
+                    fly((method, name), *x0, None, false).ok().map(|run| {
+                        let distances: Vec<f64> = run
+                            .states
+                            .iter()
+                            .map(|x| x.fixed_rows::<3>(0).norm())
+                            .collect();
+                        let tilt = run.states.iter().map(quadrotor::tilt).fold(0.0, f64::max);
+                        (tilt, within_5cm_from(&distances), distances[STEPS])
+                    })
+                })
+                .collect();
+            // A flight whose controller failed counts as neither held nor flown safely.
+            let flips = flights
+                .iter()
+                .filter(|f| f.is_none_or(|(tilt, _, _)| tilt > FLIP_TILT))
+                .count();
+            let held = flights
+                .iter()
+                .filter(|f| f.is_some_and(|(_, within, _)| within.is_some_and(|t| t <= 4.0)))
+                .count();
+            let worst_final = flights
+                .iter()
+                .map(|f| f.map_or(f64::INFINITY, |(_, _, d)| d))
+                .fold(0.0, f64::max);
+            out.say(format!(
+                "{name:<30} {flips:>8} {:>22} {worst_final:>16.3e}",
+                format!("{held}/{random_starts}")
+            ));
+            random.insert(
+                name.to_owned(),
+                json!({
+                    "flips": flips,
+                    "within_5cm_by_4s": held,
+                    "final_distance_max_m": worst_final,
+                    "failed": flights.iter().filter(|f| f.is_none()).count(),
+                }),
+            );
+        }
+        report.insert(
+            "random_starts".to_owned(),
+            json!({
+                "count": random_starts,
+                "seed": seed,
+                "flip_tilt_rad": FLIP_TILT,
+                "methods": random,
+            }),
+        );
+    }
     if animate {
         let shown: Vec<_> = runs
             .iter()

@@ -1,6 +1,7 @@
 //! The quadrotor's scenarios (not in the paper): its input bounds, its tracking cost,
 //! the tuned controller of the `quadrotor` example and the circle it tracks.
 
+use crate::core::policy::Lqr;
 use crate::core::{
     ControlAffine, Error, LineSearch, NeedleController, NeedleControllerBuilder, Order,
     QuadraticCost,
@@ -8,6 +9,7 @@ use crate::core::{
 use crate::models::Quadrotor;
 use crate::nalgebra::{SMatrix, SVector};
 use crate::paper::DT;
+use rand::{RngExt, SeedableRng};
 
 /// The quadrotor's input bounds: thrust in [0, 2·m·g], each torque within ±0.1 N·m.
 pub fn quadrotor_bounds(model: &Quadrotor) -> (SVector<f64, 4>, SVector<f64, 4>) {
@@ -88,4 +90,75 @@ pub fn quadrotor_circle(t: f64) -> SVector<f64, 12> {
     x[6] = -t.sin();
     x[7] = t.cos();
     x
+}
+
+/// The LQR at hover (the origin, level, thrust m·g) for [`quadrotor_cost`]'s Q and R.
+///
+/// # Errors
+/// As [`Lqr::at_equilibrium`].
+pub fn hover_lqr(model: &Quadrotor) -> Result<Lqr<12, 4>, Error> {
+    let cost = quadrotor_cost(model, None);
+    Lqr::at_equilibrium(model, &cost, SVector::zeros(), hover_control(model))
+}
+
+/// The hover control: thrust m·g, no torque.
+pub fn hover_control(model: &Quadrotor) -> SVector<f64, 4> {
+    SVector::from([model.hover_thrust(), 0.0, 0.0, 0.0])
+}
+
+/// The controller of the `quadrotor -- hover` scenario: [`quadrotor_controller`]'s
+/// settings over the LQR at hover ([`hover_lqr`]) as the default policy, with the
+/// LQR's cost-to-go P as the terminal weight P₁ (the infinite-horizon cost beyond the
+/// horizon, so the actions do not undo what the LQR holds).
+///
+/// # Errors
+/// As [`hover_lqr`] and [`NeedleControllerBuilder::build`].
+pub fn hovering_controller(
+    order: Order,
+) -> Result<NeedleController<Quadrotor, 12, 4, QuadraticCost<12, 4>, Lqr<12, 4>>, Error> {
+    let model = Quadrotor::default();
+    let lqr = hover_lqr(&model)?;
+    let cost = quadrotor_cost(&model, None);
+    let cost = QuadraticCost::new(*cost.q(), *cost.r(), *lqr.cost_to_go(), SVector::zeros())?
+        .with_angles(&[3, 4, 5])?
+        .with_control_reference(hover_control(&model))?;
+    let bounds = quadrotor_bounds(&model);
+    quadrotor_builder(model, bounds, order, cost)
+        .default_policy(lqr)
+        .build()
+}
+
+/// How many random starts the hover scenario flies from.
+pub const RANDOM_HOVER_STARTS: usize = 48;
+
+/// `count` seeded random hover starts: the position uniform in the ball of radius
+/// 1.2 m around the goal, yaw uniform in ±1 rad, a tilt of up to 0.2 rad (its size
+/// uniform, its direction uniform in roll and pitch), at rest.
+pub fn random_hover_starts(seed: u64, count: usize) -> Vec<SVector<f64, 12>> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..count)
+        .map(|_| {
+            let mut x = SVector::<f64, 12>::zeros();
+            loop {
+                let p = SVector::<f64, 3>::from_fn(|_, _| rng.random_range(-1.2..1.2));
+                if p.norm() <= 1.2 {
+                    x.fixed_rows_mut::<3>(0).copy_from(&p);
+                    break;
+                }
+            }
+            let (tilt, direction) = (
+                rng.random_range(0.0..0.2),
+                rng.random_range(0.0..std::f64::consts::TAU),
+            );
+            x[3] = tilt * direction.cos();
+            x[4] = tilt * direction.sin();
+            x[5] = rng.random_range(-1.0..1.0);
+            x
+        })
+        .collect()
+}
+
+/// The tilt of the body from level, acos(cos φ·cos θ) (rad).
+pub fn tilt(x: &SVector<f64, 12>) -> f64 {
+    (x[3].cos() * x[4].cos()).clamp(-1.0, 1.0).acos()
 }

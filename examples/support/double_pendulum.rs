@@ -149,8 +149,14 @@ where
         balance::ILQR_HORIZON
     ));
     out.say(format!(
-        "{:<24} {:>16} {:>14} {:>12} {:>12} {:>12}",
-        "method", "balanced from (s)", "random starts", "total cost", "median µs", "max µs"
+        "{:<24} {:>16} {:>14} {:>12} {:>18} {:>12} {:>12}",
+        "method",
+        "balanced from (s)",
+        "random starts",
+        "total cost",
+        "random cost median",
+        "median µs",
+        "max µs"
     ));
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let starts: Vec<Vector4<f64>> = (0..RANDOM_STARTS)
@@ -173,15 +179,18 @@ where
         let label = method.label();
         let run = run_method(&model, method, Vector4::new(0.1, 0.0, 0.0, 0.0), duration)?;
         let balanced = balance::balanced_from(&run.times, &run.states);
-        let random: Vec<Option<f64>> = starts
+        // Each start's balancing time and closed-loop cost (infinite where the
+        // controller failed).
+        let random: Vec<(Option<f64>, f64)> = starts
             .par_iter()
-            .map(|x0| {
-                run_method(&model, method, *x0, duration)
-                    .ok()
-                    .and_then(|r| balance::balanced_from(&r.times, &r.states))
+            .map(|x0| match run_method(&model, method, *x0, duration) {
+                Ok(r) => (balance::balanced_from(&r.times, &r.states), r.total_cost),
+                Err(_) => (None, f64::INFINITY),
             })
             .collect();
-        let random_balanced = random.iter().filter(|b| b.is_some()).count();
+        let random_balanced = random.iter().filter(|(b, _)| b.is_some()).count();
+        let mut random_costs: Vec<f64> = random.iter().map(|(_, c)| *c).collect();
+        let random_cost_median = median(&mut random_costs);
         let distances: Vec<f64> = run
             .states
             .iter()
@@ -234,7 +243,7 @@ where
         }
         let shown = |b: Option<f64>| b.map_or("never".to_owned(), |t| format!("{t:.2}"));
         out.say(format!(
-            "{label:<24} {:>16} {:>11}/{RANDOM_STARTS} {:>12.2} {step_median:>12.1} {step_max:>12.1}",
+            "{label:<24} {:>16} {:>11}/{RANDOM_STARTS} {:>12.2} {random_cost_median:>18.2} {step_median:>12.1} {step_max:>12.1}",
             shown(balanced),
             random_balanced,
             run.total_cost
@@ -246,6 +255,7 @@ where
                 "random_starts_balanced": random_balanced,
                 "random_starts": RANDOM_STARTS,
                 "total_cost": run.total_cost,
+                "random_starts_cost_median": random_cost_median,
                 "step_us_median": step_median,
                 "step_us_max": step_max,
                 "closest_to_upright_rad": closest,
