@@ -501,7 +501,8 @@ fn quadrotor(c: &mut Criterion) {
 /// A step over an LQR default policy beside the same step over the open-loop default,
 /// from the same state: the open-loop controller's closed loop for 1 s from the
 /// benchmark's start, the policy's controller stepped along the same measured states
-/// (so each holds its own stored actions). Quadrotor: [`needle::quadrotor::
+/// (so each holds its own stored actions), neither reusing its predicted rollout (the
+/// open-loop one would, at its own state, and the policy's would not). Quadrotor: [`needle::quadrotor::
 /// hovering_controller`] against [`needle::quadrotor::quadrotor_controller`], from the
 /// hover start; cart pendulum: the benchmarked cart configuration with and without the
 /// LQR at upright (P₁ = its cost-to-go for both), 1 s into the swing-up. How many
@@ -551,12 +552,20 @@ fn policy_overhead(c: &mut Criterion) {
     start[2] = -0.5;
     start[5] = 0.5;
     for order in [Order::First, Order::Second] {
-        let open = needle::quadrotor::quadrotor_controller(
+        let open = needle::quadrotor::quadrotor_builder(
+            model.clone(),
+            needle::quadrotor::quadrotor_bounds(&model),
             order,
             needle::quadrotor::quadrotor_cost(&model, None),
         )
+        .reuse_rollout(false)
+        .build()
         .unwrap();
-        let policy = needle::quadrotor::hovering_controller(order).unwrap();
+        let policy = needle::quadrotor::hovering_builder(order)
+            .unwrap()
+            .reuse_rollout(false)
+            .build()
+            .unwrap();
         let (open, policy, x) = warmed_alike(open, policy, start, 1.0);
         eprintln!(
             "quadrotor {order:?}: durations simulated, open-loop default {}, LQR default {}",
@@ -601,6 +610,7 @@ fn policy_overhead(c: &mut Criterion) {
                 .dt(0.01)
                 .lambda(1e-3)
                 .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+                .reuse_rollout(false)
         };
         let open = builder().build().unwrap();
         let policy = builder().default_policy(lqr.clone()).build().unwrap();

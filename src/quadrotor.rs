@@ -116,6 +116,16 @@ pub fn hover_control(model: &Quadrotor) -> SVector<f64, 4> {
 pub fn hovering_controller(
     order: Order,
 ) -> Result<NeedleController<Quadrotor, 12, 4, QuadraticCost<12, 4>, Lqr<12, 4>>, Error> {
+    hovering_builder(order)?.build()
+}
+
+/// The builder of [`hovering_controller`], for changing a setting before it is built.
+///
+/// # Errors
+/// As [`hover_lqr`] and [`QuadraticCost::new`].
+pub fn hovering_builder(
+    order: Order,
+) -> Result<NeedleControllerBuilder<Quadrotor, 12, 4, QuadraticCost<12, 4>, Lqr<12, 4>>, Error> {
     let model = Quadrotor::default();
     let lqr = hover_lqr(&model)?;
     let cost = quadrotor_cost(&model, None);
@@ -123,9 +133,7 @@ pub fn hovering_controller(
         .with_angles(&[3, 4, 5])?
         .with_control_reference(hover_control(&model))?;
     let bounds = quadrotor_bounds(&model);
-    quadrotor_builder(model, bounds, order, cost)
-        .default_policy(lqr)
-        .build()
+    Ok(quadrotor_builder(model, bounds, order, cost).default_policy(lqr))
 }
 
 /// How many random starts the hover scenario flies from.

@@ -160,6 +160,7 @@ where
         let (mu, _) = self.clamp(self.policy.control(t, x));
         self.stored[k] + mu * share
     }
+    #[inline(always)]
     fn linearize(&self, k: usize, t: f64, x: &SVector<f64, NX>) -> LawPoint<NX, NU> {
         let share = self.shares[k];
         if share == 0.0 {

@@ -211,6 +211,7 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
     }
 
     /// l(x, u) at time t.
+    #[inline(always)]
     pub fn running(&self, t: f64, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> f64 {
         let e = self.state_error(t, x);
         let d = u - self.control_reference;
@@ -330,6 +331,7 @@ impl<const NX: usize, const NU: usize> Cost<NX, NU> for QuadraticCost<NX, NU> {
     fn control_cost_at(&self, _t: f64, u: &SVector<f64, NU>) -> f64 {
         self.control_energy(u)
     }
+    #[inline(always)]
     fn running_cost_at(&self, t: f64, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> f64 {
         self.running(t, x, u)
     }

@@ -200,14 +200,7 @@ where
     C: Cost<NX, NU>,
     L: ControlLaw<NX, NU> + ?Sized,
 {
-    let control = |t: f64, x: &SVector<f64, NX>| {
-        let u = law.control(k, t, x);
-        if all_finite(&u) {
-            Ok(u)
-        } else {
-            Err(Error::PolicyNotFinite { time: t })
-        }
-    };
+    let control = |t: f64, x: &SVector<f64, NX>| finite_control(law, k, t, x);
     let (t_mid, t_end) = (t + dt / 2.0, t + dt);
     let u1 = control(t, x)?;
     let k1 = model.dynamics(x, &u1);
@@ -226,6 +219,25 @@ where
     let l3 = cost.running_cost_at(t_mid, &x3, &u3);
     let l4 = cost.running_cost_at(t_end, &x4, &u4);
     Ok((next, (l1 + 2.0 * (l2 + l3) + l4) * (dt / 6.0)))
+}
+
+/// Cell `k`'s control at (t, x); a non-finite one is the policy's error.
+#[inline(always)]
+fn finite_control<L, const NX: usize, const NU: usize>(
+    law: &L,
+    k: usize,
+    t: f64,
+    x: &SVector<f64, NX>,
+) -> Result<SVector<f64, NU>, Error>
+where
+    L: ControlLaw<NX, NU> + ?Sized,
+{
+    let u = law.control(k, t, x);
+    if all_finite(&u) {
+        Ok(u)
+    } else {
+        Err(Error::PolicyNotFinite { time: t })
+    }
 }
 
 /// Advances a plant over one sample under `applied` (one control per dt), from
