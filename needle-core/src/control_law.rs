@@ -44,10 +44,12 @@ pub(crate) trait ControlLaw<const NX: usize, const NU: usize> {
     ) -> Option<SMatrix<f64, NX, NX>>;
 }
 
-/// Whether two samples are the same floating-point numbers, bit for bit.
-fn same_bits<const NU: usize>(a: &SVector<f64, NU>, b: &SVector<f64, NU>) -> bool {
-    a.iter()
-        .zip(b.iter())
+/// Whether two vectors are the same floating-point numbers, bit for bit (so 0 and −0
+/// differ).
+pub(crate) fn same_bits<const N: usize>(a: &SVector<f64, N>, b: &SVector<f64, N>) -> bool {
+    a.as_slice()
+        .iter()
+        .zip(b.as_slice())
         .all(|(p, q)| p.to_bits() == q.to_bits())
 }
 

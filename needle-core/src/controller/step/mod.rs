@@ -8,22 +8,13 @@ mod line_search;
 use line_search::BestCandidate;
 
 use super::{NeedleController, Order, StepReport};
-use crate::control_law::{ClosedLoopLaw, ControlLaw};
+use crate::control_law::{ClosedLoopLaw, ControlLaw, same_bits};
 use crate::cost::Cost;
 use crate::error::Error;
 use crate::integrate::{AdjointTrajectory, Record, Simulator};
 use crate::policy::DefaultPolicy;
 use crate::system::ControlAffine;
 use nalgebra::SVector;
-
-/// Whether two states are the same floating-point numbers, bit for bit (so 0 and −0
-/// differ): the condition for reusing a predicted trajectory exactly.
-fn same_bits<const NX: usize>(a: &SVector<f64, NX>, b: &SVector<f64, NX>) -> bool {
-    a.as_slice()
-        .iter()
-        .zip(b.as_slice())
-        .all(|(p, q)| p.to_bits() == q.to_bits())
-}
 
 pub(super) fn check_finite<const N: usize>(
     what: &'static str,

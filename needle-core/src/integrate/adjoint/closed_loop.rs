@@ -17,8 +17,8 @@
 //! ΩA₀ + (Ωh + [a₁ … a_NU])·Dₓc: O(NX²·NU) per stage instead of a dense O(NX³).
 
 use super::{
-    AdjointTrajectory, AdjointWorkspace, StagePoint, dynamics_jacobian, hermite_midpoint,
-    omega_rate_from_product, omega_times_dynamics, rho_rate, stage_input,
+    AdjointTrajectory, AdjointWorkspace, StagePoint, dynamics_entries, dynamics_jacobian,
+    hermite_midpoint, omega_rate_from_product, omega_times_dynamics, rho_rate, stage_input,
 };
 use crate::control_law::{ControlLaw, LawPoint};
 use crate::cost::Cost;
@@ -67,14 +67,6 @@ where
     let mut stored = SMatrix::<f64, NX, NX>::zeros();
     dynamics_jacobian(model, layout, entries, jacobian, &law.control, &mut stored);
     stored
-}
-
-/// The layout's format of A₀ for model `M`.
-#[inline(always)]
-fn dynamics_entries<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
-    layout: &DerivativeLayout,
-) -> DynamicsEntries<'_> {
-    layout.dynamics_entries(const { crate::layout::dense_dynamics::<M, NX, NU>() })
 }
 
 impl<M, C> Simulator<'_, M, C> {

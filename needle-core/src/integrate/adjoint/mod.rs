@@ -226,6 +226,15 @@ fn add_scaled_column<const NX: usize>(
     }
 }
 
+/// The format in which the layout stores Dₓf₁ for model `M` (dense, or its listed
+/// entries).
+#[inline(always)]
+fn dynamics_entries<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+    layout: &DerivativeLayout,
+) -> DynamicsEntries<'_> {
+    layout.dynamics_entries(const { crate::layout::dense_dynamics::<M, NX, NU>() })
+}
+
 /// `out` = `base` − `rate`·`h`, entry by entry: an RK4 stage's state of Ω.
 fn stage_input<const NX: usize>(
     base: &SMatrix<f64, NX, NX>,
@@ -323,8 +332,7 @@ impl<M, C> Simulator<'_, M, C> {
     {
         let (cost, dt) = (self.cost, self.dt);
         let n = controls.len();
-        let entries =
-            layout.dynamics_entries(const { crate::layout::dense_dynamics::<M, NX, NU>() });
+        let entries = dynamics_entries::<M, NX, NU>(layout);
         let len = layout.jacobian_len();
         let constant = cost.constant_state_cost_hessian();
         // A constant diagonal ∇²ℓ (a diagonal Q) weighs entry by entry.
@@ -444,8 +452,7 @@ impl<M, C> Simulator<'_, M, C> {
             product,
         } = workspace;
         let layout: &DerivativeLayout = layout;
-        let dynamics_entries =
-            layout.dynamics_entries(const { crate::layout::dense_dynamics::<M, NX, NU>() });
+        let dynamics_entries = dynamics_entries::<M, NX, NU>(layout);
         let n = controls.len();
         let with_omega = omega.is_some();
         let entries = layout.jacobian_len();
