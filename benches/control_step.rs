@@ -544,6 +544,35 @@ fn policy_overhead(c: &mut Criterion) {
     {
         c.clone().step(t, x).unwrap().line_search_trials
     }
+    /// Both controllers warmed alike from `x0` for 1 s, their candidates printed, and
+    /// one step of each benchmarked from the same state.
+    fn side_by_side<S, C, P, const NX: usize, const NU: usize>(
+        group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+        model: &str,
+        order: Order,
+        open: NeedleController<S, NX, NU, C>,
+        policy: NeedleController<S, NX, NU, C, P>,
+        x0: SVector<f64, NX>,
+    ) where
+        S: ControlAffine<NX, NU> + Clone,
+        C: Cost<NX, NU> + Clone,
+        P: DefaultPolicy<NX, NU> + Clone,
+    {
+        let (open, policy, x) = warmed_alike(open, policy, x0, 1.0);
+        eprintln!(
+            "{model} {order:?}: durations simulated, open-loop default {}, LQR default {}",
+            trials(&open, 1.0, &x),
+            trials(&policy, 1.0, &x)
+        );
+        bench_step(
+            group,
+            format!("{order:?}_open_loop_default"),
+            &open,
+            1.0,
+            &x,
+        );
+        bench_step(group, format!("{order:?}_lqr_default"), &policy, 1.0, &x);
+    }
     let mut group = c.benchmark_group("policy_overhead_quadrotor_T1_dt0.01");
     let model = Quadrotor::default();
     let mut start = SVector::<f64, 12>::zeros();
@@ -566,26 +595,7 @@ fn policy_overhead(c: &mut Criterion) {
             .reuse_rollout(false)
             .build()
             .unwrap();
-        let (open, policy, x) = warmed_alike(open, policy, start, 1.0);
-        eprintln!(
-            "quadrotor {order:?}: durations simulated, open-loop default {}, LQR default {}",
-            trials(&open, 1.0, &x),
-            trials(&policy, 1.0, &x)
-        );
-        bench_step(
-            &mut group,
-            format!("{order:?}_open_loop_default"),
-            &open,
-            1.0,
-            &x,
-        );
-        bench_step(
-            &mut group,
-            format!("{order:?}_lqr_default"),
-            &policy,
-            1.0,
-            &x,
-        );
+        side_by_side(&mut group, "quadrotor", order, open, policy, start);
     }
     group.finish();
     let mut group = c.benchmark_group("policy_overhead_cart_pendulum_T1.2_dt0.01");
@@ -614,26 +624,7 @@ fn policy_overhead(c: &mut Criterion) {
         };
         let open = builder().build().unwrap();
         let policy = builder().default_policy(lqr.clone()).build().unwrap();
-        let (open, policy, x) = warmed_alike(open, policy, x0, 1.0);
-        eprintln!(
-            "cart pendulum {order:?}: durations simulated, open-loop default {}, LQR default {}",
-            trials(&open, 1.0, &x),
-            trials(&policy, 1.0, &x)
-        );
-        bench_step(
-            &mut group,
-            format!("{order:?}_open_loop_default"),
-            &open,
-            1.0,
-            &x,
-        );
-        bench_step(
-            &mut group,
-            format!("{order:?}_lqr_default"),
-            &policy,
-            1.0,
-            &x,
-        );
+        side_by_side(&mut group, "cart pendulum", order, open, policy, x0);
     }
     group.finish();
 }

@@ -604,20 +604,34 @@ fn an_lqr_refuses_what_has_no_stabilizing_solution() {
     ));
 }
 
+/// The pendubot, the cost Q = P₁ = diag(20, 10, 1, 1), R = 0.1 about upright (angles
+/// wrapped) and the LQR at upright; with `lqr_terminal`, P₁ = the LQR's cost-to-go.
+fn pendubot_at_upright(lqr_terminal: bool) -> (Pendubot, QuadraticCost<4, 1>, Lqr<4, 1>) {
+    let weights = SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 10.0, 1.0, 1.0));
+    let upright = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let cost = |terminal| {
+        QuadraticCost::new(weights, SMatrix::<f64, 1, 1>::new(0.1), terminal, upright)
+            .unwrap()
+            .with_angles(&[0, 1])
+            .unwrap()
+    };
+    let model = Pendubot::default();
+    let lqr = Lqr::at_equilibrium(&model, &cost(weights), upright, SVector::zeros()).unwrap();
+    let terminal = if lqr_terminal {
+        *lqr.cost_to_go()
+    } else {
+        weights
+    };
+    (model, cost(terminal), lqr)
+}
+
 /// The plant's control under a feedback default, re-derived by hand from the steps'
 /// reports: each accepted action blended into cells of (actions' share s, policy's
 /// share p) over its window [τ, τ + d] (`Window::Forward`), the cells shifted after
 /// each sample, and u = s₀ + p₀·clamp(μ(t, x)) at the measured state.
 #[test]
 fn the_plant_receives_the_stored_actions_and_the_policy_elsewhere() {
-    let weights = SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 10.0, 1.0, 1.0));
-    let upright = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
-    let cost = QuadraticCost::new(weights, SMatrix::<f64, 1, 1>::new(0.1), weights, upright)
-        .unwrap()
-        .with_angles(&[0, 1])
-        .unwrap();
-    let model = Pendubot::default();
-    let lqr = Lqr::at_equilibrium(&model, &cost, upright, SVector::zeros()).unwrap();
+    let (model, cost, lqr) = pendubot_at_upright(false);
     let (lo, hi) = (-15.0, 15.0);
     let (dt, horizon) = (0.01, 1.0);
     let mut controller = NeedleController::builder(model.clone(), cost)
@@ -732,24 +746,9 @@ fn a_non_finite_policy_and_a_singular_first_order_weight_are_typed_errors() {
 /// default still acts; a negative or NaN ratio is refused at build.
 #[test]
 fn a_negligible_decrease_is_not_searched_for() {
-    let weights = SMatrix::<f64, 4, 4>::from_diagonal(&Vector4::new(20.0, 10.0, 1.0, 1.0));
-    let upright = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
-    let cost = QuadraticCost::new(weights, SMatrix::<f64, 1, 1>::new(0.1), weights, upright)
-        .unwrap()
-        .with_angles(&[0, 1])
-        .unwrap();
-    let model = Pendubot::default();
-    let lqr = Lqr::at_equilibrium(&model, &cost, upright, SVector::zeros()).unwrap();
     // The LQR's cost-to-go as P₁: near upright the LQR is then nearly optimal.
-    let cost = QuadraticCost::new(
-        weights,
-        SMatrix::<f64, 1, 1>::new(0.1),
-        *lqr.cost_to_go(),
-        upright,
-    )
-    .unwrap()
-    .with_angles(&[0, 1])
-    .unwrap();
+    let (model, cost, lqr) = pendubot_at_upright(true);
+    let upright = *lqr.goal_state();
     let initial = 0.1;
     let builder = |order: Order| {
         NeedleController::builder(model.clone(), cost.clone())
