@@ -24,6 +24,19 @@ pub const GRADIENT_TOLERANCE: f64 = 1e-5;
 /// The integration step and sample time of every experiment (s).
 pub const DT: f64 = 0.01;
 
+/// The line search of the reproduced receding-horizon figures (the cart pendulum's
+/// swing-up and the drive's run to a target): durations 0.1·½ʲ, j ≤ 12, c = 1e-3,
+/// guided by the second-order model with trust 4. First order has no MIH, so it tries
+/// every halving; the builder's default ([`LineSearch::SensitivityGuidedDuration`])
+/// guides first order by an estimate and takes fewer candidates, with slightly
+/// different closed loops.
+pub const FIGURE_LINE_SEARCH: LineSearch = LineSearch::ModelGuidedDuration {
+    initial: 0.1,
+    halvings: 12,
+    armijo: 1e-3,
+    trust: 4.0,
+};
+
 /// The fixed-horizon iteration of the near-equilibrium experiments: τ held at 0, the
 /// action stored on [0, λ₀] (the insertion the MIG/MIH describe), line search on the
 /// magnitude (section III.B), stop at [`GRADIENT_TOLERANCE`].
@@ -193,6 +206,7 @@ pub fn cart_pendulum_builder(
         .sample_time(DT)
         .lambda(lambda)
         .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+        .line_search(FIGURE_LINE_SEARCH)
 }
 
 /// A receding-horizon needle controller for the cart pendulum with the paper's bounds.
@@ -351,7 +365,8 @@ pub fn diff_drive_to_target(
             .horizon(0.5)
             .dt(DT)
             .sample_time(DT)
-            .lambda(0.1);
+            .lambda(0.1)
+            .line_search(FIGURE_LINE_SEARCH);
     if let Some(w) = wheel_limit {
         builder = builder.bounds(SVector::from([-w, -w]), SVector::from([w, w]));
     }

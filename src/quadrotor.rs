@@ -3,8 +3,7 @@
 
 use crate::core::policy::Lqr;
 use crate::core::{
-    ControlAffine, Error, LineSearch, NeedleController, NeedleControllerBuilder, Order,
-    QuadraticCost,
+    ControlAffine, Error, NeedleController, NeedleControllerBuilder, Order, QuadraticCost,
 };
 use crate::models::Quadrotor;
 use crate::nalgebra::{SMatrix, SVector};
@@ -45,10 +44,7 @@ pub fn quadrotor_cost(
 }
 
 /// The quadrotor controller of the `quadrotor` example: T = 1 s, dt = tₛ = 0.01 s,
-/// λ₀ = 1e-3, [`quadrotor_bounds`], and the line search
-/// [`LineSearch::SensitivityGuidedDuration`] (0.1 s, 12 halvings, c = 1e-3, trust 4):
-/// for first order it tries 2.6 durations per step in the 8 s hover instead of 5.9,
-/// with the same closed loop; second order is as under the default.
+/// λ₀ = 1e-3, [`quadrotor_bounds`], every other setting the builder's default.
 pub fn quadrotor_controller(
     order: Order,
     cost: QuadraticCost<12, 4>,
@@ -73,12 +69,6 @@ pub fn quadrotor_builder<M: ControlAffine<12, 4>>(
         .sample_time(DT)
         .lambda(1e-3)
         .bounds(bounds.0, bounds.1)
-        .line_search(LineSearch::SensitivityGuidedDuration {
-            initial: 0.1,
-            halvings: 12,
-            armijo: 1e-3,
-            trust: 4.0,
-        })
 }
 
 /// The horizontal circle of the `quadrotor -- track` scenario: radius 1 m at height 0,

@@ -109,6 +109,7 @@ pub fn cart_pendulum_robustness_trial_tuned(
                     .actions_per_sample(tuning.actions_per_sample)
                     .bounds(SVector::from([-20.0]), SVector::from([20.0]))
                     .on_failure(crate::core::FailurePolicy::KeepDefaultControl)
+                    .line_search(crate::paper::FIGURE_LINE_SEARCH)
                     .build()?;
             controller.run_measured(&plant, x0, INVERSION_DURATION, measure, case.delay, &mut ())
         }

@@ -76,7 +76,7 @@ pub enum LineSearch {
     /// is skipped while d > trust·d̂, where d̂ = 2(1 − armijo)·|MIG|/MIH is the longest
     /// duration for which J₀ + d·MIG + ½d²·MIH passes the acceptance test. Needs
     /// MIG < 0 < MIH (a second-order step); otherwise it is `Duration`. Skipped
-    /// candidates are not simulated; the builder's default, with `trust` = 4.
+    /// candidates are not simulated.
     ModelGuidedDuration {
         /// The longest duration considered (s).
         initial: f64,
@@ -352,7 +352,7 @@ where
                 order: Order::Second,
                 lambda: 1e-3,
                 bounds: None,
-                line_search: LineSearch::ModelGuidedDuration {
+                line_search: LineSearch::SensitivityGuidedDuration {
                     initial: 0.1,
                     halvings: 12,
                     armijo: 1e-3,

@@ -124,7 +124,10 @@ where
         self.options.bounds = Some((u_min, u_max));
         self
     }
-    /// The line search (default: over the duration from 0.1 s, 12 halvings, c = 1e-3).
+    /// The line search (default [`LineSearch::SensitivityGuidedDuration`]: durations
+    /// 0.1·½ʲ s, j ≤ 12, c = 1e-3, starting at the first within 4× of what the
+    /// second-order model of the action accepts — its MIH for second order, a
+    /// forward-sensitivity estimate of it for first order).
     pub fn line_search(mut self, line_search: LineSearch) -> Self {
         self.options.line_search = line_search;
         self
