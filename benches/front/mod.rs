@@ -111,6 +111,15 @@ pub fn peers(c: &mut Criterion) {
         )
         .unwrap();
         let start: Vec<_> = warm.controls()[..120].to_vec();
+        panoc.start_from(&start);
+        let report = panoc.solve(1.0, &x, iterations).unwrap();
+        eprintln!(
+            "panoc_{iterations}_iterations: {} iterations, {} cost and {} gradient evaluations, {} rollouts",
+            report.iterations,
+            report.cost_evaluations,
+            report.gradient_evaluations,
+            report.rollouts
+        );
         group.bench_function(format!("panoc_{iterations}_iterations"), |b| {
             b.iter(|| {
                 panoc.start_from(&start);
@@ -118,5 +127,78 @@ pub fn peers(c: &mut Criterion) {
             })
         });
     }
+    // PANOC's evaluations: J alone, and J with its gradient at a point other than the
+    // last J's (two control sequences alternate); the gradient as the num-dual RK4
+    // Jacobians give it, beside.
+    let mut shooting = needle::core::baselines::SingleShooting::new(
+        CartPendulum::default(),
+        cost.clone(),
+        horizon,
+    )
+    .unwrap();
+    let controls: Vec<f64> = warm.controls()[..120].iter().map(|u| u[0]).collect();
+    let other: Vec<f64> = controls.iter().map(|u| u * 0.999).collect();
+    let mut gradient = vec![0.0; 120];
+    group.bench_function("single_shooting_objective", |b| {
+        b.iter(|| shooting.objective(1.0, black_box(&x), &controls).unwrap())
+    });
+    let mut flip = false;
+    group.bench_function("single_shooting_objective_and_gradient", |b| {
+        b.iter(|| {
+            flip = !flip;
+            let u = if flip { &controls } else { &other };
+            shooting
+                .objective_and_gradient(1.0, black_box(&x), u, &mut gradient)
+                .unwrap()
+        })
+    });
+    let model = CartPendulum::default();
+    group.bench_function(
+        "single_shooting_objective_and_gradient_by_num_dual_rk4",
+        |b| {
+            b.iter(|| {
+                gradient_by_num_dual_rk4(
+                    &model,
+                    &cost,
+                    1.0,
+                    black_box(&x),
+                    &controls,
+                    &mut gradient,
+                )
+            })
+        },
+    );
     group.finish();
+}
+
+/// J and its gradient by the discrete adjoint with ∂F/∂x, ∂F/∂u from num-dual through
+/// the whole RK4 step, as single shooting computed it before its reverse-mode stages.
+fn gradient_by_num_dual_rk4(
+    model: &CartPendulum,
+    cost: &QuadraticCost<4, 1>,
+    t0: f64,
+    x0: &Vector4<f64>,
+    controls: &[f64],
+    gradient: &mut [f64],
+) -> f64 {
+    use needle::core::Cost;
+    use needle::core::derivatives::{Derivatives, rk4_step};
+    let dt = 0.01;
+    let n = controls.len();
+    let mut states = [*x0; 121];
+    let mut j = 0.0;
+    for k in 0..n {
+        let u = SVector::from([controls[k]]);
+        j += dt * cost.running_cost_at(t0 + k as f64 * dt, &states[k], &u);
+        states[k + 1] = rk4_step(model, &states[k], &u, dt);
+    }
+    j += cost.terminal_cost_at(t0 + n as f64 * dt, &states[n]);
+    let mut lambda = cost.terminal_cost_gradient(t0 + n as f64 * dt, &states[n]);
+    for k in (0..n).rev() {
+        let u = SVector::from([controls[k]]);
+        let (_, a, b) = model.rk4_step_jacobians(&states[k], &u, dt);
+        gradient[k] = (cost.control_weight() * u * dt + b.tr_mul(&lambda))[0];
+        lambda = cost.state_cost_gradient(t0 + k as f64 * dt, &states[k]) * dt + a.tr_mul(&lambda);
+    }
+    j
 }

@@ -26,6 +26,13 @@ pub struct PanocReport {
     pub iterations: usize,
     /// Whether PANOC met its tolerance within the budget.
     pub converged: bool,
+    /// Cost evaluations PANOC asked for.
+    pub cost_evaluations: usize,
+    /// Gradient evaluations PANOC asked for.
+    pub gradient_evaluations: usize,
+    /// Simulations of the horizon they took (a gradient at the point of the last cost
+    /// evaluation reuses its rollout), the warm start's cost included.
+    pub rollouts: u64,
 }
 
 /// A receding-horizon PANOC controller.
@@ -89,14 +96,18 @@ where
         x: &SVector<f64, NX>,
         max_iterations: usize,
     ) -> Result<PanocReport, Error> {
+        let rollouts_before = self.shooting.borrow().rollouts();
         let cost_before = self.shooting.borrow_mut().objective(t, x, &self.u)?;
         let shooting = &self.shooting;
         let failed = |_: Error| SolverError::Cost("needle's single-shooting rollout failed");
+        let (costs, gradients) = (std::cell::Cell::new(0), std::cell::Cell::new(0));
         let f = |u: &[f64], value: &mut f64| -> Result<(), SolverError> {
+            costs.set(costs.get() + 1);
             *value = shooting.borrow_mut().objective(t, x, u).map_err(failed)?;
             Ok(())
         };
         let df = |u: &[f64], gradient: &mut [f64]| -> Result<(), SolverError> {
+            gradients.set(gradients.get() + 1);
             shooting
                 .borrow_mut()
                 .objective_and_gradient(t, x, u, gradient)
@@ -123,6 +134,9 @@ where
             cost_after: status.cost_value(),
             iterations: status.iterations(),
             converged: status.has_converged(),
+            cost_evaluations: costs.get(),
+            gradient_evaluations: gradients.get(),
+            rollouts: self.shooting.borrow().rollouts() - rollouts_before,
         })
     }
 

@@ -72,6 +72,32 @@ fn integrator_optimum(x0: f64) -> Vec<f64> {
         .collect()
 }
 
+/// The worst relative error of `gradient` against central differences of step `h` of
+/// the objective at every `stride`-th control from `x0` at t = 0.
+fn worst_against_central_differences<M, const NX: usize, const NU: usize>(
+    shooting: &mut SingleShooting<M, NX, NU>,
+    x0: &SVector<f64, NX>,
+    u: &[f64],
+    gradient: &[f64],
+    h: f64,
+    stride: usize,
+) -> f64
+where
+    M: ControlAffine<NX, NU>,
+{
+    let mut worst = 0.0_f64;
+    for k in (0..u.len()).step_by(stride) {
+        let (mut plus, mut minus) = (u.to_vec(), u.to_vec());
+        plus[k] += h;
+        minus[k] -= h;
+        let fd = (shooting.objective(0.0, x0, &plus).unwrap()
+            - shooting.objective(0.0, x0, &minus).unwrap())
+            / (2.0 * h);
+        worst = worst.max((gradient[k] - fd).abs() / (1.0 + fd.abs()));
+    }
+    worst
+}
+
 #[test]
 fn the_single_shooting_objective_is_the_hand_summed_one_and_its_gradient_the_central_difference() {
     let horizon = Horizon::new(STEPS as f64 * DT, DT).unwrap();
@@ -101,17 +127,7 @@ fn the_single_shooting_objective_is_the_hand_summed_one_and_its_gradient_the_cen
     shooting
         .objective_and_gradient(0.0, &x0, &u, &mut gradient)
         .unwrap();
-    let h = 1e-5;
-    let mut worst = 0.0_f64;
-    for k in 0..120 {
-        let (mut plus, mut minus) = (u.clone(), u.clone());
-        plus[k] += h;
-        minus[k] -= h;
-        let fd = (shooting.objective(0.0, &x0, &plus).unwrap()
-            - shooting.objective(0.0, &x0, &minus).unwrap())
-            / (2.0 * h);
-        worst = worst.max((gradient[k] - fd).abs() / (1.0 + fd.abs()));
-    }
+    let worst = worst_against_central_differences(&mut shooting, &x0, &u, &gradient, 1e-5, 1);
     assert!(worst < 1e-7, "adjoint vs central difference: {worst:e}");
     // Wrong lengths and non-finite inputs are typed errors.
     assert!(matches!(
@@ -124,6 +140,100 @@ fn the_single_shooting_objective_is_the_hand_summed_one_and_its_gradient_the_cen
         shooting.objective(0.0, &x0, &bad),
         Err(Error::NonFinite { .. })
     ));
+}
+
+/// The discrete adjoint with ∂F/∂x, ∂F/∂u formed by num-dual through the whole RK4
+/// step (`Derivatives::rk4_step_jacobians`): an independent route to the gradient.
+fn gradient_by_dual_jacobians<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
+    model: &M,
+    cost: &QuadraticCost<NX, NU>,
+    horizon: Horizon,
+    x0: SVector<f64, NX>,
+    u: &[f64],
+) -> Vec<f64> {
+    use needle::core::Cost;
+    use needle::core::derivatives::{Derivatives, rk4_step};
+    let (dt, n) = (horizon.dt(), horizon.steps());
+    let control = |k: usize| SVector::<f64, NU>::from_column_slice(&u[k * NU..(k + 1) * NU]);
+    let mut states = vec![x0];
+    for k in 0..n {
+        states.push(rk4_step(model, &states[k], &control(k), dt));
+    }
+    let mut lambda = cost.terminal_cost_gradient(n as f64 * dt, &states[n]);
+    let mut gradient = vec![0.0; n * NU];
+    for k in (0..n).rev() {
+        let (_, a, b) = model.rk4_step_jacobians(&states[k], &control(k), dt);
+        let g = cost.control_weight() * (control(k) - cost.control_reference(k as f64 * dt)) * dt
+            + b.tr_mul(&lambda);
+        gradient[k * NU..(k + 1) * NU].copy_from_slice(g.as_slice());
+        lambda = cost.state_cost_gradient(k as f64 * dt, &states[k]) * dt + a.tr_mul(&lambda);
+    }
+    gradient
+}
+
+#[test]
+fn the_single_shooting_gradient_of_the_quadrotor_matches_num_dual_and_central_differences() {
+    let model = needle::models::Quadrotor::default();
+    let cost = needle::quadrotor::quadrotor_cost(&model, None);
+    let horizon = Horizon::new(0.5, 0.01).unwrap();
+    let mut shooting = SingleShooting::new(model.clone(), cost.clone(), horizon).unwrap();
+    let n = horizon.steps();
+    // Thrust around hover, torques that tumble it a little, from a tilted, moving start.
+    let u: Vec<f64> = (0..n * 4)
+        .map(|i| match i % 4 {
+            0 => model.hover_thrust() * (1.0 + 0.3 * (i as f64 * 0.05).sin()),
+            c => 0.02 * (i as f64 * 0.11 + c as f64).cos(),
+        })
+        .collect();
+    let x0 = SVector::<f64, 12>::from_fn(|i, _| 0.1 * (i as f64 + 1.0).sin());
+    let mut gradient = vec![0.0; n * 4];
+    let j = shooting
+        .objective_and_gradient(0.0, &x0, &u, &mut gradient)
+        .unwrap();
+    let by_dual = gradient_by_dual_jacobians(&model, &cost, horizon, x0, &u);
+    let worst_dual = gradient
+        .iter()
+        .zip(&by_dual)
+        .map(|(a, b)| (a - b).abs() / (1.0 + b.abs()))
+        .fold(0.0_f64, f64::max);
+    assert!(
+        worst_dual < 1e-12,
+        "reverse-mode stages vs num-dual Jacobians: {worst_dual:e}"
+    );
+    let worst_fd = worst_against_central_differences(&mut shooting, &x0, &u, &gradient, 1e-6, 7);
+    eprintln!(
+        "quadrotor single-shooting gradient: {worst_dual:.1e} from num-dual, {worst_fd:.1e} from central differences"
+    );
+    assert!(
+        worst_fd < 1e-6,
+        "adjoint vs central difference: {worst_fd:e}"
+    );
+    // The gradient right after the objective at the same point reuses its rollout and
+    // gives the same numbers; at another start it does not reuse it.
+    assert_eq!(shooting.objective(0.0, &x0, &u).unwrap(), j);
+    let mut again = vec![0.0; n * 4];
+    assert_eq!(
+        shooting
+            .objective_and_gradient(0.0, &x0, &u, &mut again)
+            .unwrap(),
+        j
+    );
+    assert_eq!(again, gradient);
+    shooting.objective(0.0, &(x0 * 0.5), &u).unwrap();
+    shooting
+        .objective_and_gradient(0.0, &x0, &u, &mut again)
+        .unwrap();
+    assert_eq!(again, gradient);
+    shooting.objective(0.0, &x0, &u).unwrap();
+    shooting
+        .objective_and_gradient(0.1, &x0, &u, &mut again)
+        .unwrap();
+    let fresh = SingleShooting::new(model, cost, horizon)
+        .unwrap()
+        .objective_and_gradient(0.1, &x0, &u, &mut gradient)
+        .unwrap();
+    assert_eq!(again, gradient);
+    assert!(fresh.is_finite());
 }
 
 fn integrator_mppi(seed: u64) -> Mppi<Integrator, 1, 1> {

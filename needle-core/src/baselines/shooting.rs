@@ -9,13 +9,18 @@
 //! ∂J/∂u_k = dt·R(u_k − u_ref(t_k)) + (∂F/∂u)ᵀ λ_{k+1},  λ_N = ∇m(x_N),
 //! λ_k = dt·∇ℓ(t_k, x_k) + (∂F/∂x)ᵀ λ_{k+1},
 //!
-//! with ∂F/∂x, ∂F/∂u exact (num-dual). Buffers are allocated once; an evaluation does
-//! not allocate.
+//! with (∂F/∂x)ᵀλ and (∂F/∂u)ᵀλ exact: reverse mode through the four RK4 stages, each
+//! stage's Dₓg, Dₓhᵢ from the model's straight-line derivatives (what the derive emits,
+//! only the entries its structure can have), never a matrix product. A gradient at
+//! the controls, start and time of the last objective reuses that rollout. Buffers are
+//! allocated once; an evaluation does not allocate.
 
 use crate::cost::{Cost, QuadraticCost, check_cost_for_model};
-use crate::derivatives::{Derivatives, rk4_step};
+use crate::derivatives::rk4_step;
 use crate::error::Error;
 use crate::horizon::Horizon;
+use crate::layout::{DerivativeLayout, StructuredPoint};
+use crate::point::PointJacobians;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
@@ -103,6 +108,13 @@ pub struct SingleShooting<S, const NX: usize, const NU: usize, C = QuadraticCost
     control_weight: SMatrix<f64, NU, NU>,
     horizon: Horizon,
     states: Vec<SVector<f64, NX>>,
+    /// The model's derivative layout and one stage's Jacobian entries per RK4 stage.
+    layout: DerivativeLayout,
+    stage_jacobians: [Vec<f64>; 4],
+    /// The start time, state and controls of the rollout in `states`, and its J.
+    rollout_of: Option<(u64, SVector<f64, NX>, f64)>,
+    rollout_controls: Vec<f64>,
+    rollouts: u64,
 }
 
 impl<S, C, const NX: usize, const NU: usize> SingleShooting<S, NX, NU, C>
@@ -116,11 +128,18 @@ where
     /// The cost's errors as [`Ilqr::new`](super::Ilqr::new).
     pub fn new(model: S, cost: C, horizon: Horizon) -> Result<Self, Error> {
         check_cost_for_model::<S, C, NX, NU>(&model, &cost)?;
+        let layout = DerivativeLayout::new(&model);
+        let entries = layout.jacobian_len();
         Ok(SingleShooting {
             model,
             control_weight: cost.control_weight(),
             cost,
             states: vec![SVector::zeros(); horizon.steps() + 1],
+            stage_jacobians: std::array::from_fn(|_| vec![0.0; entries]),
+            layout,
+            rollout_of: None,
+            rollout_controls: vec![0.0; horizon.steps() * NU],
+            rollouts: 0,
             horizon,
         })
     }
@@ -138,6 +157,14 @@ where
     /// The cost.
     pub fn cost(&self) -> &C {
         &self.cost
+    }
+
+    /// How many rollouts (simulations of the horizon) the evaluations so far ran: one
+    /// per [`objective`](Self::objective), and one per
+    /// [`objective_and_gradient`](Self::objective_and_gradient) that could not reuse
+    /// the last objective's.
+    pub fn rollouts(&self) -> u64 {
+        self.rollouts
     }
 
     /// The states of the last evaluation, x₀ … x_N.
@@ -180,6 +207,8 @@ where
         controls: &[f64],
     ) -> Result<f64, Error> {
         self.check(x0, controls)?;
+        self.rollout_of = None;
+        self.rollouts += 1;
         self.states[0] = *x0;
         let j = rectangle_rule_objective(
             &self.model,
@@ -197,7 +226,75 @@ where
                 time: t0,
             });
         }
+        self.rollout_of = Some((t0.to_bits(), *x0, j));
+        self.rollout_controls.copy_from_slice(controls);
         Ok(j)
+    }
+
+    /// J of the rollout in `states` if it is the one of (t0, x0, controls), bit for bit.
+    fn reusable_rollout(&self, t0: f64, x0: &SVector<f64, NX>, controls: &[f64]) -> Option<f64> {
+        let same = |a: &[f64], b: &[f64]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits())
+        };
+        let (time, start, j) = self.rollout_of.as_ref()?;
+        (*time == t0.to_bits()
+            && same(start.as_slice(), x0.as_slice())
+            && same(&self.rollout_controls, controls))
+        .then_some(*j)
+    }
+
+    /// (∂F/∂x)ᵀλ and (∂F/∂u)ᵀλ of the RK4 step F(x, u) of duration `dt`, by reverse mode
+    /// through its stages.
+    fn rk4_step_transposed_jacobians(
+        &mut self,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        dt: f64,
+        lambda: &SVector<f64, NX>,
+    ) -> (SVector<f64, NX>, SVector<f64, NU>) {
+        let [j1, j2, j3, j4] = &mut self.stage_jacobians;
+        let (layout, model) = (&self.layout, &self.model);
+        // The stages as rk4_step takes them: s₁ = x, s₂ = x + dt/2·k₁, s₃ = x + dt/2·k₂,
+        // s₄ = x + dt·k₃, kᵢ = f(sᵢ, u).
+        let p1 = layout.evaluate(model, x, j1);
+        let s2 = x + p1.dynamics(u) * (dt / 2.0);
+        let p2 = layout.evaluate(model, &s2, j2);
+        let s3 = x + p2.dynamics(u) * (dt / 2.0);
+        let p3 = layout.evaluate(model, &s3, j3);
+        let s4 = x + p3.dynamics(u) * dt;
+        let p4 = layout.evaluate(model, &s4, j4);
+        // F = x + dt/6·(k₁ + 2k₂ + 2k₃ + k₄); back through k₄, k₃, k₂, k₁.
+        let mut x_bar = *lambda;
+        let mut u_bar = SVector::<f64, NU>::zeros();
+        let mut k_bar = lambda * (dt / 6.0);
+        let stages = [
+            (&p4, &*j4, dt),
+            (&p3, &*j3, dt / 2.0),
+            (&p2, &*j2, dt / 2.0),
+        ];
+        for (k, (values, jacobian, step)) in stages.into_iter().enumerate() {
+            let point = StructuredPoint {
+                model,
+                values,
+                jacobian,
+                layout,
+            };
+            let s_bar = transposed_dynamics_jacobian(&point, u, &k_bar);
+            u_bar += values.fields.tr_mul(&k_bar);
+            x_bar += s_bar;
+            // kᵢ₋₁'s own weight (dt/3 for k₃ and k₂, dt/6 for k₁) and its share through sᵢ.
+            let weight = if k < 2 { dt / 3.0 } else { dt / 6.0 };
+            k_bar = lambda * weight + s_bar * step;
+        }
+        let point = StructuredPoint {
+            model,
+            values: &p1,
+            jacobian: j1,
+            layout,
+        };
+        x_bar += transposed_dynamics_jacobian(&point, u, &k_bar);
+        u_bar += p1.fields.tr_mul(&k_bar);
+        (x_bar, u_bar)
     }
 
     /// J(u) and ∂J/∂u into `gradient` (same layout as `controls`).
@@ -222,7 +319,10 @@ where
                 ),
             });
         }
-        let j = self.objective(t0, x0, controls)?;
+        let j = match self.reusable_rollout(t0, x0, controls) {
+            Some(j) => j,
+            None => self.objective(t0, x0, controls)?,
+        };
         let dt = self.horizon.dt();
         let n = self.horizon.steps();
         let mut lambda = self
@@ -231,12 +331,28 @@ where
         for k in (0..n).rev() {
             let t = t0 + k as f64 * dt;
             let u = Self::control(controls, k);
-            let (_, a, b) = self.model.rk4_step_jacobians(&self.states[k], &u, dt);
-            let g =
-                self.control_weight * (u - self.cost.control_reference(t)) * dt + b.tr_mul(&lambda);
+            let x = self.states[k];
+            let (a_lambda, b_lambda) = self.rk4_step_transposed_jacobians(&x, &u, dt, &lambda);
+            let g = self.control_weight * (u - self.cost.control_reference(t)) * dt + b_lambda;
             gradient[k * NU..(k + 1) * NU].copy_from_slice(g.as_slice());
-            lambda = self.cost.state_cost_gradient(t, &self.states[k]) * dt + a.tr_mul(&lambda);
+            lambda = self.cost.state_cost_gradient(t, &x) * dt + a_lambda;
         }
         Ok(j)
     }
+}
+
+/// (Dₓf)ᵀv for f = g + h·u at a point: (Dₓg)ᵀv + Σᵢ uᵢ·(Dₓhᵢ)ᵀv.
+#[inline(always)]
+fn transposed_dynamics_jacobian<P: PointJacobians<NX, NU>, const NX: usize, const NU: usize>(
+    point: &P,
+    u: &SVector<f64, NU>,
+    v: &SVector<f64, NX>,
+) -> SVector<f64, NX> {
+    let mut out = point.rho_times(0, v);
+    for i in 0..NU {
+        if u[i] != 0.0 {
+            out += point.rho_times(1 + i, v) * u[i];
+        }
+    }
+    out
 }
