@@ -208,11 +208,11 @@ fn cart_front(
         return Err("--lambdas, --actions: at least one value each".into());
     }
     Ok(FrontSweep {
-        methods: FrontSweep::<CartPendulum, 4, 1>::methods_of(&config),
+        methods: FrontSweep::<CartPendulum, 4, 1>::methods_of(&config, true),
         task: cart_task(&config),
         forward_us: cart_forward_us,
         optimum: cart_swing_up_optimum,
-        title: "cart pendulum swing-up (T = 1.2 s, tₛ = dt = 0.01 s, |u| ≤ 20, 10 s): compute per sample against closed-loop cost",
+        title: "cart pendulum swing-up (T = 1.2 s, tₛ = dt = 0.01 s, |u| ≤ 20, 10 s): compute per sample against closed-loop cost".into(),
         extra: json!({
             "task": "cart_pendulum swing-up from θ = π",
             "mppi_exploration": sigma,
@@ -235,6 +235,7 @@ fn cart_task(config: &FrontConfig) -> FrontTask<CartPendulum, 4, 1> {
         mppi_exploration: SVector::from([config.mppi_exploration[0]]),
         mppi_temperature: config.mppi_temperature,
         noisy_state: 0,
+        noise: support::front::FRONT_NOISE,
         mismatched: |model: &CartPendulum, mass, length| CartPendulum {
             m: model.m * mass,
             l: model.l * length,
@@ -242,6 +243,17 @@ fn cart_task(config: &FrontConfig) -> FrontTask<CartPendulum, 4, 1> {
         },
         reached_from: paper::time_to_invert,
         succeeded: |run| paper::time_to_invert_within(run, robustness::ROBUST_BAND).is_some(),
+        lqr: Some(
+            Lqr::at_equilibrium(
+                &CartPendulum::default(),
+                &paper::cart_pendulum_swing_up_cost(0.3),
+                Vector4::zeros(),
+                SVector::zeros(),
+            )
+            .expect("the cart pendulum is stabilizable at upright"),
+        ),
+        needle_line_search: None,
+        needle_horizon: None,
     }
 }
 
@@ -308,6 +320,7 @@ fn cart_swing_up_optimum() -> Result<FrontOptimum, needle::Error> {
         actions: vec![1],
         mppi_exploration: vec![MPPI_EXPLORATION],
         mppi_temperature: MPPI_TEMPERATURE,
+        mppi_samples: support::front::MPPI_SAMPLES.to_vec(),
         methods: None,
     });
     let panoc = support::front::closed_loop_of(&task, FrontMethod::Panoc { iterations: 10 })?;

@@ -172,7 +172,7 @@ fn drive_front(
     }
     let w = FRONT_WHEEL_LIMIT;
     Ok(FrontSweep {
-        methods: FrontSweep::<DiffDrive, 3, 2>::methods_of(&config),
+        methods: FrontSweep::<DiffDrive, 3, 2>::methods_of(&config, false),
         task: FrontTask {
             model: DiffDrive::paper_millimetres(),
             cost: paper::diff_drive_to_target_cost(),
@@ -184,6 +184,7 @@ fn drive_front(
             mppi_exploration: SVector::from([sigma_r, sigma_l]),
             mppi_temperature: config.mppi_temperature,
             noisy_state: 2,
+            noise: support::front::FRONT_NOISE,
             mismatched: |model: &DiffDrive, radius, width| DiffDrive {
                 r: model.r * radius,
                 w: model.w * width,
@@ -196,10 +197,14 @@ fn drive_front(
                     .last()
                     .is_some_and(|x| paper::position_error_mm(x) <= REACHED_MM)
             },
+            // The drive's linearization at rest is not stabilizable (no sideways motion).
+            lqr: None,
+            needle_line_search: None,
+            needle_horizon: None,
         },
         forward_us: drive_forward_us,
         optimum: to_target_optimum,
-        title: "differential drive to (800, 1100) mm (T = 0.5 s, tₛ = dt = 0.01 s, |u| ≤ 20 rad/s, 12.5 s): compute per sample against closed-loop cost",
+        title: "differential drive to (800, 1100) mm (T = 0.5 s, tₛ = dt = 0.01 s, |u| ≤ 20 rad/s, 12.5 s): compute per sample against closed-loop cost".into(),
         extra: json!({
             "task": "diff_drive to-target, |u| ≤ 20 rad/s",
             "reached_band_mm": REACHED_MM,

@@ -2,11 +2,12 @@
 //! hanging and hold upright, needle (both orders, over an LQR default policy) side by
 //! side with the one-iteration iLQR-MPC, from hanging and from seeded random starts.
 
+use super::front::{FrontConfig, FrontMethod, FrontOptimum, FrontSweep, FrontTask, closed_loop_of};
 use super::{Output, Series, line_plot, median};
 use needle::balance;
 use needle::core::cost::wrap_angle;
 use needle::core::{Cost, RecedingHorizon};
-use needle::nalgebra::{SMatrix, Vector4};
+use needle::nalgebra::{SMatrix, SVector, Vector4};
 use needle::prelude::*;
 use rand::{RngExt, SeedableRng};
 use rayon::prelude::*;
@@ -289,4 +290,384 @@ where
     out.json(&serde_json::Value::Object(report));
     out.say(format!("wrote {}", out.dir.display()));
     Ok(())
+}
+
+/// A double pendulum of the front: the acrobot or the pendubot, and the plant of a
+/// robustness cell.
+pub trait DoublePendulum: ControlAffine<4, 1> + Clone + Default + Send + Sync + 'static {
+    /// The plant with the first link's mass (and inertia) scaled by `first` and the
+    /// second's by `second`.
+    fn with_link_masses_scaled(&self, first: f64, second: f64) -> Self;
+    /// MPPI's exploration σ on the front (N·m): the best closed-loop cost of σ ∈ {2, 5,
+    /// 10} × temperature ∈ {0.1, 1, 10} at K = 256 (temperature 1 for both models).
+    const MPPI_EXPLORATION: f64;
+}
+
+/// `DoublePendulum` for a model with links (m1, i1) and (m2, i2) and its MPPI σ.
+macro_rules! double_pendulum {
+    ($model:ty, $sigma:expr) => {
+        impl DoublePendulum for $model {
+            const MPPI_EXPLORATION: f64 = $sigma;
+            fn with_link_masses_scaled(&self, first: f64, second: f64) -> Self {
+                Self {
+                    m1: self.m1 * first,
+                    i1: self.i1 * first,
+                    m2: self.m2 * second,
+                    i2: self.i2 * second,
+                    ..self.clone()
+                }
+            }
+        }
+    };
+}
+// The acrobot's best J was 555.8, the pendubot's 376.5 (no setting balanced either).
+double_pendulum!(needle::models::Acrobot, 5.0);
+double_pendulum!(needle::models::Pendubot, 2.0);
+
+/// The σ of the noise on the measured θ₁ in the front's noisy trials (rad): about the
+/// step of a 12-bit encoder (2π/4096 = 0.0015). Measured from hanging with the
+/// nominal plant: σ = 0.002 is held by needle over the LQR, not by one-iteration
+/// iLQR-MPC, and from σ = 0.005 on neither holds the acrobot.
+pub const FRONT_NOISE: f64 = 0.002;
+/// How far from upright a noisy trial may be over its last [`HELD_FOR`] s and still
+/// count as held (rad).
+pub const NOISY_BAND: f64 = 0.3;
+/// How long a noisy trial must hold within [`NOISY_BAND`] at its end (s).
+pub const HELD_FOR: f64 = 5.0;
+/// The λ₀ of the front's needle points by default.
+pub const FRONT_LAMBDAS: &str = "1e-3,1e-2";
+/// The front's MPPI temperature (see [`DoublePendulum::MPPI_EXPLORATION`]).
+pub const FRONT_MPPI_TEMPERATURE: f64 = 1.0;
+/// MPPI's samples on the double pendulums' fronts (K = 1024 would take half an hour
+/// of noisy trials over 15 s with a 2 s horizon).
+pub const FRONT_MPPI_SAMPLES: [usize; 2] = [64, 256];
+
+/// The swing-up as a task of the front: the task's own cost (P₁ = Q), T = 2 s,
+/// dt = tₛ = 0.01 s, |τ| ≤ 15, 15 s from hanging; needle with the swing-up's line
+/// search (durations from 0.3 s) and over the LQR at upright as extra points; noise
+/// on the measured θ₁, plants with the links' masses scaled.
+pub fn front_task<M: DoublePendulum>(
+    config: &FrontConfig,
+    horizon: f64,
+    needle_horizon: f64,
+) -> FrontTask<M, 4, 1> {
+    let model = M::default();
+    let lqr = balance::lqr(&model).ok();
+    FrontTask {
+        cost: balance::cost(SMatrix::from_diagonal(&Vector4::new(20.0, 10.0, 1.0, 1.0))),
+        bounds: (
+            SVector::from([-balance::TORQUE_LIMIT]),
+            SVector::from([balance::TORQUE_LIMIT]),
+        ),
+        horizon,
+        dt: balance::DT,
+        duration: 15.0,
+        x0: Vector4::new(0.1, 0.0, 0.0, 0.0),
+        mppi_exploration: SVector::from([config.mppi_exploration[0]]),
+        mppi_temperature: config.mppi_temperature,
+        noisy_state: 0,
+        noise: FRONT_NOISE,
+        mismatched: |model: &M, first, second| model.with_link_masses_scaled(first, second),
+        reached_from: |run| balance::balanced_from(&run.times, &run.states),
+        succeeded: |run| {
+            let held = (HELD_FOR / balance::DT).round() as usize;
+            run.states.len() > held
+                && run.states[run.states.len() - held..]
+                    .iter()
+                    .all(|x| balance::distance_from_upright(x) <= NOISY_BAND)
+        },
+        lqr,
+        needle_line_search: Some(LineSearch::Duration {
+            initial: 0.3,
+            halvings: 12,
+            armijo: 1e-3,
+        }),
+        needle_horizon: Some(needle_horizon),
+        model,
+    }
+}
+
+/// The front of `M`'s swing-up (`config`'s points; the peers plan over `horizon`,
+/// needle over `needle_horizon`).
+pub fn front_sweep<M: DoublePendulum>(
+    name: &'static str,
+    config: FrontConfig,
+    horizon: f64,
+    needle_horizon: f64,
+) -> Result<FrontSweep<M, 4, 1>, Box<dyn std::error::Error>> {
+    if config.lambdas.is_empty() || config.actions.is_empty() {
+        return Err("--lambdas, --actions: at least one value each".into());
+    }
+    if config.mppi_exploration.len() != 1 {
+        return Err("a double pendulum has one input: one MPPI σ".into());
+    }
+    let title = format!(
+        "{name} swing-up and balance (T = {horizon} s, needle T = {needle_horizon} s, tₛ = dt = 0.01 s, |τ| ≤ 15, 15 s): compute per sample against closed-loop cost"
+    );
+    Ok(FrontSweep {
+        methods: FrontSweep::<M, 4, 1>::methods_of(&config, true),
+        task: front_task::<M>(&config, horizon, needle_horizon),
+        forward_us: forward_us::<M>,
+        optimum: optimum::<M>,
+        title,
+        extra: json!({
+            "task": format!("{} swing-up from θ = (0.1, 0) and balance", name.to_lowercase()),
+            "horizon_s": horizon,
+            "needle_horizon_s": needle_horizon,
+            "mppi_exploration": config.mppi_exploration[0],
+            "mppi_temperature": config.mppi_temperature,
+            "noisy_band_rad": NOISY_BAND,
+            "held_for_s": HELD_FOR,
+        }),
+        config,
+    })
+}
+
+/// One RK4 simulation of a 2 s horizon of `M` (its derived dynamics, τ = 0.5 held),
+/// timed (µs): the front's unit (no hand-written simulation exists for these models).
+fn forward_us<M: DoublePendulum>() -> f64 {
+    let model = M::default();
+    let x0 = Vector4::new(0.1, 0.0, 0.0, 0.0);
+    let u = SVector::from([0.5]);
+    super::time_us(101, 500, || {
+        let mut x = std::hint::black_box(x0);
+        for _ in 0..200 {
+            x = needle::core::derivatives::rk4_step(
+                &model,
+                &x,
+                std::hint::black_box(&u),
+                balance::DT,
+            );
+        }
+        std::hint::black_box(x);
+    })
+}
+
+/// The offline optimum of the 15 s task by iLQR, the best of three starts: from zero
+/// controls on the unwrapped angle errors then on the wrapped functional, and from the
+/// closed loops of iLQR-MPC (1 iteration) and of needle second order over the LQR: an
+/// upper bound on the optimum, the others its checks. (No check on a finer grid: the
+/// controls of a balancing trajectory replayed open loop on another grid fall off
+/// upright, and iLQR from there finds another local minimum — 1306 against 237 for the
+/// acrobot, measured.)
+fn optimum<M: DoublePendulum>() -> Result<FrontOptimum, Error> {
+    let start = Instant::now();
+    let config = FrontConfig {
+        lambdas: vec![1e-2],
+        actions: vec![1],
+        mppi_exploration: vec![M::MPPI_EXPLORATION],
+        mppi_temperature: FRONT_MPPI_TEMPERATURE,
+        mppi_samples: FRONT_MPPI_SAMPLES.to_vec(),
+        methods: None,
+    };
+    let task = front_task::<M>(&config, balance::ILQR_HORIZON, balance::HORIZON);
+    let settings = needle::core::baselines::IlqrSettings {
+        max_iterations: 800,
+        ..Default::default()
+    };
+    let ilqr = |cost: &QuadraticCost<4, 1>, dt: f64, start: Option<&[SVector<f64, 1>]>| {
+        needle::core::baselines::Ilqr::new(
+            task.model.clone(),
+            cost.clone(),
+            Horizon::new(task.duration, dt)?,
+            Some(task.bounds),
+        )?
+        .with_settings(settings)?
+        .solve(&task.x0, start)
+    };
+    let unwrapped = QuadraticCost::new(
+        *task.cost.q(),
+        *task.cost.r(),
+        *task.cost.p1(),
+        balance::upright(),
+    )?;
+    let smooth = ilqr(&unwrapped, task.dt, None)?;
+    let from_zero = ilqr(&task.cost, task.dt, Some(&smooth.controls))?;
+    let mpc = closed_loop_of(&task, FrontMethod::IlqrMpc { iterations: 1 })?;
+    let from_mpc = ilqr(&task.cost, task.dt, Some(&mpc.controls))?;
+    let needle_over_lqr = closed_loop_of(
+        &task,
+        FrontMethod::Needle {
+            order: Order::Second,
+            lambda: 1e-2,
+            actions: 1,
+            over_lqr: true,
+        },
+    )?;
+    let from_needle = ilqr(&task.cost, task.dt, Some(&needle_over_lqr.controls))?;
+    let starts = [
+        (
+            "iLQR from zero controls on the unwrapped errors, then on the wrapped functional",
+            smooth.iterations.len() + from_zero.iterations.len(),
+            &from_zero,
+        ),
+        (
+            "iLQR from the iLQR-MPC (1 iteration) closed loop",
+            from_mpc.iterations.len(),
+            &from_mpc,
+        ),
+        (
+            "iLQR from the needle second-order closed loop over the LQR",
+            from_needle.iterations.len(),
+            &from_needle,
+        ),
+    ];
+    let best = starts
+        .iter()
+        .min_by(|a, b| a.2.total_cost.total_cmp(&b.2.total_cost))
+        .expect("three starts");
+    let mut checks: Vec<(String, f64)> = starts
+        .iter()
+        .filter(|s| !std::ptr::eq(s.2, best.2))
+        .map(|s| (format!("{} ({} iterations)", s.0, s.1), s.2.total_cost))
+        .collect();
+    checks.push((
+        "the iLQR-MPC (1 iteration) closed loop, a start".to_owned(),
+        mpc.total_cost,
+    ));
+    checks.push((
+        "the needle second-order closed loop over the LQR, a start".to_owned(),
+        needle_over_lqr.total_cost,
+    ));
+    Ok(FrontOptimum {
+        total_cost: best.2.total_cost,
+        method: best.0.to_owned(),
+        iterations: best.1,
+        seconds: start.elapsed().as_secs_f64(),
+        checks,
+    })
+}
+
+/// The command line of the acrobot and pendubot examples.
+#[derive(clap::Parser)]
+pub struct Cli {
+    #[command(subcommand)]
+    scenario: Scenario,
+    #[command(flatten)]
+    output: super::OutputArgs,
+}
+
+#[derive(clap::Subcommand)]
+enum Scenario {
+    /// From hanging to upright, both orders
+    SwingUp {
+        /// Simulated time (s)
+        #[arg(long, default_value_t = 15.0)]
+        duration: f64,
+        /// Seed of the random starts near hanging
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Also write `animation.gif`, one panel per method (link 2 drawn 2·lc2 long)
+        #[arg(long)]
+        animate: bool,
+    },
+    /// The swing-up's cost-per-compute front: needle (over the open-loop default and over
+    /// the LQR), iLQR-MPC 1/2/4, MPPI, PANOC on one horizon, plant and box
+    Front {
+        /// λ₀ values of the needle points
+        #[arg(long, value_delimiter = ',', default_value = FRONT_LAMBDAS)]
+        lambdas: Vec<f64>,
+        /// The horizon the peers plan over (s)
+        #[arg(long, default_value_t = balance::ILQR_HORIZON)]
+        horizon: f64,
+        /// The horizon the needle points plan over (s)
+        #[arg(long, default_value_t = balance::HORIZON)]
+        needle_horizon: f64,
+        /// MPPI's exploration σ (N·m) [default: 5 for the acrobot, 2 for the pendubot]
+        #[arg(long)]
+        mppi_sigma: Option<f64>,
+        /// MPPI's temperature λ
+        #[arg(long, default_value_t = FRONT_MPPI_TEMPERATURE)]
+        mppi_temperature: f64,
+        #[command(flatten)]
+        front: super::front::FrontArgs,
+    },
+    /// Assembles the JSON lines of `front --shard K/N` runs into what the unsharded run
+    /// writes (the horizon must be given again if it was)
+    Merge {
+        #[command(flatten)]
+        merge: super::shard::MergeArgs,
+        /// The peers' horizon of the shards' runs (s)
+        #[arg(long, default_value_t = balance::ILQR_HORIZON)]
+        horizon: f64,
+        /// The needle horizon of the shards' runs (s)
+        #[arg(long, default_value_t = balance::HORIZON)]
+        needle_horizon: f64,
+    },
+}
+
+/// The main of the example of `M` (`name` as printed, `slug` its folder name), with
+/// `links` the lengths its animation draws.
+pub fn main<M: DoublePendulum>(
+    name: &'static str,
+    slug: &'static str,
+    links: fn(&M) -> (f64, f64),
+) -> Result<(), Box<dyn std::error::Error>> {
+    use clap::{CommandFactory, FromArgMatches};
+    let matches = Cli::command()
+        .name(slug)
+        .about(format!(
+            "{name}: swing-up and balance with needle variations, and its front"
+        ))
+        .get_matches();
+    let cli = Cli::from_arg_matches(&matches)?;
+    match cli.scenario {
+        Scenario::SwingUp {
+            duration,
+            seed,
+            animate,
+        } => {
+            let model = M::default();
+            let lengths = links(&model);
+            swing_up(
+                &Output::new(slug, "swing-up", &cli.output)?,
+                name,
+                model,
+                duration,
+                seed,
+                animate.then_some(lengths),
+            )
+        }
+        Scenario::Front {
+            lambdas,
+            horizon,
+            needle_horizon,
+            mppi_sigma,
+            mppi_temperature,
+            front,
+        } => {
+            let shard = front.shard.shard;
+            let mut front = front;
+            front
+                .mppi_samples
+                .get_or_insert_with(|| FRONT_MPPI_SAMPLES.to_vec());
+            super::shard::run_sweep(
+                &front_sweep::<M>(
+                    name,
+                    front.config(
+                        lambdas,
+                        vec![mppi_sigma.unwrap_or(M::MPPI_EXPLORATION)],
+                        mppi_temperature,
+                    ),
+                    horizon,
+                    needle_horizon,
+                )?,
+                &Output::new(slug, "front", &cli.output)?,
+                shard,
+            )
+        }
+        Scenario::Merge {
+            merge,
+            horizon,
+            needle_horizon,
+        } => {
+            if merge.sweep != "front" {
+                return Err(format!("merge: no sweep {:?} (sweeps: front)", merge.sweep).into());
+            }
+            let (config, results) = super::shard::read_shards("front", &merge.files)?;
+            use super::shard::Sweep;
+            front_sweep::<M>(name, config, horizon, needle_horizon)?
+                .assemble(&Output::new(slug, "front", &cli.output)?, &results)
+        }
+    }
 }

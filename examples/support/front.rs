@@ -8,6 +8,8 @@
 //! ratio to the task's offline optimum; the time to reach the goal; and the success
 //! rate under measurement noise on the σ = 0.05 rad cells of the quick robustness grid
 //! (plant scales 0.7, 1, 1.3 squared, actuator delay 0 and 1 sample: 18 trials).
+//! Where the task has an LQR at its goal, needle runs a second time over it as the
+//! default policy (its cost-to-go the terminal weight), both orders.
 
 use super::panoc::PanocMpc;
 use super::{Output, colour, median, plot_error};
@@ -22,7 +24,7 @@ use std::time::Instant;
 /// One controller at one compute budget.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum FrontMethod {
-    /// needle, one action per sample, initial duration λ₀.
+    /// needle at λ₀, `actions` per sample.
     Needle {
         /// First or second order.
         order: Order,
@@ -30,6 +32,9 @@ pub enum FrontMethod {
         lambda: f64,
         /// Actions per sample.
         actions: usize,
+        /// Over the task's LQR as the default policy, with its cost-to-go as P₁ (else
+        /// over the open-loop default).
+        over_lqr: bool,
     },
     /// iLQR-MPC, this many iterations per sample.
     IlqrMpc {
@@ -54,9 +59,18 @@ impl FrontMethod {
         match self {
             FrontMethod::Needle {
                 order: Order::First,
+                over_lqr: false,
                 ..
             } => "needle_first",
-            FrontMethod::Needle { .. } => "needle_second",
+            FrontMethod::Needle {
+                order: Order::First,
+                over_lqr: true,
+                ..
+            } => "needle_first_over_lqr",
+            FrontMethod::Needle {
+                over_lqr: false, ..
+            } => "needle_second",
+            FrontMethod::Needle { over_lqr: true, .. } => "needle_second_over_lqr",
             FrontMethod::IlqrMpc { .. } => "ilqr_mpc",
             FrontMethod::Mppi { .. } => "mppi",
             FrontMethod::Panoc { .. } => "panoc",
@@ -65,6 +79,15 @@ impl FrontMethod {
 
     /// The point's label.
     pub fn label(&self) -> String {
+        let base = self.open_loop_label();
+        match self {
+            FrontMethod::Needle { over_lqr: true, .. } => format!("{base} over LQR"),
+            _ => base,
+        }
+    }
+
+    /// The label without the default policy.
+    fn open_loop_label(&self) -> String {
         match self {
             FrontMethod::Needle {
                 order: Order::First,
@@ -91,26 +114,40 @@ impl FrontMethod {
 
 /// The methods and budgets of the front: for each count of `actions` per sample,
 /// needle first order (once: eq. 10 has no λ₀, so every λ₀ gives the same closed
-/// loop) and second order at each λ₀ of `lambdas`; iLQR-MPC 1, 2, 4; MPPI K = 64,
-/// 256, 1024; PANOC 5, 10, 20, 50.
-pub fn front_methods(lambdas: &[f64], actions: &[usize]) -> Vec<FrontMethod> {
+/// loop) and second order at each λ₀ of `lambdas` — over the open-loop default, and
+/// with `over_lqr` over the LQR too; iLQR-MPC 1, 2, 4; MPPI at each K of
+/// `mppi_samples`; PANOC 5, 10, 20, 50.
+pub fn front_methods(
+    lambdas: &[f64],
+    actions: &[usize],
+    mppi_samples: &[usize],
+    over_lqr: bool,
+) -> Vec<FrontMethod> {
     let mut methods = Vec::new();
-    for &actions in actions {
-        methods.push(FrontMethod::Needle {
-            order: Order::First,
-            lambda: lambdas[0],
-            actions,
-        });
-        for &lambda in lambdas {
+    for over_lqr in [false, true].into_iter().take(1 + usize::from(over_lqr)) {
+        for &actions in actions {
             methods.push(FrontMethod::Needle {
-                order: Order::Second,
-                lambda,
+                order: Order::First,
+                lambda: lambdas[0],
                 actions,
+                over_lqr,
             });
+            for &lambda in lambdas {
+                methods.push(FrontMethod::Needle {
+                    order: Order::Second,
+                    lambda,
+                    actions,
+                    over_lqr,
+                });
+            }
         }
     }
     methods.extend([1, 2, 4].map(|iterations| FrontMethod::IlqrMpc { iterations }));
-    methods.extend([64, 256, 1024].map(|samples| FrontMethod::Mppi { samples }));
+    methods.extend(
+        mppi_samples
+            .iter()
+            .map(|&samples| FrontMethod::Mppi { samples }),
+    );
     methods.extend([5, 10, 20, 50].map(|iterations| FrontMethod::Panoc { iterations }));
     methods
 }
@@ -137,15 +174,23 @@ pub struct FrontTask<M, const NX: usize, const NU: usize> {
     pub mppi_temperature: f64,
     /// The state that the measurement noise is added to.
     pub noisy_state: usize,
+    /// The σ of that noise in the noisy trials.
+    pub noise: f64,
     /// The plant with the two parameter scales of a robustness cell.
     pub mismatched: fn(&M, f64, f64) -> M,
     /// When the goal is reached (from then on to the end), for `time_to_invert_s`.
     pub reached_from: fn(&ClosedLoop<NX, NU>) -> Option<f64>,
     /// Whether a noisy trial succeeded.
     pub succeeded: fn(&ClosedLoop<NX, NU>) -> bool,
+    /// The LQR at the goal, for the needle points over it (`None`: no such points).
+    pub lqr: Option<Lqr<NX, NU>>,
+    /// The needle points' line search (`None`: the builder's default).
+    pub needle_line_search: Option<LineSearch>,
+    /// The needle points' horizon (s; `None`: [`horizon`](Self::horizon), as the peers).
+    pub needle_horizon: Option<f64>,
 }
 
-/// The σ of the measurement noise of the front's noisy trials (rad).
+/// The σ of the measurement noise of the cart's and the drive's noisy trials (rad).
 pub const FRONT_NOISE: f64 = 0.05;
 /// The plant scales of the quick robustness grid.
 pub const QUICK_SCALES: [f64; 3] = [0.7, 1.0, 1.3];
@@ -254,18 +299,40 @@ where
             order,
             lambda,
             actions,
+            over_lqr,
         } => {
-            let mut controller = NeedleController::builder(task.model.clone(), task.cost.clone())
+            let lqr = if over_lqr {
+                Some(task.lqr.clone().ok_or_else(|| Error::InvalidArgument {
+                    what: "front point",
+                    reason: "a needle point over the LQR on a task without one".into(),
+                })?)
+            } else {
+                None
+            };
+            let cost = match &lqr {
+                Some(lqr) => task.cost.clone().with_terminal_weight(*lqr.cost_to_go())?,
+                None => task.cost.clone(),
+            };
+            let mut builder = NeedleController::builder(task.model.clone(), cost.clone())
                 .order(order)
-                .horizon(task.horizon)
+                .horizon(task.needle_horizon.unwrap_or(task.horizon))
                 .dt(task.dt)
                 .sample_time(task.dt)
                 .lambda(lambda)
                 .bounds(bounds.0, bounds.1)
                 .on_failure(FailurePolicy::KeepDefaultControl)
-                .actions_per_sample(actions)
-                .build()?;
-            drive(&mut controller, plant, task, measure, delay, step_us)
+                .actions_per_sample(actions);
+            if let Some(line_search) = task.needle_line_search {
+                builder = builder.line_search(line_search);
+            }
+            let run = match lqr {
+                Some(lqr) => {
+                    let mut controller = builder.default_policy(lqr).build()?;
+                    drive(&mut controller, plant, task, measure, delay, step_us)?
+                }
+                None => drive(&mut builder.build()?, plant, task, measure, delay, step_us)?,
+            };
+            Ok(judged_by_task(&task.cost, &cost, run))
         }
         FrontMethod::IlqrMpc { iterations } => {
             let mut solver =
@@ -306,6 +373,34 @@ where
             drive(&mut panoc, plant, task, measure, delay, step_us)
         }
     }
+}
+
+/// `run`, planned with `planned` (the task's cost but for its terminal weight), with
+/// its total cost's terminal term the task's own: every point is judged by one cost.
+fn judged_by_task<const NX: usize, const NU: usize>(
+    task_cost: &QuadraticCost<NX, NU>,
+    planned: &QuadraticCost<NX, NU>,
+    mut run: ClosedLoop<NX, NU>,
+) -> ClosedLoop<NX, NU> {
+    if let (Some(&t_end), Some(x_end)) = (run.times.last(), run.states.last()) {
+        run.total_cost += task_cost.terminal(t_end, x_end) - planned.terminal(t_end, x_end);
+    }
+    run
+}
+
+/// The closed loop of `method` on `task` against `plant`, measured through `measure`,
+/// the plant's input `delay` samples late.
+pub fn closed_loop_measured<M, const NX: usize, const NU: usize>(
+    task: &FrontTask<M, NX, NU>,
+    method: FrontMethod,
+    plant: &M,
+    measure: &mut dyn FnMut(f64, &SVector<f64, NX>) -> SVector<f64, NX>,
+    delay: usize,
+) -> Result<ClosedLoop<NX, NU>, Error>
+where
+    M: ControlAffine<NX, NU> + Clone,
+{
+    closed_loop(task, method, plant, measure, delay, None)
 }
 
 /// The closed loop of `method` on `task` against the model itself (no noise, no delay).
@@ -367,15 +462,20 @@ pub struct FrontArgs {
     /// Actions per sample of the needle points (1: Algorithm 1)
     #[arg(long, value_delimiter = ',', default_value = "1,2")]
     pub actions: Vec<usize>,
-    /// Only these methods (needle_first, needle_second, ilqr_mpc, mppi, panoc)
+    /// Only these methods (needle_first, needle_second, needle_first_over_lqr,
+    /// needle_second_over_lqr, ilqr_mpc, mppi, panoc)
     #[arg(long, value_delimiter = ',')]
     pub methods: Option<Vec<String>>,
+    /// MPPI's samples K per planning step, one point each [default: the task's]
+    #[arg(long, value_delimiter = ',')]
+    pub mppi_samples: Option<Vec<usize>>,
     #[command(flatten)]
     pub shard: super::shard::ShardArgs,
 }
 
 impl FrontArgs {
-    /// The configuration with the task's λ₀ values and MPPI tuning.
+    /// The configuration with the task's λ₀ values and MPPI tuning (and MPPI's
+    /// samples [`MPPI_SAMPLES`] unless given).
     pub fn config(
         self,
         lambdas: Vec<f64>,
@@ -387,6 +487,7 @@ impl FrontArgs {
             actions: self.actions,
             mppi_exploration,
             mppi_temperature,
+            mppi_samples: self.mppi_samples.unwrap_or_else(|| MPPI_SAMPLES.to_vec()),
             methods: self.methods,
         }
     }
@@ -403,9 +504,20 @@ pub struct FrontConfig {
     pub mppi_exploration: Vec<f64>,
     /// MPPI's temperature.
     pub mppi_temperature: f64,
-    /// Only the points of these methods (`needle_first`, `needle_second`, `ilqr_mpc`,
-    /// `mppi`, `panoc`), if given.
+    /// MPPI's samples per planning step, one point each.
+    #[serde(default = "default_mppi_samples")]
+    pub mppi_samples: Vec<usize>,
+    /// Only the points of these methods (`needle_first`, `needle_second`,
+    /// `needle_first_over_lqr`, `needle_second_over_lqr`, `ilqr_mpc`, `mppi`, `panoc`),
+    /// if given.
     pub methods: Option<Vec<String>>,
+}
+
+/// MPPI's samples per planning step on a front unless given: K = 64, 256, 1024.
+pub const MPPI_SAMPLES: [usize; 3] = [64, 256, 1024];
+
+fn default_mppi_samples() -> Vec<usize> {
+    MPPI_SAMPLES.to_vec()
 }
 
 /// The noisy cells of one method: (mass or first scale, length or second scale,
@@ -436,23 +548,28 @@ pub struct FrontSweep<M, const NX: usize, const NU: usize> {
     /// The task's offline optimum.
     pub optimum: fn() -> Result<FrontOptimum, Error>,
     /// The title of the table and plot.
-    pub title: &'static str,
+    pub title: String,
     /// Fields added to the JSON object.
     pub extra: serde_json::Value,
 }
 
 impl<M, const NX: usize, const NU: usize> FrontSweep<M, NX, NU> {
-    /// The points of `config`.
-    pub fn methods_of(config: &FrontConfig) -> Vec<FrontMethod> {
-        front_methods(&config.lambdas, &config.actions)
-            .into_iter()
-            .filter(|m| {
-                config
-                    .methods
-                    .as_ref()
-                    .is_none_or(|only| only.iter().any(|o| o == m.method()))
-            })
-            .collect()
+    /// The points of `config`, with the needle points over the LQR if `over_lqr`.
+    pub fn methods_of(config: &FrontConfig, over_lqr: bool) -> Vec<FrontMethod> {
+        front_methods(
+            &config.lambdas,
+            &config.actions,
+            &config.mppi_samples,
+            over_lqr,
+        )
+        .into_iter()
+        .filter(|m| {
+            config
+                .methods
+                .as_ref()
+                .is_none_or(|only| only.iter().any(|o| o == m.method()))
+        })
+        .collect()
     }
 }
 
@@ -517,7 +634,7 @@ where
         );
         let plant = (task.mismatched)(&task.model, a, b);
         let mut measure =
-            needle::robustness::noisy_measurement(FRONT_NOISE, task.noisy_state, seed)?;
+            needle::robustness::noisy_measurement(task.noise, task.noisy_state, seed)?;
         let success = match closed_loop(task, self.methods[m], &plant, &mut measure, delay, None) {
             Ok(run) => (task.succeeded)(&run),
             Err(Error::Diverged { .. }) => false,
@@ -562,10 +679,11 @@ where
         let optimum = (self.optimum)()?;
         report_front(
             out,
-            self.title,
+            &self.title,
             &optimum,
             median(&mut units),
             &points,
+            self.task.noise,
             self.extra.clone(),
         )?;
         Ok(())
@@ -603,6 +721,7 @@ pub fn report_front(
     optimum: &FrontOptimum,
     forward_us: f64,
     points: &[FrontPoint],
+    noise: f64,
     extra: serde_json::Value,
 ) -> std::io::Result<()> {
     let front = pareto(points);
@@ -709,7 +828,7 @@ pub fn report_front(
             "checks": optimum.checks.iter().map(|(m, c)| json!({"method": m, "total_cost": c})).collect::<Vec<_>>(),
         },
         "forward_simulation_us": forward_us,
-        "noise_rad": FRONT_NOISE,
+        "noise_rad": noise,
         "points": json_points,
         "pareto": front.iter().map(|&i| points[i].method.label()).collect::<Vec<_>>(),
         "pareto_by_mean_step": by_mean.iter().map(|&i| points[i].method.label()).collect::<Vec<_>>(),
@@ -784,9 +903,18 @@ fn scatter(
     let family = |m: &FrontMethod| match m {
         FrontMethod::Needle {
             order: Order::First,
+            over_lqr: false,
             ..
         } => 0,
-        FrontMethod::Needle { .. } => 1,
+        FrontMethod::Needle {
+            over_lqr: false, ..
+        } => 1,
+        FrontMethod::Needle {
+            order: Order::First,
+            over_lqr: true,
+            ..
+        } => 5,
+        FrontMethod::Needle { over_lqr: true, .. } => 6,
         FrontMethod::IlqrMpc { .. } => 2,
         FrontMethod::Mppi { .. } => 3,
         FrontMethod::Panoc { .. } => 4,
@@ -811,14 +939,28 @@ fn scatter(
         .map_err(plot_error)?
         .label("Pareto front")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+    let present = |f: usize| {
+        finite
+            .iter()
+            .any(|(_, _, i)| family(&points[*i].method) == f)
+    };
     for (name, f) in [
         ("needle first order", 0),
         ("needle second order", 1),
         ("iLQR-MPC", 2),
         ("MPPI", 3),
         ("PANOC", 4),
+        ("needle first order over LQR", 5),
+        ("needle second order over LQR", 6),
     ] {
-        let c = colour(f);
+        if f >= 5 && !present(f) {
+            continue;
+        }
+        let c = if f == 6 {
+            RGBColor(140, 86, 75)
+        } else {
+            colour(f)
+        };
         chart
             .draw_series(
                 finite

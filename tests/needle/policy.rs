@@ -806,3 +806,38 @@ fn a_negligible_decrease_is_not_searched_for() {
         ));
     }
 }
+
+#[test]
+fn the_lqr_cost_to_go_as_terminal_weight_replaces_only_p1() {
+    let (_, built_with, lqr) = pendubot_at_upright(true);
+    let (_, original, _) = pendubot_at_upright(false);
+    let replaced = original
+        .clone()
+        .with_terminal_weight(*lqr.cost_to_go())
+        .unwrap();
+    // Off upright by an angle that wraps: the terminal term is P's, the running term
+    // (and the wrapping) is the original's.
+    let x = Vector4::new(-3.0, 0.2, -0.5, 0.4);
+    let u = SVector::from([1.5]);
+    let error = Vector4::new(
+        -3.0 + 2.0 * std::f64::consts::PI - std::f64::consts::PI,
+        0.2,
+        -0.5,
+        0.4,
+    );
+    let by_hand = 0.5 * (error.transpose() * lqr.cost_to_go() * error)[(0, 0)];
+    assert!((replaced.terminal(2.0, &x) - by_hand).abs() <= 1e-12 * by_hand);
+    assert_eq!(replaced.terminal(2.0, &x), built_with.terminal(2.0, &x));
+    assert_eq!(replaced.running(0.3, &x, &u), original.running(0.3, &x, &u));
+    assert_ne!(replaced.terminal(2.0, &x), original.terminal(2.0, &x));
+    let mut skew = *lqr.cost_to_go();
+    skew[(0, 1)] += 1.0;
+    assert!(matches!(
+        original.clone().with_terminal_weight(skew),
+        Err(needle::Error::InvalidWeight { .. })
+    ));
+    assert!(matches!(
+        original.with_terminal_weight(SMatrix::from_element(f64::NAN)),
+        Err(needle::Error::InvalidWeight { .. })
+    ));
+}

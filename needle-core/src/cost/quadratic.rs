@@ -155,6 +155,20 @@ impl<const NX: usize, const NU: usize> QuadraticCost<NX, NU> {
         Ok(self)
     }
 
+    /// The same cost with terminal weight `p1` in place of P₁ (say, an LQR's cost-to-go
+    /// [`Lqr::cost_to_go`](crate::policy::Lqr::cost_to_go), so that the horizon sees the
+    /// infinite-horizon cost past its end); everything else kept.
+    ///
+    /// # Errors
+    /// [`Error::InvalidWeight`] if `p1` is non-finite, not symmetric (to 1e-12
+    /// relative) or not positive semidefinite.
+    pub fn with_terminal_weight(mut self, p1: SMatrix<f64, NX, NX>) -> Result<Self, Error> {
+        validate_weight("P1", &p1)?;
+        self.symmetric_state_weights = self.q == self.q.transpose() && p1 == p1.transpose();
+        self.p1 = p1;
+        Ok(self)
+    }
+
     /// Q.
     pub fn q(&self) -> &SMatrix<f64, NX, NX> {
         &self.q
