@@ -196,6 +196,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 const MPPI_EXPLORATION: f64 = 5.0;
 /// MPPI's temperature in the front.
 const MPPI_TEMPERATURE: f64 = 1.0;
+/// The level V₀ of the gate the front's LQR acts behind ([`Lqr::gated`]; V is 536 at
+/// hanging). Measured on the swing-up (closed-loop cost, first order / second order at
+/// λ₀ = 1e-2): everywhere 1460 / 840, V₀ = 0.1 128.7 / 109.6, 1 112.5 / 109.5, 10
+/// 115.3 / 114.2, 100 135.0 / 123.5.
+const CART_LQR_GATE: f64 = 1.0;
 
 /// The front on the Fig. 8 swing-up.
 fn cart_front(
@@ -252,6 +257,7 @@ fn cart_task(config: &FrontConfig) -> FrontTask<CartPendulum, 4, 1> {
             )
             .expect("the cart pendulum is stabilizable at upright"),
         ),
+        lqr_gate: Some(CART_LQR_GATE),
         needle_line_search: None,
         needle_horizon: None,
     }

@@ -199,6 +199,7 @@ fn drive_front(
             },
             // The drive's linearization at rest is not stabilizable (no sideways motion).
             lqr: None,
+            lqr_gate: None,
             needle_line_search: None,
             needle_horizon: None,
         },

@@ -6,13 +6,15 @@
 //! swings up but does not hold. The balancing cost is its swing-up cost (Q = diag(20,
 //! 10, 1, 1) on (θ₁ − π, θ₂, ω₁, ω₂), angles wrapped, R = 0.1, |τ| ≤ 15) with
 //! the terminal weight P₁ = P, the LQR's cost-to-go at upright, so that the horizon
-//! sees past its end; the default policy is that LQR, acting everywhere (clamped to
-//! the box). Near upright no action beats the policy (MIG = ½‖u − μ‖²_R ≥ 0 on the
-//! linearization), so the LQR holds what the actions swung up.
+//! sees past its end; the default policy is that LQR behind a gate on its cost-to-go
+//! ([`LQR_GATE`], [`Lqr::gated`]; clamped to the box): off far from upright, where a
+//! linear law fights the swing-up, on near it. Near upright no action beats the policy
+//! (MIG = ½‖u − μ‖²_R ≥ 0 on the linearization), so the LQR catches and holds what the
+//! actions swung up.
 
 use crate::core::baselines::Ilqr;
 use crate::core::cost::wrap_angle;
-use crate::core::policy::Lqr;
+use crate::core::policy::{GatedLqr, Lqr};
 use crate::core::{
     ClosedLoop, ControlAffine, Error, Horizon, LineSearch, NeedleController,
     NeedleControllerBuilder, Order, QuadraticCost,
@@ -32,6 +34,14 @@ pub const HORIZON: f64 = 1.2;
 pub const ILQR_HORIZON: f64 = 2.0;
 /// The torque bound |τ| ≤ 15.
 pub const TORQUE_LIMIT: f64 = 15.0;
+/// The level V₀ of the gate the balancing LQR acts behind: w = exp(−(V/V₀)²) on its
+/// cost-to-go V = ½eᵀPe (V is about 4·10⁴ for the acrobot hanging, 1.4·10³ for the
+/// pendubot). Measured from hanging and from the 25 random starts (`acrobot`,
+/// `pendubot -- swing-up`; median closed-loop cost over the starts, first / second
+/// order): the LQR everywhere 796 / 601 (acrobot) and 190 / 166 (pendubot); V₀ = 1:
+/// 449 / 325 and 120 / 104; V₀ = 10: 360 / 473 and 116 / 104; V₀ = 100: 340 / 472 and
+/// 111 / 101; every start balanced with each. 1 has the lowest second-order costs.
+pub const LQR_GATE: f64 = 1.0;
 /// How close to upright counts as balanced: max(|θ₁ − π|, |θ₂|) within this (rad).
 pub const BALANCED_WITHIN: f64 = 0.05;
 
@@ -66,14 +76,28 @@ pub fn cost_with_lqr_terminal(lqr: &Lqr<4, 1>) -> QuadraticCost<4, 1> {
 
 /// The builder of the balancing controller: `order`, T = [`HORIZON`], dt = tₛ = 0.01 s,
 /// λ₀ = 0.01, |τ| ≤ 15, durations from 0.3 s halved up to 12 times, the LQR at upright
-/// as the default policy and its cost-to-go as the terminal weight.
+/// behind the gate [`LQR_GATE`] as the default policy and its cost-to-go as the
+/// terminal weight.
 ///
 /// # Errors
 /// As [`lqr`].
 pub fn balancing_builder<M: ControlAffine<4, 1>>(
     model: M,
     order: Order,
-) -> Result<NeedleControllerBuilder<M, 4, 1, QuadraticCost<4, 1>, Lqr<4, 1>>, Error> {
+) -> Result<NeedleControllerBuilder<M, 4, 1, QuadraticCost<4, 1>, GatedLqr<4, 1>>, Error> {
+    balancing_builder_with_gate(model, order, LQR_GATE)
+}
+
+/// [`balancing_builder`] with the LQR behind a gate of level `gate` (a level far above
+/// the costs-to-go of the task, 1e12 say, makes it act everywhere).
+///
+/// # Errors
+/// As [`lqr`]; [`Error::InvalidArgument`] for a gate level that is not finite and > 0.
+pub fn balancing_builder_with_gate<M: ControlAffine<4, 1>>(
+    model: M,
+    order: Order,
+    gate: f64,
+) -> Result<NeedleControllerBuilder<M, 4, 1, QuadraticCost<4, 1>, GatedLqr<4, 1>>, Error> {
     let lqr = lqr(&model)?;
     let cost = cost_with_lqr_terminal(&lqr);
     Ok(NeedleController::builder(model, cost)
@@ -91,7 +115,7 @@ pub fn balancing_builder<M: ControlAffine<4, 1>>(
             halvings: 12,
             armijo: 1e-3,
         })
-        .default_policy(lqr))
+        .default_policy(lqr.gated(gate)?))
 }
 
 /// The iLQR-MPC peer on the same task: the same cost (with `terminal` as P₁), step and

@@ -145,8 +145,9 @@ where
     let mut distance_series = Vec::new();
     out.say(format!(
         "{name} swing-up and balance from hanging, |τ| ≤ 15, {duration} s: needle (T = {} s, λ₀ = 0.01) over an \
-         LQR default policy with P₁ = its cost-to-go; iLQR-MPC (T = {} s, 1 iteration per sample) with P₁ = Q and with P₁ = P",
+         LQR default policy behind a gate (V₀ = {}) with P₁ = its cost-to-go; iLQR-MPC (T = {} s, 1 iteration per sample) with P₁ = Q and with P₁ = P",
         balance::HORIZON,
+        balance::LQR_GATE,
         balance::ILQR_HORIZON
     ));
     out.say(format!(
@@ -377,6 +378,7 @@ pub fn front_task<M: DoublePendulum>(
                     .all(|x| balance::distance_from_upright(x) <= NOISY_BAND)
         },
         lqr,
+        lqr_gate: Some(balance::LQR_GATE),
         needle_line_search: Some(LineSearch::Duration {
             initial: 0.3,
             halvings: 12,
@@ -443,9 +445,9 @@ fn forward_us<M: DoublePendulum>() -> f64 {
     })
 }
 
-/// The offline optimum of the 15 s task by iLQR, the best of three starts: from zero
+/// The offline optimum of the 15 s task by iLQR, the best of four starts: from zero
 /// controls on the unwrapped angle errors then on the wrapped functional, and from the
-/// closed loops of iLQR-MPC (1 iteration) and of needle second order over the LQR: an
+/// closed loops of iLQR-MPC (1 iteration) and of needle of both orders over the LQR: an
 /// upper bound on the optimum, the others its checks. (No check on a finer grid: the
 /// controls of a balancing trajectory replayed open loop on another grid fall off
 /// upright, and iLQR from there finds another local minimum — 1306 against 237 for the
@@ -485,16 +487,20 @@ fn optimum<M: DoublePendulum>() -> Result<FrontOptimum, Error> {
     let from_zero = ilqr(&task.cost, task.dt, Some(&smooth.controls))?;
     let mpc = closed_loop_of(&task, FrontMethod::IlqrMpc { iterations: 1 })?;
     let from_mpc = ilqr(&task.cost, task.dt, Some(&mpc.controls))?;
-    let needle_over_lqr = closed_loop_of(
-        &task,
-        FrontMethod::Needle {
-            order: Order::Second,
-            lambda: 1e-2,
-            actions: 1,
-            over_lqr: true,
-        },
-    )?;
-    let from_needle = ilqr(&task.cost, task.dt, Some(&needle_over_lqr.controls))?;
+    let over_lqr = |order| {
+        closed_loop_of(
+            &task,
+            FrontMethod::Needle {
+                order,
+                lambda: 1e-2,
+                actions: 1,
+                over_lqr: true,
+            },
+        )
+    };
+    let (first_over_lqr, second_over_lqr) = (over_lqr(Order::First)?, over_lqr(Order::Second)?);
+    let from_first = ilqr(&task.cost, task.dt, Some(&first_over_lqr.controls))?;
+    let from_second = ilqr(&task.cost, task.dt, Some(&second_over_lqr.controls))?;
     let starts = [
         (
             "iLQR from zero controls on the unwrapped errors, then on the wrapped functional",
@@ -507,15 +513,20 @@ fn optimum<M: DoublePendulum>() -> Result<FrontOptimum, Error> {
             &from_mpc,
         ),
         (
+            "iLQR from the needle first-order closed loop over the LQR",
+            from_first.iterations.len(),
+            &from_first,
+        ),
+        (
             "iLQR from the needle second-order closed loop over the LQR",
-            from_needle.iterations.len(),
-            &from_needle,
+            from_second.iterations.len(),
+            &from_second,
         ),
     ];
     let best = starts
         .iter()
         .min_by(|a, b| a.2.total_cost.total_cmp(&b.2.total_cost))
-        .expect("three starts");
+        .expect("four starts");
     let mut checks: Vec<(String, f64)> = starts
         .iter()
         .filter(|s| !std::ptr::eq(s.2, best.2))
@@ -526,8 +537,12 @@ fn optimum<M: DoublePendulum>() -> Result<FrontOptimum, Error> {
         mpc.total_cost,
     ));
     checks.push((
+        "the needle first-order closed loop over the LQR, a start".to_owned(),
+        first_over_lqr.total_cost,
+    ));
+    checks.push((
         "the needle second-order closed loop over the LQR, a start".to_owned(),
-        needle_over_lqr.total_cost,
+        second_over_lqr.total_cost,
     ));
     Ok(FrontOptimum {
         total_cost: best.2.total_cost,

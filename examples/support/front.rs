@@ -184,6 +184,8 @@ pub struct FrontTask<M, const NX: usize, const NU: usize> {
     pub succeeded: fn(&ClosedLoop<NX, NU>) -> bool,
     /// The LQR at the goal, for the needle points over it (`None`: no such points).
     pub lqr: Option<Lqr<NX, NU>>,
+    /// The level V₀ of the gate the LQR acts behind ([`Lqr::gated`]; `None`: everywhere).
+    pub lqr_gate: Option<f64>,
     /// The needle points' line search (`None`: the builder's default).
     pub needle_line_search: Option<LineSearch>,
     /// The needle points' horizon (s; `None`: [`horizon`](Self::horizon), as the peers).
@@ -325,12 +327,16 @@ where
             if let Some(line_search) = task.needle_line_search {
                 builder = builder.line_search(line_search);
             }
-            let run = match lqr {
-                Some(lqr) => {
+            let run = match (lqr, task.lqr_gate) {
+                (Some(lqr), Some(level)) => {
+                    let mut controller = builder.default_policy(lqr.gated(level)?).build()?;
+                    drive(&mut controller, plant, task, measure, delay, step_us)?
+                }
+                (Some(lqr), None) => {
                     let mut controller = builder.default_policy(lqr).build()?;
                     drive(&mut controller, plant, task, measure, delay, step_us)?
                 }
-                None => drive(&mut builder.build()?, plant, task, measure, delay, step_us)?,
+                (None, _) => drive(&mut builder.build()?, plant, task, measure, delay, step_us)?,
             };
             Ok(judged_by_task(&task.cost, &cost, run))
         }

@@ -841,3 +841,71 @@ fn the_lqr_cost_to_go_as_terminal_weight_replaces_only_p1() {
         Err(needle::Error::InvalidWeight { .. })
     ));
 }
+
+#[test]
+fn the_gated_lqr_is_the_lqr_at_the_goal_its_feedforward_far_away_and_smooth_between() {
+    let (_, _, lqr) = pendubot_at_upright(false);
+    let level = 2.0;
+    let gated = lqr.clone().gated(level).unwrap();
+    let upright = *lqr.goal_state();
+    let cost_to_go = |x: &Vector4<f64>| {
+        let e = lqr.error(x);
+        0.5 * (e.transpose() * lqr.cost_to_go() * e)[(0, 0)]
+    };
+    // At the goal the gate is 1; where V = V₀ it is 1/e (by hand: exp(−1)); far away
+    // the law is u_goal = 0.
+    assert_eq!(gated.gate(&upright), 1.0);
+    let direction = Vector4::new(1.0, -0.5, 0.3, 0.2);
+    let scale = (level / cost_to_go(&(upright + direction))).sqrt();
+    let at_level = upright + direction * scale;
+    assert!((cost_to_go(&at_level) - level).abs() < 1e-12 * level);
+    assert!((gated.gate(&at_level) - (-1.0_f64).exp()).abs() < 1e-14);
+    let lqr_u = lqr.control(0.0, &at_level)[0];
+    assert!(
+        (gated.control(0.0, &at_level)[0] - lqr_u * (-1.0_f64).exp()).abs() < 1e-12 * lqr_u.abs()
+    );
+    let far = upright + direction * (4.0 * scale);
+    assert!(
+        gated.control(0.0, &far)[0].abs()
+            < 1e-30 * lqr.control(0.0, &far)[0].abs().max(1.0) + 1e-100
+    );
+    // Dₓμ (num-dual) against central differences, where the gate is changing fastest.
+    let (u, jacobian) = gated.control_and_jacobian(0.0, &at_level);
+    assert_eq!(u, gated.control(0.0, &at_level));
+    let h = 1e-6;
+    for k in 0..4 {
+        let mut step = Vector4::zeros();
+        step[k] = h;
+        let fd = (gated.control(0.0, &(at_level + step))[0]
+            - gated.control(0.0, &(at_level - step))[0])
+            / (2.0 * h);
+        assert!(
+            (jacobian[(0, k)] - fd).abs() < 1e-6 * (1.0 + fd.abs()),
+            "∂μ/∂x{k}: {} vs {fd}",
+            jacobian[(0, k)]
+        );
+    }
+    // Σσⱼ D²μⱼ against central differences of σᵀDₓμ.
+    let sigma = SVector::from([1.7]);
+    let hessian = gated.weighted_hessian(0.0, &at_level, &sigma);
+    for k in 0..4 {
+        let mut step = Vector4::zeros();
+        step[k] = h;
+        let row = |x: Vector4<f64>| gated.control_and_jacobian(0.0, &x).1.tr_mul(&sigma);
+        let fd = (row(at_level + step) - row(at_level - step)) / (2.0 * h);
+        for c in 0..4 {
+            assert!(
+                (hessian[(c, k)] - fd[c]).abs() < 1e-5 * (1.0 + fd[c].abs()),
+                "σᵀ∂²μ/∂x{c}∂x{k}: {} vs {}",
+                hessian[(c, k)],
+                fd[c]
+            );
+        }
+    }
+    for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        assert!(matches!(
+            lqr.clone().gated(bad),
+            Err(needle::Error::InvalidArgument { .. })
+        ));
+    }
+}

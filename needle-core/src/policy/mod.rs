@@ -49,10 +49,12 @@
 //! # Ok::<(), needle_core::Error>(())
 //! ```
 
+mod gated;
 mod lqr;
 mod riccati;
 mod sampled;
 
+pub use gated::GatedLqr;
 pub use lqr::{EQUILIBRIUM_TOLERANCE, Lqr};
 pub use riccati::solve_continuous_riccati;
 pub use sampled::{solve_discrete_riccati, zero_order_hold};

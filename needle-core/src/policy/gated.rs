@@ -1,0 +1,142 @@
+//! An LQR that acts only near its goal: a smooth "catch".
+
+use super::{DefaultPolicy, Lqr};
+use crate::error::Error;
+use crate::system::Scalar;
+use nalgebra::{SMatrix, SVector};
+
+/// An [`Lqr`] behind a smooth gate on its own cost-to-go: with e = x ⊖ x_goal and
+/// V(e) = ½eᵀPe,
+///
+/// μ(x) = u_goal − w(e)·K·e,  w(e) = exp(−(V(e)/V₀)²),
+///
+/// so that the LQR acts fully at the goal (w = 1), hands over to its feedforward u_goal
+/// once V is well past the level V₀ (w = 1/e at V = V₀, 1.1e-7 at 4V₀), and in between
+/// blends smoothly: Dₓμ and D²ₓμ exist everywhere (num-dual gives them, as the
+/// mode insertion terms need). Far from the goal, where a linear law only fights a
+/// swing-up, the needle actions work on the feedforward alone (for a goal at rest with
+/// u_goal = 0: the open-loop default); near it the LQR catches and holds.
+///
+/// Built by [`Lqr::gated`].
+///
+/// # Example
+/// ```
+/// use needle_core::policy::{DefaultPolicy, Lqr};
+/// # use needle_core::{ControlAffine, QuadraticCost, Scalar};
+/// # use nalgebra::{SMatrix, SVector};
+/// # #[derive(Clone)] struct DoubleIntegrator;
+/// # impl ControlAffine<2, 1> for DoubleIntegrator {
+/// #     const STATE_NAMES: [&'static str; 2] = ["q", "v"];
+/// #     const INPUT_NAMES: [&'static str; 1] = ["a"];
+/// #     fn drift<S: Scalar>(&self, x: &SVector<S, 2>) -> SVector<S, 2> { SVector::from([x[1], S::from(0.0)]) }
+/// #     fn fields<S: Scalar>(&self, _x: &SVector<S, 2>) -> SMatrix<S, 2, 1> { SMatrix::from([[S::from(0.0), S::from(1.0)]]) }
+/// # }
+/// let cost = QuadraticCost::new(SMatrix::identity(), SMatrix::identity(), SMatrix::zeros(), SVector::zeros())?;
+/// let lqr = Lqr::at_equilibrium(&DoubleIntegrator, &cost, SVector::zeros(), SVector::zeros())?;
+/// let catch = lqr.clone().gated(1.0)?;
+/// let near = SVector::from([0.01, 0.0]);
+/// let far = SVector::from([10.0, 0.0]);
+/// // Near the goal the gated law is the LQR's to four digits; far away it is off.
+/// assert!((catch.control(0.0, &near)[0] - lqr.control(0.0, &near)[0]).abs() < 1e-4 * lqr.control(0.0, &near)[0].abs());
+/// assert!(catch.control(0.0, &far)[0].abs() < 1e-12);
+/// # Ok::<(), needle_core::Error>(())
+/// ```
+#[derive(Clone, Debug, PartialEq)]
+pub struct GatedLqr<const NX: usize, const NU: usize> {
+    lqr: Lqr<NX, NU>,
+    level: f64,
+}
+
+impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
+    /// This LQR behind the gate w = exp(−(V/`level`)²) on its cost-to-go V = ½eᵀPe
+    /// ([`GatedLqr`]).
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] for a level that is not finite and > 0.
+    pub fn gated(self, level: f64) -> Result<GatedLqr<NX, NU>, Error> {
+        if !level.is_finite() || level <= 0.0 {
+            return Err(Error::InvalidArgument {
+                what: "gate level",
+                reason: format!("{level} must be finite and > 0"),
+            });
+        }
+        Ok(GatedLqr { lqr: self, level })
+    }
+}
+
+impl<const NX: usize, const NU: usize> GatedLqr<NX, NU> {
+    /// The LQR behind the gate.
+    pub fn lqr(&self) -> &Lqr<NX, NU> {
+        &self.lqr
+    }
+    /// V₀, the cost-to-go at which the gate is 1/e.
+    pub fn level(&self) -> f64 {
+        self.level
+    }
+    /// w(e) at `x`: 1 at the goal, towards 0 far from it.
+    pub fn gate<S: Scalar>(&self, x: &SVector<S, NX>) -> S {
+        let e = self.lqr.error(x);
+        let p = self.lqr.cost_to_go();
+        let mut v = S::from(0.0);
+        for r in 0..NX {
+            for c in 0..NX {
+                v += e[r] * e[c] * p[(r, c)];
+            }
+        }
+        let ratio = v * (0.5 / self.level);
+        (-(ratio * ratio)).exp()
+    }
+}
+
+impl<const NX: usize, const NU: usize> GatedLqr<NX, NU> {
+    /// At `x`: e, K·e, the gate w, s = V/V₀ and ∇s = P·e/V₀ (for the closed forms).
+    fn parts(&self, x: &SVector<f64, NX>) -> (SVector<f64, NU>, f64, f64, SVector<f64, NX>) {
+        let e = self.lqr.error(x);
+        let p = self.lqr.cost_to_go();
+        let pe = p * e;
+        let s = 0.5 * e.dot(&pe) / self.level;
+        let w = (-(s * s)).exp();
+        (self.lqr.gain() * e, w, s, pe / self.level)
+    }
+}
+
+impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for GatedLqr<NX, NU> {
+    fn control<S: Scalar>(&self, t: f64, x: &SVector<S, NX>) -> SVector<S, NU> {
+        let w = self.gate(x);
+        let u_goal = self.lqr.goal_control();
+        let linear = self.lqr.control(t, x);
+        SVector::from_fn(|i, _| S::from(u_goal[i]) + (linear[i] - S::from(u_goal[i])) * w)
+    }
+    fn is_time_invariant(&self) -> bool {
+        true
+    }
+    /// The closed form: Dₓμ = −w·K − (K·e)(∇w)ᵀ, ∇w = −2s·w·∇s (P symmetric; the
+    /// angle wrap has derivative 1).
+    fn control_and_jacobian(
+        &self,
+        t: f64,
+        x: &SVector<f64, NX>,
+    ) -> (SVector<f64, NU>, SMatrix<f64, NU, NX>) {
+        let (ke, w, s, grad_s) = self.parts(x);
+        let grad_w = grad_s * (-2.0 * s * w);
+        let jacobian = -(self.lqr.gain() * w) - ke * grad_w.transpose();
+        (self.control(t, x), jacobian)
+    }
+    /// The closed form: Σⱼ σⱼD²μⱼ = −[(σᵀKe)·∇²w + (Kᵀσ)(∇w)ᵀ + ∇w(Kᵀσ)ᵀ] with
+    /// ∇²w = w·[(4s² − 2)·∇s∇sᵀ − 2s·P/V₀].
+    fn weighted_hessian(
+        &self,
+        _t: f64,
+        x: &SVector<f64, NX>,
+        weights: &SVector<f64, NU>,
+    ) -> SMatrix<f64, NX, NX> {
+        let (ke, w, s, grad_s) = self.parts(x);
+        let grad_w = grad_s * (-2.0 * s * w);
+        let hessian_w = (grad_s * grad_s.transpose()) * (w * (4.0 * s * s - 2.0))
+            - self.lqr.cost_to_go() * (2.0 * s * w / self.level);
+        let kt_sigma = self.lqr.gain().tr_mul(weights);
+        -(hessian_w * weights.dot(&ke)
+            + kt_sigma * grad_w.transpose()
+            + grad_w * kt_sigma.transpose())
+    }
+}
