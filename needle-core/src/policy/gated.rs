@@ -34,8 +34,8 @@ use nalgebra::{SMatrix, SVector};
 /// let cost = QuadraticCost::new(SMatrix::identity(), SMatrix::identity(), SMatrix::zeros(), SVector::zeros())?;
 /// let lqr = Lqr::at_equilibrium(&DoubleIntegrator, &cost, SVector::zeros(), SVector::zeros())?;
 /// let catch = lqr.clone().gated(1.0)?;
-/// let near = SVector::from([0.01, 0.0]);
-/// let far = SVector::from([10.0, 0.0]);
+/// let near: SVector<f64, 2> = SVector::from([0.01, 0.0]);
+/// let far: SVector<f64, 2> = SVector::from([10.0, 0.0]);
 /// // Near the goal the gated law is the LQR's to four digits; far away it is off.
 /// assert!((catch.control(0.0, &near)[0] - lqr.control(0.0, &near)[0]).abs() < 1e-4 * lqr.control(0.0, &near)[0].abs());
 /// assert!(catch.control(0.0, &far)[0].abs() < 1e-12);
