@@ -8,8 +8,11 @@
 //! of the predicted rollout (`reuse_rollout(false)`), as the benchmark's cold step does.
 //! `--text` steps the same model read from its derive text at run time
 //! (`needle::runtime`), for the tape's instruction count against the derived model's.
+//! `--quadrotor` steps the bundled quadrotor instead (the benchmark's: 1 s into the
+//! hover from (1, 1, −0.5) m with yaw 0.5 rad), with `--bench-state` as above.
+//! `--steps N` runs N steps instead of 3000.
 use needle::core::{ControlAffine, NeedleControllerBuilder};
-use needle::models::CartPendulum;
+use needle::models::{CartPendulum, Quadrotor};
 use needle::nalgebra::{SVector, Vector4};
 use needle::paper;
 use needle::prelude::*;
@@ -24,7 +27,37 @@ fn main() -> Result<(), needle::Error> {
     } else {
         Order::Second
     };
-    if args.iter().any(|a| a == "--text") {
+    let text = args.iter().any(|a| a == "--text");
+    if args.iter().any(|a| a == "--quadrotor") {
+        let q = Quadrotor::default();
+        let bounds = needle::quadrotor::quadrotor_bounds(&q);
+        let cost = needle::quadrotor::quadrotor_cost(&q, None);
+        let mut x0 = SVector::<f64, 12>::zeros();
+        (x0[0], x0[1], x0[2], x0[5]) = (1.0, 1.0, -0.5, 0.5);
+        if !text {
+            let builder = needle::quadrotor::quadrotor_builder(q, bounds, order, cost);
+            return profile(builder, x0, &args);
+        }
+        let parameters = [
+            ("m", q.m),
+            ("g", q.g),
+            ("ix", q.ix),
+            ("iy", q.iy),
+            ("iz", q.iz),
+        ];
+        let model: RuntimeModel<12, 4> = RuntimeModel::parse(
+            needle::models::derive_text("Quadrotor").expect("a bundled model"),
+            &parameters,
+        )
+        .map_err(|e| needle::Error::InvalidArgument {
+            what: "model text",
+            reason: e.to_string(),
+        })?;
+        let builder = needle::quadrotor::quadrotor_builder(model, bounds, order, cost);
+        return profile(builder, x0, &args);
+    }
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    if text {
         let text = needle::models::derive_text("CartPendulum").expect("a bundled model");
         let p = CartPendulum::default();
         let parameters = [("m", p.m), ("l", p.l), ("b", p.b), ("g", p.g)];
@@ -40,34 +73,43 @@ fn main() -> Result<(), needle::Error> {
             .sample_time(paper::DT)
             .lambda(1e-3)
             .bounds(SVector::from([-20.0]), SVector::from([20.0]));
-        return profile(builder, &args);
+        return profile(builder, x0, &args);
     }
-    profile(paper::cart_pendulum_builder(order, 1.2, 0.3, 1e-3), &args)
+    profile(
+        paper::cart_pendulum_builder(order, 1.2, 0.3, 1e-3),
+        x0,
+        &args,
+    )
 }
 
 /// The steps the arguments ask for, with the controller `builder` builds.
-fn profile<M: ControlAffine<4, 1> + Clone>(
-    builder: NeedleControllerBuilder<M, 4, 1>,
+fn profile<M: ControlAffine<NX, NU> + Clone, const NX: usize, const NU: usize>(
+    builder: NeedleControllerBuilder<M, NX, NU>,
+    x0: SVector<f64, NX>,
     args: &[String],
 ) -> Result<(), needle::Error> {
     let reuse = !args.iter().any(|a| a == "--no-reuse");
+    let steps = args
+        .iter()
+        .position(|a| a == "--steps")
+        .and_then(|i| args.get(i + 1)?.parse().ok())
+        .unwrap_or(STEPS);
     let mut controller = builder.reuse_rollout(reuse).build()?;
-    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
     if args.iter().any(|a| a == "--bench-state") {
         let warm_up = controller.run(x0, 1.0)?;
         let x = *warm_up.states.last().expect("a run has states");
         let mut trials = 0;
-        for _ in 0..STEPS {
+        for _ in 0..steps {
             let mut step = controller.clone();
             trials += step.step(1.0, std::hint::black_box(&x))?.line_search_trials;
         }
         println!(
-            "{STEPS} repetitions of the benchmarked step, {:.2} line-search trials each",
-            f64::from(trials) / STEPS as f64
+            "{steps} repetitions of the benchmarked step, {:.2} line-search trials each",
+            f64::from(trials) / steps as f64
         );
         return Ok(());
     }
-    let run = controller.run(x0, STEPS as f64 * paper::DT)?;
+    let run = controller.run(x0, steps as f64 * paper::DT)?;
     let steps = run.reports.len() as f64;
     let duration: f64 = run.reports.iter().map(|r| r.duration).sum::<f64>() / steps;
     let trials: u32 = run.reports.iter().map(|r| r.line_search_trials).sum();

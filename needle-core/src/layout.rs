@@ -308,6 +308,36 @@ impl DerivativeLayout {
         DriftAndFields { drift, fields }
     }
 
+    /// g, h and the stored Jacobian entries of `model` at `x`, and with `with_second`
+    /// the stored second derivatives there into `second`: one call of the model where
+    /// its structure lists the second derivatives (a model may compute both in one
+    /// pass), else [`evaluate`](Self::evaluate) and
+    /// [`evaluate_second`](Self::evaluate_second).
+    #[inline(always)]
+    pub(crate) fn evaluate_with_second<
+        M: ControlAffine<NX, NU>,
+        const NX: usize,
+        const NU: usize,
+    >(
+        &self,
+        model: &M,
+        x: &SVector<f64, NX>,
+        jacobian: &mut [f64],
+        second: &mut [f64],
+        with_second: bool,
+    ) -> DriftAndFields<NX, NU> {
+        if with_second && self.structured_second {
+            let (drift, fields) =
+                model.structured_first_and_second_derivatives_at(x, jacobian, second);
+            return DriftAndFields { drift, fields };
+        }
+        let values = self.evaluate(model, x, jacobian);
+        if with_second {
+            self.evaluate_second(model, x, second);
+        }
+        values
+    }
+
     /// The stored second derivatives of `model` at `x` into `out`.
     #[inline(always)]
     pub(crate) fn evaluate_second<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(

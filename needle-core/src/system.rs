@@ -164,6 +164,23 @@ pub trait ControlAffine<const NX: usize, const NU: usize> {
         )
     }
 
+    /// [`structured_derivatives_at`](Self::structured_derivatives_at) and
+    /// [`structured_second_derivatives_at`](Self::structured_second_derivatives_at) at
+    /// the same x, as the adjoint passes need them at every point: g, h, the Jacobian
+    /// entries into `jacobian` and the second derivatives into `second`. The default
+    /// calls the two; a model that computes both in one pass (one read from text at
+    /// run time) overrides it.
+    fn structured_first_and_second_derivatives_at(
+        &self,
+        x: &SVector<f64, NX>,
+        jacobian: &mut [f64],
+        second: &mut [f64],
+    ) -> (SVector<f64, NX>, SMatrix<f64, NX, NU>) {
+        let values = self.structured_derivatives_at(x, jacobian);
+        self.structured_second_derivatives_at(x, second);
+        values
+    }
+
     /// Dₓf = Dₓg + Σᵢ vᵢ·Dₓhᵢ at the control `v`, densely, from the Jacobian entries
     /// [`structured_derivatives_at`](Self::structured_derivatives_at) wrote into
     /// `jacobian`: each entry the drift's value (zero without one), then + vᵢ·value for

@@ -44,6 +44,7 @@
 pub mod cost;
 pub mod error;
 pub mod model;
+mod sweep;
 pub mod tape;
 mod text;
 

@@ -2,7 +2,8 @@
 //! [`RuntimeModel`] (the same model as a [`ControlAffine`] of fixed dimensions).
 
 use crate::error::Error;
-use crate::tape::{Tape, TapeBuilder};
+use crate::sweep::ForwardSweeps;
+use crate::tape::{Operand, Tape, TapeBuilder};
 use crate::text::{self, ParameterValues, Source};
 use nalgebra::{SMatrix, SVector};
 use needle_core::derivatives::DerivativeStructure;
@@ -42,20 +43,40 @@ struct Definition {
     drift: Tape,
     /// h column by column: input i, state c at i·NX + c.
     fields: Tape,
-    /// g then h column by column in one tape (their defines shared), for the Jacobian
-    /// pass.
+    /// g then h column by column in one tape (their defines shared), for `dynamics` and
+    /// the derivatives.
     drift_and_fields: Tape,
     structure: DerivativeStructure,
-    /// The colour of each state's column, and how many colours there are.
-    colors: Vec<Option<usize>>,
-    color_count: usize,
-    /// Per output of `drift_and_fields`, how many Jacobian entries it has (they are
-    /// consecutive in the structure's order), and per entry its column's colour.
-    entries_per_output: Vec<usize>,
-    entry_colors: Vec<usize>,
-    /// Per pair of the structure, in order: a tape of only the entries that have a
-    /// second derivative there, and the pair.
-    pair_tapes: Vec<((usize, usize), Tape)>,
+    /// The sparse forward sweeps of `drift_and_fields` for `structure` (none for a model
+    /// of more states than they take).
+    sweeps: Option<ForwardSweeps>,
+    dynamics_terms: DynamicsTerms,
+}
+
+/// The outputs of `drift_and_fields` that f = g + h·u sums, those that are zero by the
+/// structure left out: each drift row (row, output), then each field's rows in order
+/// (input, row, output).
+#[derive(Debug)]
+struct DynamicsTerms {
+    drift: Vec<(usize, Operand)>,
+    fields: Vec<(usize, usize, Operand)>,
+}
+
+impl DynamicsTerms {
+    fn new(tape: &Tape, nx: usize) -> Self {
+        let outputs = tape.outputs();
+        let zero = |output: &Operand| *output == Operand::Constant(0.0);
+        DynamicsTerms {
+            drift: (0..nx)
+                .filter(|&row| !zero(&outputs[row]))
+                .map(|row| (row, outputs[row]))
+                .collect(),
+            fields: (nx..outputs.len())
+                .filter(|&k| !zero(&outputs[k]))
+                .map(|k| (k / nx - 1, k % nx, outputs[k]))
+                .collect(),
+        }
+    }
 }
 
 impl ModelDefinition {
@@ -145,28 +166,10 @@ impl ModelDefinition {
         }
         let drift_and_fields = both.finish();
         let entries = needle_dsl::structure::derivative_entries(&model);
-        let mut pair_tapes = Vec::new();
-        for same_pair in entries.second.chunk_by(|a, b| (a.0, a.1) == (b.0, b.1)) {
-            let mut tape = TapeBuilder::new(nx, &model.defines, &lookup);
-            for &(_, _, f, c) in same_pair {
-                tape.output(slot(f, c));
-            }
-            pair_tapes.push(((same_pair[0].0, same_pair[0].1), tape.finish()));
-        }
         values.check()?;
-        let mut entries_per_output = vec![0; (1 + model.inputs.len()) * nx];
-        let mut entry_colors = Vec::with_capacity(entries.jacobian.len());
-        for &(f, row, column) in &entries.jacobian {
-            entries_per_output[f * nx + row] += 1;
-            entry_colors.push(entries.colors[column].unwrap_or(0));
-        }
-        let color_count = entries
-            .colors
-            .iter()
-            .flatten()
-            .map(|c| c + 1)
-            .max()
-            .unwrap_or(0);
+        let structure = intern(entries.jacobian, entries.second);
+        let sweeps = ForwardSweeps::new(&drift_and_fields, nx, &structure);
+        let dynamics_terms = DynamicsTerms::new(&drift_and_fields, nx);
         Ok(ModelDefinition {
             inner: Arc::new(Definition {
                 text: source.text,
@@ -176,12 +179,9 @@ impl ModelDefinition {
                 drift,
                 fields,
                 drift_and_fields,
-                structure: intern(entries.jacobian, entries.second),
-                colors: entries.colors,
-                color_count,
-                entries_per_output,
-                entry_colors,
-                pair_tapes,
+                structure,
+                sweeps,
+                dynamics_terms,
             }),
         })
     }
@@ -386,9 +386,30 @@ impl<const NX: usize, const NU: usize> ControlAffine<NX, NU> for RuntimeModel<NX
     }
 
     /// g + h·u from one evaluation of g and h together (their defines shared), summed
-    /// as the default `dynamics` sums.
+    /// as the default `dynamics` sums (over `f64`, only the terms that are not zero by
+    /// the structure).
     #[inline]
     fn dynamics<S: Scalar>(&self, x: &SVector<S, NX>, u: &SVector<S, NU>) -> SVector<S, NX> {
+        let inner = &self.definition.inner;
+        if S::NDERIV == 0 {
+            let tape = &inner.drift_and_fields;
+            let f = tape.with_values_f64(
+                |k| x[k].re(),
+                |values| {
+                    let mut f = SVector::<S, NX>::from_element(S::from(0.0));
+                    for &(row, output) in &inner.dynamics_terms.drift {
+                        f[row] = S::from(tape.output_f64(output, values));
+                    }
+                    for &(input, row, output) in &inner.dynamics_terms.fields {
+                        f[row] += S::from(tape.output_f64(output, values)) * u[input];
+                    }
+                    f
+                },
+            );
+            if let Some(f) = f {
+                return f;
+            }
+        }
         let mut f = SVector::<S, NX>::from_element(S::from(0.0));
         // Output k is g's row k, then hᵢ's row `row` for input i = `input` − 1.
         let (mut input, mut row) = (0, 0);
@@ -409,71 +430,248 @@ impl<const NX: usize, const NU: usize> ControlAffine<NX, NU> for RuntimeModel<NX
         f
     }
 
-    /// One pass over dual numbers of as many directions as the structure has colours
-    /// (as the derive emits it), for up to [`MAX_COLORS`] colours; the dense pass above.
+    /// g, h and the structure's Jacobian entries from one evaluation of the tape and a
+    /// sparse forward sweep of its derivatives (for a model of more than 64 states,
+    /// one dense pass over dual numbers).
     fn structured_derivatives_at(
         &self,
         x: &SVector<f64, NX>,
         jacobian: &mut [f64],
     ) -> (SVector<f64, NX>, SMatrix<f64, NX, NU>) {
-        macro_rules! by_colors {
-            ($($nc:literal)*) => {
-                match self.definition.inner.color_count {
-                    $($nc => self.colored_pass::<$nc>(x, jacobian),)*
-                    _ => needle_core::derivatives::structured_derivatives_by_ad(self, x, jacobian),
-                }
-            };
+        if self.definition.inner.sweeps.is_none() {
+            return needle_core::derivatives::structured_derivatives_by_ad(self, x, jacobian);
         }
-        by_colors!(1 2 3 4 5 6 7 8 9 10 11 12)
+        self.swept(x, jacobian, None)
     }
 
-    /// One hyper-dual evaluation per pair of the structure, of only the entries that
-    /// have a second derivative there.
+    /// The structure's second derivatives from the forward sweeps (for a model of more
+    /// than 64 states, one hyper-dual pass per pair).
     fn structured_second_derivatives_at(&self, x: &SVector<f64, NX>, out: &mut [f64]) {
-        let mut out = out.iter_mut();
-        for &((i, j), ref tape) in &self.definition.inner.pair_tapes {
-            let seeded = needle_core::__private::seeded_pair(x, i, j);
-            tape.evaluate(seeded.as_slice(), |_, value| {
-                if let Some(slot) = out.next() {
-                    *slot = value.eps1eps2;
-                }
-            });
+        if self.definition.inner.sweeps.is_none() {
+            return needle_core::derivatives::structured_second_derivatives_by_ad(self, x, out);
         }
+        self.swept(x, &mut [], Some(out));
     }
-}
 
-/// The most colours the compressed Jacobian pass of a [`RuntimeModel`] is compiled for;
-/// a model whose structure needs more uses the dense pass.
-pub const MAX_COLORS: usize = 12;
-
-impl<const NX: usize, const NU: usize> RuntimeModel<NX, NU> {
-    /// g, h and the structure's Jacobian entries by one pass over dual numbers of `NC`
-    /// directions, state k seeded on its column's colour.
-    fn colored_pass<const NC: usize>(
+    /// g, h, the Jacobian entries and the second derivatives from one evaluation of the
+    /// tape and its forward sweeps.
+    fn structured_first_and_second_derivatives_at(
         &self,
         x: &SVector<f64, NX>,
         jacobian: &mut [f64],
+        second: &mut [f64],
+    ) -> (SVector<f64, NX>, SMatrix<f64, NX, NU>) {
+        if self.definition.inner.sweeps.is_some() {
+            return self.swept(x, jacobian, Some(second));
+        }
+        let values = self.structured_derivatives_at(x, jacobian);
+        self.structured_second_derivatives_at(x, second);
+        values
+    }
+}
+
+impl<const NX: usize, const NU: usize> RuntimeModel<NX, NU> {
+    /// g, h, the structure's Jacobian entries into `jacobian` (as many as it is long)
+    /// and, if given, its second derivatives into `second`, by the forward sweeps.
+    fn swept(
+        &self,
+        x: &SVector<f64, NX>,
+        jacobian: &mut [f64],
+        second: Option<&mut [f64]>,
     ) -> (SVector<f64, NX>, SMatrix<f64, NX, NU>) {
         let inner = &self.definition.inner;
-        let colors: [Option<usize>; NX] = std::array::from_fn(|k| inner.colors[k]);
-        let seeded = needle_core::__private::colored_seed::<NX, NC>(x, &colors);
         let mut g = SVector::<f64, NX>::zeros();
         let mut h = SMatrix::<f64, NX, NU>::zeros();
-        let mut entry = 0;
-        inner
-            .drift_and_fields
-            .evaluate(seeded.as_slice(), |k, value| {
-                if k < NX {
-                    g[k] = value.re;
-                } else {
-                    h.as_mut_slice()[k - NX] = value.re;
-                }
-                for _ in 0..inner.entries_per_output[k] {
-                    jacobian[entry] =
-                        needle_core::__private::dual_part(&value, inner.entry_colors[entry]);
-                    entry += 1;
-                }
-            });
+        if let Some(sweeps) = &inner.sweeps {
+            sweeps.evaluate(
+                &inner.drift_and_fields,
+                x.as_slice(),
+                jacobian,
+                second,
+                |k, value| {
+                    if k < NX {
+                        g[k] = value;
+                    } else {
+                        h.as_mut_slice()[k - NX] = value;
+                    }
+                },
+            );
+        }
         (g, h)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use needle_core::derivatives::point_derivatives_by_ad;
+
+    /// Every function and instruction of the grammar, in g and in a field, with a
+    /// fused sin-cos pair, constants on either side and a power with a state exponent.
+    const EVERY_FUNCTION: &str = "
+        #[state(a, b, c)]
+        #[input(u)]
+        #[define(s = sin(a) * cos(a))]
+        #[drift(
+            a = s + tan(b) / c - -b,
+            b = asin(a * 0.5) - acos(b * 0.3) + atan(c) * a,
+            c = sinh(a) + cosh(b) * tanh(c) - exp(a * b)
+        )]
+        #[field(u:
+            a = ln(c) * sqrt(a + b) + abs(b - 2.0),
+            b = wrap(a * 9.0) * b + atan2(b, c - a),
+            c = powi(a, 3) + powi(b * c, 2) + powf(c, 2.5) + powf(a, b) + 3.0 / b
+                - (2.0 - c) - a * a / 4.0 + k / c
+        )]";
+
+    /// The sparse forward sweeps give the Jacobian entries and second derivatives that
+    /// num-dual gives over the same tape (dual numbers through `drift` and `fields`,
+    /// independent of the sweeps), g and h bit for bit the real parts.
+    #[test]
+    fn the_sweeps_give_num_duals_derivatives_for_every_function() {
+        let model: RuntimeModel<3, 1> = RuntimeModel::parse(EVERY_FUNCTION, &[("k", 1.7)]).unwrap();
+        assert!(model.definition.inner.sweeps.is_some());
+        let structure = model.derivative_structure().unwrap();
+        let pairs: Vec<(usize, usize)> = (0..3).flat_map(|i| (i..3).map(move |j| (i, j))).collect();
+        for x in [[0.3, 0.4, 0.5], [0.45, 0.21, 1.3], [0.12, 0.9, 0.35]] {
+            let x = SVector::from(x);
+            let mut jacobian = vec![0.0; structure.jacobian_entries.len()];
+            let (g, h) = model.structured_derivatives_at(&x, &mut jacobian);
+            let reference = point_derivatives_by_ad(&model, &x);
+            assert_eq!((g, h), (reference.drift, reference.fields), "at {x:?}");
+            for (&(f, row, column), value) in structure.jacobian_entries.iter().zip(&jacobian) {
+                let expected = if f == 0 {
+                    reference.drift_jacobian[(row, column)]
+                } else {
+                    reference.field_jacobians[f - 1][(row, column)]
+                };
+                assert!(
+                    (value - expected).abs() <= 1e-13 * (1.0 + expected.abs()),
+                    "∂F{f}[{row}]/∂x{column} at {x:?}: {value} vs {expected}"
+                );
+            }
+            let mut second = vec![0.0; structure.second_derivative_entries.len()];
+            model.structured_second_derivatives_at(&x, &mut second);
+            let mut dense = vec![0.0; pairs.len() * 2 * 3];
+            model.pair_second_derivatives_at(&x, &pairs, &mut dense);
+            for (&(i, j, f, c), value) in structure.second_derivative_entries.iter().zip(&second) {
+                let p = pairs.iter().position(|&q| q == (i, j)).unwrap();
+                let expected = dense[(p * 2 + f) * 3 + c];
+                assert!(
+                    (value - expected).abs() <= 1e-12 * (1.0 + expected.abs()),
+                    "∂²F{f}[{c}]/∂x{i}∂x{j} at {x:?}: {value} vs {expected}"
+                );
+            }
+            assert!(
+                second.iter().all(|v| *v != 0.0),
+                "every listed entry is exercised"
+            );
+            let (mut jacobian_once, mut second_once) = (jacobian.clone(), second.clone());
+            let once = model.structured_first_and_second_derivatives_at(
+                &x,
+                &mut jacobian_once,
+                &mut second_once,
+            );
+            assert_eq!(once, (g, h));
+            assert_eq!(
+                (jacobian_once, second_once),
+                (jacobian, second),
+                "one pass for both"
+            );
+        }
+    }
+
+    /// A chain of `n` states, ẋₖ = sin(xₖ₊₁)·x₀ (cyclically), one input on the last.
+    fn chain(n: usize) -> String {
+        let states: Vec<String> = (0..n).map(|k| format!("x{k}")).collect();
+        let drift: Vec<String> = (0..n)
+            .map(|k| format!("x{k} = sin(x{}) * x0", (k + 1) % n))
+            .collect();
+        format!(
+            "#[state({})] #[input(u)] #[drift({})] #[field(u: x{} = 1.0)]",
+            states.join(", "),
+            drift.join(", "),
+            n - 1
+        )
+    }
+
+    /// A model of more states than the sweeps take (65) gets its derivatives from dual
+    /// numbers: those of its rows that a 64-state chain shares are the sweeps' values.
+    #[test]
+    fn a_model_of_more_than_64_states_falls_back_to_dual_numbers() {
+        let big: RuntimeModel<65, 1> = RuntimeModel::parse(&chain(65), &[]).unwrap();
+        assert!(big.definition.inner.sweeps.is_none());
+        let small: RuntimeModel<64, 1> = RuntimeModel::parse(&chain(64), &[]).unwrap();
+        assert!(small.definition.inner.sweeps.is_some());
+        let x = SVector::<f64, 65>::from_fn(|k, _| 0.1 + 0.01 * k as f64);
+        let xs = SVector::<f64, 64>::from_fn(|k, _| x[k]);
+        let (big_structure, small_structure) = (
+            big.derivative_structure().unwrap(),
+            small.derivative_structure().unwrap(),
+        );
+        let mut big_jacobian = vec![0.0; big_structure.jacobian_entries.len()];
+        let mut big_second = vec![0.0; big_structure.second_derivative_entries.len()];
+        big.structured_first_and_second_derivatives_at(&x, &mut big_jacobian, &mut big_second);
+        let mut small_jacobian = vec![0.0; small_structure.jacobian_entries.len()];
+        let mut small_second = vec![0.0; small_structure.second_derivative_entries.len()];
+        small.structured_first_and_second_derivatives_at(
+            &xs,
+            &mut small_jacobian,
+            &mut small_second,
+        );
+        // Rows k < 63 of g are sin(xₖ₊₁)·x₀ in both.
+        fn shared<E: Copy + PartialEq>(
+            entries: &[E],
+            values: &[f64],
+            keep: impl Fn(&E) -> bool,
+        ) -> Vec<(E, f64)> {
+            entries
+                .iter()
+                .zip(values)
+                .filter(|(e, _)| keep(e))
+                .map(|(e, v)| (*e, *v))
+                .collect()
+        }
+        let jacobian_row = |&(f, row, _): &(usize, usize, usize)| f == 0 && row < 63;
+        let second_row = |&(_, _, f, row): &(usize, usize, usize, usize)| f == 0 && row < 63;
+        let pairs = [
+            (
+                shared(big_structure.jacobian_entries, &big_jacobian, jacobian_row)
+                    .into_iter()
+                    .map(|((f, r, c), v)| ((f, r, c, 0), v))
+                    .collect::<Vec<_>>(),
+                shared(
+                    small_structure.jacobian_entries,
+                    &small_jacobian,
+                    jacobian_row,
+                )
+                .into_iter()
+                .map(|((f, r, c), v)| ((f, r, c, 0), v))
+                .collect::<Vec<_>>(),
+            ),
+            (
+                shared(
+                    big_structure.second_derivative_entries,
+                    &big_second,
+                    second_row,
+                ),
+                shared(
+                    small_structure.second_derivative_entries,
+                    &small_second,
+                    second_row,
+                ),
+            ),
+        ];
+        for (dual, swept) in pairs {
+            assert!(!dual.is_empty());
+            assert_eq!(dual.len(), swept.len());
+            for ((entry, a), (same, b)) in dual.iter().zip(&swept) {
+                assert_eq!(entry, same);
+                assert!(
+                    (a - b).abs() <= 1e-14 * (1.0 + a.abs()),
+                    "{entry:?}: {a} vs {b}"
+                );
+            }
+        }
     }
 }

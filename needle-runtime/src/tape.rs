@@ -3,6 +3,7 @@
 //! operations in the same order, constants (parameters, literals, `PI` and everything
 //! computed from them alone) folded in `f64`, a define computed once per evaluation.
 
+use crate::sweep::Partials;
 use needle_core::Scalar;
 use needle_core::cost::{wrap, wrap_angle};
 use needle_dsl::resolve::{Func, Node, Op};
@@ -262,6 +263,48 @@ fn call_f64(func: Func, args: &[f64]) -> f64 {
     }
 }
 
+/// The first and second derivative of a function of one value at `a`, where it
+/// equals `value`.
+fn unary_partials(func: Func, a: f64, value: f64) -> (f64, f64) {
+    match func {
+        Func::Sin => (a.cos(), -value),
+        Func::Cos => (-a.sin(), -value),
+        Func::Tan => {
+            let d = 1.0 + value * value;
+            (d, 2.0 * value * d)
+        }
+        Func::Asin | Func::Acos => {
+            let s = 1.0 / (1.0 - a * a).sqrt();
+            let sign = if func == Func::Asin { 1.0 } else { -1.0 };
+            (sign * s, sign * a * s * s * s)
+        }
+        Func::Atan => {
+            let d = 1.0 / (1.0 + a * a);
+            (d, -2.0 * a * d * d)
+        }
+        Func::Sinh => (a.cosh(), value),
+        Func::Cosh => (a.sinh(), value),
+        Func::Tanh => {
+            let d = 1.0 - value * value;
+            (d, -2.0 * value * d)
+        }
+        Func::Exp => (value, value),
+        Func::Ln => {
+            let r = 1.0 / a;
+            (r, -r * r)
+        }
+        Func::Sqrt => {
+            let d = 0.5 / value;
+            (d, -d / (2.0 * a))
+        }
+        // num-dual's |a|: a where a's sign is positive (+0 too), −a otherwise.
+        Func::Abs => (if a.is_sign_positive() { 1.0 } else { -1.0 }, 0.0),
+        Func::Wrap => (1.0, 0.0),
+        // Compiled to their own instructions.
+        Func::Atan2 | Func::Powi | Func::Powf => (1.0, 0.0),
+    }
+}
+
 #[inline(always)]
 fn unary<S: Scalar>(func: Func, a: S) -> S {
     match func {
@@ -328,6 +371,171 @@ impl Tape {
         }
     }
 
+    /// The instructions, in order.
+    pub(crate) fn instructions(&self) -> &[Instruction] {
+        &self.instructions
+    }
+
+    /// One operand per output, in order.
+    pub(crate) fn outputs(&self) -> &[Operand] {
+        &self.outputs
+    }
+
+    /// Every value of the tape at `x` into `values` and its local partial derivatives in
+    /// its operands into `partials` (both the tape's length). The values are the real
+    /// parts of an evaluation over num-dual numbers bit for bit (which divides as
+    /// a·(1/b), and raises to a power as num-dual does), as the derive's derivative pass
+    /// gives g and h.
+    pub(crate) fn evaluate_with_partials(
+        &self,
+        x: &[f64],
+        values: &mut [f64],
+        partials: &mut [Partials],
+    ) {
+        for (i, instruction) in self.instructions.iter().enumerate() {
+            let v = |j: u32| values[j as usize];
+            let (value, partial) = match *instruction {
+                Instruction::SineAndCosine { argument, cosine } => {
+                    let (sine, cos) = v(argument).sin_cos();
+                    values[cosine as usize] = cos;
+                    partials[cosine as usize] = [-sine, 0.0, -cos, 0.0, 0.0];
+                    (sine, [cos, 0.0, -sine, 0.0, 0.0])
+                }
+                Instruction::CosineAndSine { argument, sine } => {
+                    let (sin, cosine) = v(argument).sin_cos();
+                    values[sine as usize] = sin;
+                    partials[sine as usize] = [cosine, 0.0, -sin, 0.0, 0.0];
+                    (cosine, [-sin, 0.0, -cosine, 0.0, 0.0])
+                }
+                Instruction::Written => continue,
+                Instruction::State(k) => (x[k as usize], [1.0, 0.0, 0.0, 0.0, 0.0]),
+                Instruction::Lift(c) => (c, [0.0; 5]),
+                Instruction::Neg(a) => (-v(a), [-1.0, 0.0, 0.0, 0.0, 0.0]),
+                Instruction::Binary(op, a, b) => {
+                    let (a, b) = (v(a), v(b));
+                    match op {
+                        Op::Add => (a + b, [1.0, 1.0, 0.0, 0.0, 0.0]),
+                        Op::Sub => (a - b, [1.0, -1.0, 0.0, 0.0, 0.0]),
+                        Op::Mul => (a * b, [b, a, 0.0, 1.0, 0.0]),
+                        // num-dual divides as a·(1/b).
+                        Op::Div => {
+                            let r = 1.0 / b;
+                            let q = a * r;
+                            (q, [r, -q * r, 0.0, -r * r, 2.0 * q * r * r])
+                        }
+                    }
+                }
+                Instruction::BinaryConstant(op, a, c) => {
+                    let a = v(a);
+                    match op {
+                        Op::Add => (a + c, [1.0, 0.0, 0.0, 0.0, 0.0]),
+                        Op::Sub => (a - c, [1.0, 0.0, 0.0, 0.0, 0.0]),
+                        Op::Mul => (a * c, [c, 0.0, 0.0, 0.0, 0.0]),
+                        Op::Div => (a / c, [1.0 / c, 0.0, 0.0, 0.0, 0.0]),
+                    }
+                }
+                Instruction::ConstantMinus(c, b) => (c - v(b), [-1.0, 0.0, 0.0, 0.0, 0.0]),
+                Instruction::ConstantOver(c, b) => {
+                    let r = 1.0 / v(b);
+                    let q = c * r;
+                    (q, [-q * r, 0.0, 2.0 * q * r * r, 0.0, 0.0])
+                }
+                Instruction::Unary(func, a) => {
+                    let a = v(a);
+                    let value = match func {
+                        // As num-dual: sin a / cos a and sinh a / cosh a.
+                        Func::Tan => {
+                            let (sin, cos) = a.sin_cos();
+                            sin * (1.0 / cos)
+                        }
+                        Func::Tanh => a.sinh() * (1.0 / a.cosh()),
+                        _ => call_f64(func, &[a]),
+                    };
+                    let (first, second) = unary_partials(func, a, value);
+                    (value, [first, 0.0, second, 0.0, 0.0])
+                }
+                Instruction::Atan2(y, x) => {
+                    let (y, x) = (v(y), v(x));
+                    let r2 = x * x + y * y;
+                    let r4 = r2 * r2;
+                    (
+                        y.atan2(x),
+                        [
+                            x / r2,
+                            -y / r2,
+                            -2.0 * x * y / r4,
+                            (y * y - x * x) / r4,
+                            2.0 * x * y / r4,
+                        ],
+                    )
+                }
+                Instruction::Powi(a, n) => {
+                    let a = v(a);
+                    let partial = match n {
+                        0 => [0.0; 5],
+                        1 => [1.0, 0.0, 0.0, 0.0, 0.0],
+                        _ => {
+                            let n = f64::from(n);
+                            let below = a.powi(n as i32 - 2);
+                            [n * below * a, 0.0, n * (n - 1.0) * below, 0.0, 0.0]
+                        }
+                    };
+                    let value = match n {
+                        0 => 1.0,
+                        1 => a,
+                        2 => a * a,
+                        _ => a.powi(n - 3) * a * a * a,
+                    };
+                    (value, partial)
+                }
+                Instruction::Powf(a, p) => {
+                    let a = v(a);
+                    let partial = if p == 0.0 {
+                        [0.0; 5]
+                    } else if p == 1.0 {
+                        [1.0, 0.0, 0.0, 0.0, 0.0]
+                    } else {
+                        [
+                            p * a.powf(p - 1.0),
+                            0.0,
+                            p * (p - 1.0) * a.powf(p - 2.0),
+                            0.0,
+                            0.0,
+                        ]
+                    };
+                    let value = if p == 0.0 {
+                        1.0
+                    } else if p == 1.0 {
+                        a
+                    } else if (p - 2.0).abs() < f64::EPSILON {
+                        a * a
+                    } else {
+                        a.powf(p - 3.0) * a * a * a
+                    };
+                    (value, partial)
+                }
+                Instruction::PowfValue(a, p) => {
+                    let (a, p) = (v(a), v(p));
+                    let ln = a.ln();
+                    let value = (p * ln).exp();
+                    let over = value / a;
+                    (
+                        value,
+                        [
+                            p * over,
+                            value * ln,
+                            p * (p - 1.0) * over / a,
+                            over * (1.0 + p * ln),
+                            value * ln * ln,
+                        ],
+                    )
+                }
+            };
+            values[i] = value;
+            partials[i] = partial;
+        }
+    }
+
     /// How many outputs the tape has.
     pub fn output_count(&self) -> usize {
         self.outputs.len()
@@ -349,14 +557,18 @@ impl Tape {
     /// scalar's dispatch.
     #[inline]
     pub fn evaluate<S: Scalar>(&self, x: &[S], mut out: impl FnMut(usize, S)) {
-        if S::NDERIV == 0 && self.instructions.len() <= STACK_VALUES {
-            let mut values = [0.0; STACK_VALUES];
-            self.evaluate_f64(
+        if S::NDERIV == 0 {
+            let written = self.with_values_f64(
                 |k| x[k].re(),
-                &mut values,
-                |k, value| out(k, S::from(value)),
+                |values| {
+                    for (k, output) in self.outputs.iter().enumerate() {
+                        out(k, S::from(self.output_f64(*output, values)));
+                    }
+                },
             );
-            return;
+            if written.is_some() {
+                return;
+            }
         }
         self.evaluate_generic(x, out)
     }
@@ -373,6 +585,52 @@ impl Tape {
         values: &mut [f64],
         mut out: impl FnMut(usize, f64),
     ) {
+        self.values_f64(x, values);
+        for (k, output) in self.outputs.iter().enumerate() {
+            out(k, self.output_f64(*output, values));
+        }
+    }
+
+    /// The value of an output operand over `f64`, from the values
+    /// [`values_f64`](Self::values_f64) wrote.
+    #[inline(always)]
+    pub(crate) fn output_f64(&self, output: Operand, values: &[f64]) -> f64 {
+        match output {
+            Operand::Value(i) => values[i as usize],
+            Operand::Constant(c) => c,
+        }
+    }
+
+    /// The tape's values over `f64` on the stack (in the smallest of three sizes that
+    /// holds them: zeroing them is part of the cost of a short tape), handed to
+    /// `then`; `None` for a tape longer than [`STACK_VALUES`].
+    #[inline]
+    pub(crate) fn with_values_f64<R>(
+        &self,
+        x: impl Fn(usize) -> f64,
+        then: impl FnOnce(&[f64]) -> R,
+    ) -> Option<R> {
+        let len = self.instructions.len();
+        if len <= STACK_VALUES / 4 {
+            let values = &mut [0.0; STACK_VALUES / 4];
+            self.values_f64(x, values);
+            Some(then(values))
+        } else if len <= STACK_VALUES / 2 {
+            let values = &mut [0.0; STACK_VALUES / 2];
+            self.values_f64(x, values);
+            Some(then(values))
+        } else if len <= STACK_VALUES {
+            let values = &mut [0.0; STACK_VALUES];
+            self.values_f64(x, values);
+            Some(then(values))
+        } else {
+            None
+        }
+    }
+
+    /// Every value of the tape over `f64` into `values`.
+    #[inline]
+    fn values_f64(&self, x: impl Fn(usize) -> f64, values: &mut [f64]) {
         let values = &mut values[..self.instructions.len()];
         for (i, instruction) in self.instructions.iter().enumerate() {
             let v = |j: u32| values[j as usize];
@@ -401,15 +659,6 @@ impl Tape {
                 Instruction::Powf(a, p) => v(a).powf(p),
                 Instruction::PowfValue(a, p) => (v(p) * v(a).ln()).exp(),
             };
-        }
-        for (k, output) in self.outputs.iter().enumerate() {
-            out(
-                k,
-                match *output {
-                    Operand::Value(i) => values[i as usize],
-                    Operand::Constant(c) => c,
-                },
-            );
         }
     }
 

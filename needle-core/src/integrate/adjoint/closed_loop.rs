@@ -165,10 +165,13 @@ impl<M, C> Simulator<'_, M, C> {
         let with_omega = omega.is_some();
         let entries = layout.jacobian_len();
         let t_final = t0 + n as f64 * dt;
-        node_points[n] = layout.evaluate(model, &states[n], &mut node_jacobians[n * entries..]);
-        if with_omega {
-            layout.evaluate_second(model, &states[n], second_next);
-        }
+        node_points[n] = layout.evaluate_with_second(
+            model,
+            &states[n],
+            &mut node_jacobians[n * entries..],
+            second_next,
+            with_omega,
+        );
         node_gradients[n] = cost.state_cost_gradient(t_final, &states[n]);
         if let Some(omega) = omega.as_deref_mut() {
             let (terminal_gradient, terminal_hessian) =
@@ -195,10 +198,8 @@ impl<M, C> Simulator<'_, M, C> {
             let (x_k, x_next) = (&states[k], &states[k + 1]);
             let (jacobians_k, jacobians_next) =
                 node_jacobians[k * entries..(k + 2) * entries].split_at_mut(entries);
-            node_points[k] = layout.evaluate(model, x_k, jacobians_k);
-            if with_omega {
-                layout.evaluate_second(model, x_k, second_here);
-            }
+            node_points[k] =
+                layout.evaluate_with_second(model, x_k, jacobians_k, second_here, with_omega);
             let (values_k, values_next) = (node_points[k], node_points[k + 1]);
             // Macros rather than closures here and below, so that everything is
             // inlined (and compiled for AVX2 with the step that calls it).
@@ -221,10 +222,8 @@ impl<M, C> Simulator<'_, M, C> {
                 &values_next.dynamics(&next.law.control),
                 dt,
             );
-            let values_mid = layout.evaluate(model, &x_mid, jacobian_mid);
-            if with_omega {
-                layout.evaluate_second(model, &x_mid, second_mid);
-            }
+            let values_mid =
+                layout.evaluate_with_second(model, &x_mid, jacobian_mid, second_mid, with_omega);
             let mid = point!(t_mid, &x_mid, &values_mid, jacobian_mid);
             if with_omega {
                 second_rows(second_next, &next.law.control, rows_next);

@@ -458,10 +458,13 @@ impl<M, C> Simulator<'_, M, C> {
         let entries = layout.jacobian_len();
         let t_final = t0 + n as f64 * dt;
         let symmetric_hessians = cost.has_symmetric_hessians();
-        node_points[n] = layout.evaluate(model, &states[n], &mut node_jacobians[n * entries..]);
-        if with_omega {
-            layout.evaluate_second(model, &states[n], second_next);
-        }
+        node_points[n] = layout.evaluate_with_second(
+            model,
+            &states[n],
+            &mut node_jacobians[n * entries..],
+            second_next,
+            with_omega,
+        );
         // ∇²ℓ read in place where the pass needs none (ρ only) or the cost's is constant.
         let no_hessian = SMatrix::<f64, NX, NX>::zeros();
         let fixed_hessian = if with_omega {
@@ -487,10 +490,8 @@ impl<M, C> Simulator<'_, M, C> {
             let (x_k, x_next) = (&states[k], &states[k + 1]);
             let (jacobians_k, jacobians_next) =
                 node_jacobians[k * entries..(k + 2) * entries].split_at_mut(entries);
-            node_points[k] = layout.evaluate(model, x_k, jacobians_k);
-            if with_omega {
-                layout.evaluate_second(model, x_k, second_here);
-            }
+            node_points[k] =
+                layout.evaluate_with_second(model, x_k, jacobians_k, second_here, with_omega);
             let (point_k, point_next) = (&node_points[k], &node_points[k + 1]);
             let x_mid = hermite_midpoint(
                 x_k,
@@ -499,10 +500,7 @@ impl<M, C> Simulator<'_, M, C> {
                 &point_next.dynamics(v),
                 dt,
             );
-            layout.evaluate(model, &x_mid, jacobian_mid);
-            if with_omega {
-                layout.evaluate_second(model, &x_mid, second_mid);
-            }
+            layout.evaluate_with_second(model, &x_mid, jacobian_mid, second_mid, with_omega);
             let k_gradient = self.running_derivatives(t_k, x_k, fixed, &mut k_hessian);
             let mid_gradient = self.running_derivatives(t_mid, &x_mid, fixed, &mut mid_hessian);
             let dynamics_jacobian = |jacobian: &[f64], out: &mut SMatrix<f64, NX, NX>| {

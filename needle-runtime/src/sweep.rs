@@ -1,0 +1,331 @@
+//! A model's Jacobian entries and second derivatives by sparse forward sweeps over its
+//! tape, in `f64`: one pass computes every value and its local partial derivatives in
+//! its operands, then straight loops without dispatch carry the derivatives along only
+//! where the structure says they can be nonzero.
+//!
+//! Each instruction's value v = φ(a, b) depends on a set of states, read off the tape.
+//! Its first derivative in state k exists only for k in that set:
+//! vₖ = φₐ·aₖ + φ_b·bₖ (one *tangent entry* per instruction and state), and its second
+//! derivative in the pair (i, j) only where both are in it:
+//! vᵢⱼ = φₐ·aᵢⱼ + φ_b·bᵢⱼ + φₐₐ·aᵢaⱼ + φₐ_b·(aᵢbⱼ + aⱼbᵢ) + φ_bb·bᵢbⱼ (one *second entry* per
+//! pair and instruction in the cone of an output the structure asks for). A
+//! dual-number pass evaluates every instruction with every derivative part, zeros
+//! included; these sweeps skip the zeros, so their cost is that of the derivatives
+//! that exist.
+//!
+//! The values are the real parts of a num-dual evaluation bit for bit; the derivatives
+//! agree with num-dual's to rounding (the same chain rule, summed in another order).
+
+use crate::tape::{Instruction, Operand, Tape};
+use needle_core::derivatives::DerivativeStructure;
+use std::cell::RefCell;
+
+/// The slot that always holds 0: an operand that does not exist, or a derivative
+/// structurally zero.
+const ZERO: u32 = 0;
+/// The tangent slot that always holds 1: the seed of a state in itself.
+const ONE: u32 = 1;
+
+/// The local partial derivatives of an instruction's value v = φ(a, b) in its operands:
+/// [φₐ, φ_b, φₐₐ, φₐ_b, φ_bb] (zero for an operand it does not have).
+pub(crate) type Partials = [f64; 5];
+
+/// The most states a model can have for the sweeps (a state set is one `u64`); a model
+/// with more uses dual numbers.
+pub(crate) const MAX_STATES: usize = 64;
+
+/// vₖ = φₐ·aₖ + φ_b·bₖ into its own tangent slot (2 + its index).
+#[derive(Clone, Copy, Debug)]
+struct TangentEntry {
+    instruction: u32,
+    a: u32,
+    b: u32,
+}
+
+/// vᵢⱼ into its own second slot (1 + its index), from the operands' second slots
+/// (`a`, `b`) and their tangent slots in i and j.
+#[derive(Clone, Copy, Debug)]
+struct SecondEntry {
+    instruction: u32,
+    a: u32,
+    b: u32,
+    a_i: u32,
+    a_j: u32,
+    b_i: u32,
+    b_j: u32,
+}
+
+/// The sweeps of one tape of g and h (the drift's outputs, then each field's), for the
+/// entries of one derivative structure.
+#[derive(Clone, Debug)]
+pub(crate) struct ForwardSweeps {
+    value_count: usize,
+    tangents: Vec<TangentEntry>,
+    seconds: Vec<SecondEntry>,
+    /// Per output of the tape: its value's index, or its constant.
+    outputs: Vec<Operand>,
+    /// Per Jacobian entry of the structure, its tangent slot.
+    jacobian_slots: Vec<u32>,
+    /// Per second-derivative entry of the structure, its second slot.
+    second_slots: Vec<u32>,
+}
+
+/// The values, partials and derivatives of one evaluation; one per thread, grown to the
+/// largest tape it has evaluated (no allocation once warm).
+#[derive(Default)]
+struct Scratch {
+    values: Vec<f64>,
+    partials: Vec<Partials>,
+    tangents: Vec<f64>,
+    seconds: Vec<f64>,
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
+
+fn grow<T: Copy>(v: &mut Vec<T>, len: usize, fill: T) {
+    if v.len() < len {
+        v.resize(len, fill);
+    }
+}
+
+impl ForwardSweeps {
+    /// The sweeps of `tape` (whose outputs are g's `nx` rows, then each field's) for the
+    /// entries of `structure`, or `None` for a model of more than [`MAX_STATES`] states.
+    pub(crate) fn new(tape: &Tape, nx: usize, structure: &DerivativeStructure) -> Option<Self> {
+        if nx > MAX_STATES {
+            return None;
+        }
+        let instructions = tape.instructions();
+        let n = instructions.len();
+        let operands = operands(instructions);
+        // The states each value depends on.
+        let mut depends = vec![0u64; n];
+        for (r, instruction) in instructions.iter().enumerate() {
+            depends[r] = match instruction {
+                Instruction::State(k) => 1 << k,
+                _ => operands[r]
+                    .iter()
+                    .flatten()
+                    .fold(0, |set, &a| set | depends[a as usize]),
+            };
+        }
+        let mut tangent_slot = vec![ZERO; n * nx];
+        let mut tangents = Vec::new();
+        for (r, instruction) in instructions.iter().enumerate() {
+            for k in states(depends[r]) {
+                let slot = |operand: Option<u32>| match operand {
+                    Some(a) => tangent_slot[a as usize * nx + k],
+                    None => ZERO,
+                };
+                let (a, b) = match instruction {
+                    Instruction::State(_) => (ONE, ZERO),
+                    _ => (slot(operands[r][0]), slot(operands[r][1])),
+                };
+                tangent_slot[r * nx + k] = 2 + tangents.len() as u32;
+                tangents.push(TangentEntry {
+                    instruction: r as u32,
+                    a,
+                    b,
+                });
+            }
+        }
+        let outputs = tape.outputs().to_vec();
+        let output_value = |f: usize, c: usize| match outputs[f * nx + c] {
+            Operand::Value(o) => Some(o as usize),
+            Operand::Constant(_) => None,
+        };
+        let jacobian_slots = structure
+            .jacobian_entries
+            .iter()
+            .map(|&(f, row, column)| {
+                output_value(f, row).map_or(ZERO, |o| tangent_slot[o * nx + column])
+            })
+            .collect();
+        let mut seconds = Vec::new();
+        let mut second_slots = Vec::new();
+        let mut second_slot = vec![ZERO; n];
+        let mut in_cone = vec![false; n];
+        let entries = structure.second_derivative_entries;
+        for same_pair in entries.chunk_by(|a, b| (a.0, a.1) == (b.0, b.1)) {
+            let (i, j) = (same_pair[0].0, same_pair[0].1);
+            let both = (1u64 << i) | (1u64 << j);
+            in_cone.fill(false);
+            second_slot.fill(ZERO);
+            for &(_, _, f, c) in same_pair {
+                if let Some(o) = output_value(f, c) {
+                    in_cone[o] = true;
+                }
+            }
+            for r in (0..n).rev() {
+                if in_cone[r] {
+                    for &a in operands[r].iter().flatten() {
+                        in_cone[a as usize] = true;
+                    }
+                }
+            }
+            for r in 0..n {
+                let constant_or_state = matches!(
+                    instructions[r],
+                    Instruction::State(_) | Instruction::Lift(_)
+                );
+                if !in_cone[r] || constant_or_state || depends[r] & both != both {
+                    continue;
+                }
+                let second =
+                    |operand: Option<u32>| operand.map_or(ZERO, |a| second_slot[a as usize]);
+                let tangent = |operand: Option<u32>, k: usize| {
+                    operand.map_or(ZERO, |a| tangent_slot[a as usize * nx + k])
+                };
+                let [a, b] = operands[r];
+                let entry = SecondEntry {
+                    instruction: r as u32,
+                    a: second(a),
+                    b: second(b),
+                    a_i: tangent(a, i),
+                    a_j: tangent(a, j),
+                    b_i: tangent(b, i),
+                    b_j: tangent(b, j),
+                };
+                second_slot[r] = 1 + seconds.len() as u32;
+                seconds.push(entry);
+            }
+            for &(_, _, f, c) in same_pair {
+                second_slots.push(output_value(f, c).map_or(ZERO, |o| second_slot[o]));
+            }
+        }
+        Some(ForwardSweeps {
+            value_count: n,
+            tangents,
+            seconds,
+            outputs,
+            jacobian_slots,
+            second_slots,
+        })
+    }
+
+    /// The tape's outputs at `x` into `out(k, value)`, the structure's Jacobian entries
+    /// into `jacobian` (as many as it is long) and, if given, its second derivatives
+    /// into `second`, in order: one evaluation of the tape for all three.
+    pub(crate) fn evaluate(
+        &self,
+        tape: &Tape,
+        x: &[f64],
+        jacobian: &mut [f64],
+        second: Option<&mut [f64]>,
+        out: impl FnMut(usize, f64),
+    ) {
+        SCRATCH.with(|cell| match cell.try_borrow_mut() {
+            Ok(mut scratch) => self.evaluate_in(&mut scratch, tape, x, jacobian, second, out),
+            // Only if an evaluation is already running on this thread (it never calls
+            // another): its own scratch, allocated.
+            Err(_) => self.evaluate_in(&mut Scratch::default(), tape, x, jacobian, second, out),
+        })
+    }
+
+    fn evaluate_in(
+        &self,
+        scratch: &mut Scratch,
+        tape: &Tape,
+        x: &[f64],
+        jacobian: &mut [f64],
+        second: Option<&mut [f64]>,
+        mut out: impl FnMut(usize, f64),
+    ) {
+        self.tangents_in(scratch, tape, x);
+        let Scratch {
+            values,
+            partials,
+            tangents,
+            seconds,
+        } = scratch;
+        for (k, output) in self.outputs.iter().enumerate() {
+            out(
+                k,
+                match *output {
+                    Operand::Value(o) => values[o as usize],
+                    Operand::Constant(c) => c,
+                },
+            );
+        }
+        for (entry, &slot) in jacobian.iter_mut().zip(&self.jacobian_slots) {
+            *entry = tangents[slot as usize];
+        }
+        let Some(second) = second else {
+            return;
+        };
+        grow(seconds, 1 + self.seconds.len(), 0.0);
+        let seconds = &mut seconds[..1 + self.seconds.len()];
+        seconds[0] = 0.0;
+        for (e, entry) in self.seconds.iter().enumerate() {
+            let [pa, pb, paa, pab, pbb] = partials[entry.instruction as usize];
+            let t = |slot: u32| tangents[slot as usize];
+            let (a_i, a_j, b_i, b_j) = (t(entry.a_i), t(entry.a_j), t(entry.b_i), t(entry.b_j));
+            seconds[1 + e] = pa * seconds[entry.a as usize]
+                + pb * seconds[entry.b as usize]
+                + paa * (a_i * a_j)
+                + pab * (a_i * b_j + a_j * b_i)
+                + pbb * (b_i * b_j);
+        }
+        for (value, &slot) in second.iter_mut().zip(&self.second_slots) {
+            *value = seconds[slot as usize];
+        }
+    }
+
+    /// Every value, its partials and its tangent entries at `x`, into `scratch`.
+    fn tangents_in(&self, scratch: &mut Scratch, tape: &Tape, x: &[f64]) {
+        let n = self.value_count;
+        grow(&mut scratch.values, n, 0.0);
+        grow(&mut scratch.partials, n, [0.0; 5]);
+        grow(&mut scratch.tangents, 2 + self.tangents.len(), 0.0);
+        tape.evaluate_with_partials(x, &mut scratch.values[..n], &mut scratch.partials[..n]);
+        let partials = &scratch.partials[..n];
+        let tangents = &mut scratch.tangents[..2 + self.tangents.len()];
+        tangents[ZERO as usize] = 0.0;
+        tangents[ONE as usize] = 1.0;
+        for (e, entry) in self.tangents.iter().enumerate() {
+            let [pa, pb, ..] = partials[entry.instruction as usize];
+            tangents[2 + e] = pa * tangents[entry.a as usize] + pb * tangents[entry.b as usize];
+        }
+    }
+}
+
+/// The states in a set, ascending.
+fn states(set: u64) -> impl Iterator<Item = usize> {
+    (0..MAX_STATES).filter(move |k| set & (1 << k) != 0)
+}
+
+/// Each instruction's operands (the value a fused sin-cos pair wrote reads its argument).
+fn operands(instructions: &[Instruction]) -> Vec<[Option<u32>; 2]> {
+    let mut operands = vec![[None, None]; instructions.len()];
+    for (r, instruction) in instructions.iter().enumerate() {
+        operands[r] = match *instruction {
+            // Set by its pair, which comes first.
+            Instruction::Written => continue,
+            Instruction::State(_) | Instruction::Lift(_) => [None, None],
+            Instruction::Neg(a)
+            | Instruction::BinaryConstant(_, a, _)
+            | Instruction::ConstantMinus(_, a)
+            | Instruction::ConstantOver(_, a)
+            | Instruction::Unary(_, a)
+            | Instruction::Powi(a, _)
+            | Instruction::Powf(a, _) => [Some(a), None],
+            Instruction::Binary(_, a, b)
+            | Instruction::Atan2(a, b)
+            | Instruction::PowfValue(a, b) => [Some(a), Some(b)],
+            Instruction::SineAndCosine {
+                argument,
+                cosine: other,
+            }
+            | Instruction::CosineAndSine {
+                argument,
+                sine: other,
+            } => {
+                operands[other as usize] = [Some(argument), None];
+                [Some(argument), None]
+            }
+        };
+    }
+    operands
+}
