@@ -3,6 +3,7 @@
 
 use crate::error::Error;
 use crate::model::check_dimension;
+use crate::sweep::ForwardSweeps;
 use crate::tape::{Tape, TapeBuilder};
 use crate::text::{self, ParameterValues, Source};
 use nalgebra::{SMatrix, SVector};
@@ -42,6 +43,10 @@ struct Definition {
     terminal: Tape,
     running_pairs: Vec<(usize, usize)>,
     terminal_pairs: Vec<(usize, usize)>,
+    /// The forward sweeps of `running` and `terminal` for the gradient and the Hessian
+    /// on their pairs (none for a cost of more than 64 states).
+    running_sweeps: Option<ForwardSweeps>,
+    terminal_sweeps: Option<ForwardSweeps>,
     weights: Vec<f64>,
 }
 
@@ -123,14 +128,18 @@ impl CostDefinition {
             node.map(|n| structure(n, &defines).pairs.into_iter().collect())
                 .unwrap_or_default()
         };
+        let (running_pairs, terminal_pairs) =
+            (pairs(Some(&cost.running)), pairs(cost.terminal.as_ref()));
         Ok(CostDefinition {
             inner: Arc::new(Definition {
                 text: source.text,
                 parameters,
                 states: cost.states.iter().map(ToString::to_string).collect(),
                 inputs: cost.inputs.iter().map(ToString::to_string).collect(),
-                running_pairs: pairs(Some(&cost.running)),
-                terminal_pairs: pairs(cost.terminal.as_ref()),
+                running_sweeps: ForwardSweeps::for_cost(&running, nx, &running_pairs),
+                terminal_sweeps: ForwardSweeps::for_cost(&terminal, nx, &terminal_pairs),
+                running_pairs,
+                terminal_pairs,
                 running,
                 terminal,
                 weights: cost.weights,
@@ -219,6 +228,43 @@ impl<const NX: usize, const NU: usize> RuntimeCost<NX, NU> {
     }
 }
 
+/// The gradient of a cost's tape by its forward sweep.
+fn swept_gradient<const NX: usize>(
+    sweeps: &ForwardSweeps,
+    tape: &Tape,
+    x: &SVector<f64, NX>,
+) -> SVector<f64, NX> {
+    let mut gradient = SVector::<f64, NX>::zeros();
+    sweeps.evaluate(tape, x.as_slice(), gradient.as_mut_slice(), None, |_, _| {});
+    gradient
+}
+
+/// The gradient and the Hessian (on `pairs`, mirrored) of a cost's tape by its forward
+/// sweeps.
+fn swept_gradient_hessian<const NX: usize>(
+    sweeps: &ForwardSweeps,
+    tape: &Tape,
+    pairs: &[(usize, usize)],
+    x: &SVector<f64, NX>,
+) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>) {
+    let mut gradient = SVector::<f64, NX>::zeros();
+    // One value per pair; at most NX(NX + 1)/2 of them, on the stack for NX ≤ 12.
+    let mut second = smallvec::SmallVec::<[f64; 78]>::from_elem(0.0, pairs.len());
+    sweeps.evaluate(
+        tape,
+        x.as_slice(),
+        gradient.as_mut_slice(),
+        Some(&mut second),
+        |_, _| {},
+    );
+    let mut hessian = SMatrix::<f64, NX, NX>::zeros();
+    for (&(i, j), &value) in pairs.iter().zip(&second) {
+        hessian[(i, j)] = value;
+        hessian[(j, i)] = value;
+    }
+    (gradient, hessian)
+}
+
 fn single<S: Scalar>(tape: &Tape, x: &[S]) -> S {
     let mut value = S::from(0.0);
     tape.evaluate(x, |_, v| value = v);
@@ -256,11 +302,26 @@ impl<const NX: usize, const NU: usize> Cost<NX, NU> for RuntimeCost<NX, NU> {
         true
     }
 
+    /// ∇ℓ by the forward sweep of ℓ's tape (dual numbers for more than 64 states).
+    fn state_cost_gradient(&self, t: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
+        let inner = &self.definition.inner;
+        match &inner.running_sweeps {
+            Some(sweeps) => swept_gradient(sweeps, &inner.running, x),
+            None => num_dual::gradient(|y| self.state_cost(t, &y), x).1,
+        }
+    }
+
+    /// ∇ℓ and ∇²ℓ (on the pairs ℓ couples, exactly symmetric) by the forward sweeps of
+    /// ℓ's tape (dual numbers for more than 64 states).
     fn state_cost_gradient_hessian(
         &self,
         t: f64,
         x: &SVector<f64, NX>,
     ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>) {
+        let inner = &self.definition.inner;
+        if let Some(sweeps) = &inner.running_sweeps {
+            return swept_gradient_hessian(sweeps, &inner.running, &inner.running_pairs, x);
+        }
         needle_core::__private::gradient_hessian_on_pairs(
             |y| self.state_cost(t, y),
             |y| self.state_cost(t, y),
@@ -270,11 +331,25 @@ impl<const NX: usize, const NU: usize> Cost<NX, NU> for RuntimeCost<NX, NU> {
         )
     }
 
+    /// ∇m by the forward sweep of m's tape (dual numbers for more than 64 states).
+    fn terminal_cost_gradient(&self, t_final: f64, x: &SVector<f64, NX>) -> SVector<f64, NX> {
+        let inner = &self.definition.inner;
+        match &inner.terminal_sweeps {
+            Some(sweeps) => swept_gradient(sweeps, &inner.terminal, x),
+            None => num_dual::gradient(|y| self.terminal_cost(t_final, &y), x).1,
+        }
+    }
+
+    /// ∇m and ∇²m, as [`state_cost_gradient_hessian`](Self::state_cost_gradient_hessian).
     fn terminal_cost_gradient_hessian(
         &self,
         t_final: f64,
         x: &SVector<f64, NX>,
     ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>) {
+        let inner = &self.definition.inner;
+        if let Some(sweeps) = &inner.terminal_sweeps {
+            return swept_gradient_hessian(sweeps, &inner.terminal, &inner.terminal_pairs, x);
+        }
         needle_core::__private::gradient_hessian_on_pairs(
             |y| self.terminal_cost(t_final, y),
             |y| self.terminal_cost(t_final, y),
@@ -282,5 +357,64 @@ impl<const NX: usize, const NU: usize> Cost<NX, NU> for RuntimeCost<NX, NU> {
             x,
             &self.definition.inner.terminal_pairs,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// ∇ and ∇² of a cost read from text: its forward sweeps against num-dual's
+    /// second-order pass over the same tape (independent of the sweeps), ℓ and m.
+    #[test]
+    fn the_sweeps_give_num_duals_gradient_and_hessian() {
+        let cost: RuntimeCost<4, 1> = RuntimeCost::parse(
+            "#[state(a, b, c, d)]
+             #[input(u)]
+             #[define(up = (1.0 + cos(a)) / 2.0)]
+             #[running(up * exp(-b * b) * (1.0 + tanh(c)) / (2.0 + d * d) + w * powi(a - c, 3))]
+             #[terminal(sqrt(1.0 + a * a) * atan2(b, 2.0 + c) + ln(3.0 + d) * abs(d - 0.1))]
+             #[control_weight(u = 0.5)]",
+            &[("w", 0.7)],
+        )
+        .unwrap();
+        assert!(cost.definition.inner.running_sweeps.is_some());
+        for x in [
+            [0.3, -0.4, 0.5, 0.2],
+            [2.9, 0.1, -1.3, 1.1],
+            [-1.0, 0.7, 0.2, -0.6],
+        ] {
+            let x = SVector::from(x);
+            let checks = [
+                (
+                    "ℓ",
+                    cost.state_cost_gradient(0.0, &x),
+                    cost.state_cost_gradient_hessian(0.0, &x),
+                    num_dual::hessian(|y| cost.state_cost(0.0, &y), &x),
+                ),
+                (
+                    "m",
+                    cost.terminal_cost_gradient(1.0, &x),
+                    cost.terminal_cost_gradient_hessian(1.0, &x),
+                    num_dual::hessian(|y| cost.terminal_cost(1.0, &y), &x),
+                ),
+            ];
+            for (which, gradient, (gradient_too, hessian), (_, g, h)) in checks {
+                assert_eq!(gradient, gradient_too, "{which}: one gradient either way");
+                assert!(
+                    (gradient - g).amax() <= 1e-13 * (1.0 + g.amax()),
+                    "{which} at {x:?}: ∇ {gradient} vs {g}"
+                );
+                assert!(
+                    (hessian - h).amax() <= 1e-12 * (1.0 + h.amax()),
+                    "{which} at {x:?}: ∇² {hessian} vs {h}"
+                );
+                assert_eq!(
+                    hessian,
+                    hessian.transpose(),
+                    "{which}: symmetric bit for bit"
+                );
+            }
+        }
     }
 }

@@ -91,9 +91,36 @@ fn grow<T: Copy>(v: &mut Vec<T>, len: usize, fill: T) {
 }
 
 impl ForwardSweeps {
-    /// The sweeps of `tape` (whose outputs are g's `nx` rows, then each field's) for the
-    /// entries of `structure`, or `None` for a model of more than [`MAX_STATES`] states.
+    /// The sweeps of a model's `tape` (whose outputs are g's `nx` rows, then each
+    /// field's) for the entries of `structure`, or `None` for a model of more than
+    /// [`MAX_STATES`] states.
     pub(crate) fn new(tape: &Tape, nx: usize, structure: &DerivativeStructure) -> Option<Self> {
+        Self::for_entries(
+            tape,
+            nx,
+            structure.jacobian_entries,
+            structure.second_derivative_entries,
+        )
+    }
+
+    /// The sweeps of a cost's tape (one output, ℓ or m) for its gradient (every state)
+    /// and its Hessian on `pairs` (i ≤ j, sorted), or `None` for more than
+    /// [`MAX_STATES`] states.
+    pub(crate) fn for_cost(tape: &Tape, nx: usize, pairs: &[(usize, usize)]) -> Option<Self> {
+        let gradient: Vec<_> = (0..nx).map(|k| (0, 0, k)).collect();
+        let hessian: Vec<_> = pairs.iter().map(|&(i, j)| (i, j, 0, 0)).collect();
+        Self::for_entries(tape, nx, &gradient, &hessian)
+    }
+
+    /// The sweeps of `tape` (output f·nx + c is component c of F_f) for the Jacobian
+    /// entries (F, row, column) and second derivatives (i, j, F, row), those sorted by
+    /// (i, j).
+    fn for_entries(
+        tape: &Tape,
+        nx: usize,
+        jacobian_entries: &[(usize, usize, usize)],
+        second_derivative_entries: &[(usize, usize, usize, usize)],
+    ) -> Option<Self> {
         if nx > MAX_STATES {
             return None;
         }
@@ -136,8 +163,7 @@ impl ForwardSweeps {
             Operand::Value(o) => Some(o as usize),
             Operand::Constant(_) => None,
         };
-        let jacobian_slots = structure
-            .jacobian_entries
+        let jacobian_slots = jacobian_entries
             .iter()
             .map(|&(f, row, column)| {
                 output_value(f, row).map_or(ZERO, |o| tangent_slot[o * nx + column])
@@ -147,8 +173,7 @@ impl ForwardSweeps {
         let mut second_slots = Vec::new();
         let mut second_slot = vec![ZERO; n];
         let mut in_cone = vec![false; n];
-        let entries = structure.second_derivative_entries;
-        for same_pair in entries.chunk_by(|a, b| (a.0, a.1) == (b.0, b.1)) {
+        for same_pair in second_derivative_entries.chunk_by(|a, b| (a.0, a.1) == (b.0, b.1)) {
             let (i, j) = (same_pair[0].0, same_pair[0].1);
             let both = (1u64 << i) | (1u64 << j);
             in_cone.fill(false);

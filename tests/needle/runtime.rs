@@ -263,6 +263,22 @@ const SWING_UP: &str = "#[state(theta, omega, x, v)]
 #[terminal(10.0 * (1.0 - c) + x * x)]
 #[control_weight(a = 0.3)]";
 
+/// A gradient and Hessian equal to another's to 1e-13 relative, entry by entry.
+fn assert_close<const NX: usize>(
+    (g, h): (SVector<f64, NX>, SMatrix<f64, NX, NX>),
+    (g_expected, h_expected): (SVector<f64, NX>, SMatrix<f64, NX, NX>),
+) {
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-13 * (1.0 + b.abs());
+    assert!(
+        g.iter().zip(g_expected.iter()).all(|(a, b)| close(*a, *b)),
+        "∇ {g} vs {g_expected}"
+    );
+    assert!(
+        h.iter().zip(h_expected.iter()).all(|(a, b)| close(*a, *b)),
+        "∇² {h} vs {h_expected}"
+    );
+}
+
 #[test]
 fn a_cost_read_at_run_time_is_the_derived_cost() {
     let derived = SwingUp { w: 20.0 };
@@ -278,13 +294,19 @@ fn a_cost_read_at_run_time_is_the_derived_cost() {
             runtime.terminal_cost_at(1.0, &x),
             derived.terminal_cost_at(1.0, &x)
         );
-        assert_eq!(
+        // The run-time cost's forward sweeps sum the chain rule in another order than
+        // the derive's dual numbers: the same to rounding.
+        assert_close(
             runtime.state_cost_gradient_hessian(0.0, &x),
-            derived.state_cost_gradient_hessian(0.0, &x)
+            derived.state_cost_gradient_hessian(0.0, &x),
+        );
+        assert_close(
+            runtime.terminal_cost_gradient_hessian(1.0, &x),
+            derived.terminal_cost_gradient_hessian(1.0, &x),
         );
         assert_eq!(
-            runtime.terminal_cost_gradient_hessian(1.0, &x),
-            derived.terminal_cost_gradient_hessian(1.0, &x)
+            runtime.state_cost_gradient(0.0, &x),
+            runtime.state_cost_gradient_hessian(0.0, &x).0
         );
     }
     // Against a hand-derived gradient: ∂ℓ/∂θ = w sin θ, ∂ℓ/∂v = 0.1 v / √(1 + v²).
@@ -296,8 +318,8 @@ fn a_cost_read_at_run_time_is_the_derived_cost() {
 }
 
 /// dm_control's cartpole reward as a cost: 1 − upright·centered·slow couples x, θ and ω
-/// in every pair (6 of the 10 a 4-state Hessian has), so both the derive and the run-time
-/// cost take one second-order pass for ∇ℓ and ∇²ℓ.
+/// in every pair (6 of the 10 a 4-state Hessian has), so the derive takes one
+/// second-order pass for ∇ℓ and ∇²ℓ (the run-time cost its forward sweeps).
 #[derive(needle::Cost)]
 #[state(x, theta, v, omega)]
 #[input(a)]
@@ -333,7 +355,7 @@ fn a_densely_coupled_cost_has_the_derivatives_of_finite_differences_at_run_time_
     let runtime: RuntimeCost<4, 1> = RuntimeCost::parse(CARTPOLE_REWARD, &[("k", k)]).unwrap();
     for x in states::<4>() {
         let (g, h) = runtime.state_cost_gradient_hessian(0.0, &x);
-        assert_eq!((g, h), derived.state_cost_gradient_hessian(0.0, &x));
+        assert_close((g, h), derived.state_cost_gradient_hessian(0.0, &x));
         assert_eq!(h, h.transpose(), "symmetric bit for bit");
         // Central differences of ℓ (step 1e-4): the gradient to 1e-8, the Hessian to 1e-6.
         let step = 1e-4;
