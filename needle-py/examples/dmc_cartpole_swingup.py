@@ -79,7 +79,7 @@ NEEDLE = dict(order=2, horizon=1.5, dt=PERIOD, bounds=BOUNDS, lam=0.01,
               line_search={"kind": "model_guided_duration", "initial": 0.6})
 ILQR = dict(horizon=1.5, dt=PERIOD, bounds=BOUNDS, iterations=1)
 # What the measured runs showed (docs/mujoco.md), carried into the JSON.
-SHORTFALLS = "needle's step takes about 12-16 % of the 10 ms period (the goal is 10 %): 150 cells, about five line-search trials per step, and the text model and cost run on the run-time interpreter (about 4x a compiled model)"
+SHORTFALLS = "needle's step takes about 9-14 % of the 10 ms period on a shared 2-core machine (the goal is 10 %, met in one of five runs; 0.60-0.93x the iLQR-MPC-1 step in the same runs): 150 cells, about five line-search trials per step, and the text model's simulations interpret its tape (about 2.4x a compiled model's step)"
 REFERENCE = {"value": 850.0, "label": "goal: 850"}
 
 

@@ -25,6 +25,7 @@ fn switched_closed_loop_cost<M, P, const NX: usize, const NU: usize>(
     r: &SMatrix<f64, NU, NU>,
     p1: &SMatrix<f64, NX, NX>,
     x0: &SVector<f64, NX>,
+    dt: f64,
     tau: f64,
     lambda: f64,
     u: &SVector<f64, NU>,
@@ -33,8 +34,8 @@ where
     M: ControlAffine<NX, NU>,
     P: DefaultPolicy<NX, NU>,
 {
-    let steps = (T / DT).round() as usize;
-    let mut breaks: Vec<f64> = (0..=steps).map(|k| k as f64 * DT).collect();
+    let steps = (T / dt).round() as usize;
+    let mut breaks: Vec<f64> = (0..=steps).map(|k| k as f64 * dt).collect();
     if lambda > 0.0 {
         breaks.push(tau);
         breaks.push(tau + lambda);
@@ -73,11 +74,12 @@ where
 }
 
 /// The worst relative errors of MIG and MIH against the finite differences, over τ
-/// and the actions.
+/// and the actions, both simulated on a grid of `dt`.
 fn worst_errors<M, P, const NX: usize, const NU: usize>(
     model: &M,
     policy: &P,
     x0: SVector<f64, NX>,
+    dt: f64,
     r: f64,
     us: &[SVector<f64, NU>],
 ) -> (f64, f64)
@@ -89,9 +91,9 @@ where
     let rm = SMatrix::<f64, NU, NU>::identity() * r;
     let p1 = SMatrix::<f64, NX, NX>::identity();
     let cost = QuadraticCost::new(q, rm, p1, SVector::zeros()).unwrap();
-    let horizon = Horizon::new(T, DT).unwrap();
+    let horizon = Horizon::new(T, dt).unwrap();
     let rollout = Rollout::closed_loop(model, &cost, &horizon, x0, policy, None).unwrap();
-    let j0 = switched_closed_loop_cost(model, policy, &q, &rm, &p1, &x0, 0.0, 0.0, &us[0]);
+    let j0 = switched_closed_loop_cost(model, policy, &q, &rm, &p1, &x0, dt, 0.0, 0.0, &us[0]);
     assert!(
         (j0 - rollout.cost()).abs() < 1e-9 * j0.abs().max(1.0),
         "J0 {j0} vs the rollout's {}",
@@ -107,7 +109,7 @@ where
             // u = −2: the MIH 7e-6 relative off from 16 ms, 4e-8 from 4 ms).
             let hs: Vec<f64> = (0..6).map(|i| 4e-3 / f64::powi(2.0, i)).collect();
             let jl =
-                |l: f64| switched_closed_loop_cost(model, policy, &q, &rm, &p1, &x0, tau, l, u);
+                |l: f64| switched_closed_loop_cost(model, policy, &q, &rm, &p1, &x0, dt, tau, l, u);
             let d1: Vec<f64> = hs.iter().map(|&h| (jl(h) - j0) / h).collect();
             let d2: Vec<f64> = hs
                 .iter()
@@ -184,6 +186,7 @@ fn mig_and_mih_of_a_feedback_default_match_finite_differences_of_the_simulated_c
                 &CartPendulum::default(),
                 &CartSwing,
                 Vector4::new(2.5, 0.3, 0.1, 0.0),
+                DT,
                 0.3,
                 &[SVector::from([2.0]), SVector::from([-5.0])],
             ),
@@ -194,6 +197,7 @@ fn mig_and_mih_of_a_feedback_default_match_finite_differences_of_the_simulated_c
                 &Acrobot::default(),
                 &DoublePendulumLaw,
                 Vector4::new(0.3, -0.2, 0.1, 0.2),
+                DT,
                 0.1,
                 &[SVector::from([1.0]), SVector::from([-2.0])],
             ),
@@ -204,6 +208,7 @@ fn mig_and_mih_of_a_feedback_default_match_finite_differences_of_the_simulated_c
                 &Pendubot::default(),
                 &DoublePendulumLaw,
                 Vector4::new(0.3, -0.2, 0.1, 0.2),
+                DT,
                 0.1,
                 &[SVector::from([1.0]), SVector::from([-2.0])],
             ),
@@ -216,18 +221,25 @@ fn mig_and_mih_of_a_feedback_default_match_finite_differences_of_the_simulated_c
                     .and_then(|lqr| lqr.gated(balance::LQR_GATE))
                     .unwrap(),
                 Vector4::new(3.0, 0.1, 0.1, -0.2),
+                DT,
                 0.1,
                 &[SVector::from([1.0]), SVector::from([-2.0])],
             ),
         ),
         (
+            // The acrobot's cost-to-go is steep (P reaches 1e4): from here its gate
+            // opens from 0.67 to 1 over the horizon, through the gate's curved part.
             "Acrobot, the gated LQR at upright",
             worst_errors(
                 &Acrobot::default(),
                 &balance::lqr(&Acrobot::default())
                     .and_then(|lqr| lqr.gated(balance::LQR_GATE))
                     .unwrap(),
-                Vector4::new(3.0, 0.1, 0.1, -0.2),
+                Vector4::new(std::f64::consts::PI + 0.004, -0.006, 0.02, 0.02),
+                // Its closed loop is the stiffest here: on the 1 ms grid the reference's
+                // own discretization was 1.6e-4 off the MIH (needle's value moved by
+                // 3e-8 from 1 ms to 0.25 ms, the reference's by 1.6e-4, onto it).
+                DT / 4.0,
                 0.1,
                 &[SVector::from([1.0]), SVector::from([-2.0])],
             ),
@@ -238,6 +250,7 @@ fn mig_and_mih_of_a_feedback_default_match_finite_differences_of_the_simulated_c
                 &DiffDrive::default(),
                 &DriveLaw,
                 SVector::from([0.1, -0.2, 0.4]),
+                DT,
                 0.01,
                 &[SVector::from([3.0, 1.0]), SVector::from([-2.0, 4.0])],
             ),
