@@ -81,6 +81,69 @@ pub enum Instruction {
 pub struct Tape {
     instructions: Vec<Instruction>,
     outputs: Vec<Operand>,
+    /// The instructions with their operation in the instruction itself, for the
+    /// evaluation over `f64` (one dispatch per instruction).
+    flat: Vec<Flat>,
+}
+
+/// An [`Instruction`] as the `f64` evaluation runs it: one variant per operation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Flat {
+    State(u32),
+    Lift(f64),
+    Neg(u32),
+    Add(u32, u32),
+    Sub(u32, u32),
+    Mul(u32, u32),
+    Div(u32, u32),
+    AddConstant(u32, f64),
+    SubConstant(u32, f64),
+    MulConstant(u32, f64),
+    DivConstant(u32, f64),
+    ConstantMinus(f64, u32),
+    ConstantOver(f64, u32),
+    Sin(u32),
+    Cos(u32),
+    Unary(Func, u32),
+    SineAndCosine(u32, u32),
+    CosineAndSine(u32, u32),
+    Written,
+    Atan2(u32, u32),
+    Powi(u32, i32),
+    Powf(u32, f64),
+    PowfValue(u32, u32),
+}
+
+impl From<Instruction> for Flat {
+    fn from(instruction: Instruction) -> Self {
+        match instruction {
+            Instruction::State(k) => Flat::State(k),
+            Instruction::Lift(c) => Flat::Lift(c),
+            Instruction::Neg(a) => Flat::Neg(a),
+            Instruction::Binary(Op::Add, a, b) => Flat::Add(a, b),
+            Instruction::Binary(Op::Sub, a, b) => Flat::Sub(a, b),
+            Instruction::Binary(Op::Mul, a, b) => Flat::Mul(a, b),
+            Instruction::Binary(Op::Div, a, b) => Flat::Div(a, b),
+            Instruction::BinaryConstant(Op::Add, a, c) => Flat::AddConstant(a, c),
+            Instruction::BinaryConstant(Op::Sub, a, c) => Flat::SubConstant(a, c),
+            Instruction::BinaryConstant(Op::Mul, a, c) => Flat::MulConstant(a, c),
+            Instruction::BinaryConstant(Op::Div, a, c) => Flat::DivConstant(a, c),
+            Instruction::ConstantMinus(c, b) => Flat::ConstantMinus(c, b),
+            Instruction::ConstantOver(c, b) => Flat::ConstantOver(c, b),
+            Instruction::Unary(Func::Sin, a) => Flat::Sin(a),
+            Instruction::Unary(Func::Cos, a) => Flat::Cos(a),
+            Instruction::Unary(func, a) => Flat::Unary(func, a),
+            Instruction::SineAndCosine { argument, cosine } => {
+                Flat::SineAndCosine(argument, cosine)
+            }
+            Instruction::CosineAndSine { argument, sine } => Flat::CosineAndSine(argument, sine),
+            Instruction::Written => Flat::Written,
+            Instruction::Atan2(y, x) => Flat::Atan2(y, x),
+            Instruction::Powi(a, n) => Flat::Powi(a, n),
+            Instruction::Powf(a, p) => Flat::Powf(a, p),
+            Instruction::PowfValue(a, p) => Flat::PowfValue(a, p),
+        }
+    }
 }
 
 /// Compiles expressions into a [`Tape`]: the states they read, the defines they use
@@ -123,6 +186,12 @@ impl<'a> TapeBuilder<'a> {
     /// into one evaluation.
     pub fn finish(mut self) -> Tape {
         self.tape.fuse_sines_and_cosines();
+        self.tape.flat = self
+            .tape
+            .instructions
+            .iter()
+            .map(|&i| Flat::from(i))
+            .collect();
         self.tape
     }
 
@@ -392,55 +461,56 @@ impl Tape {
         values: &mut [f64],
         partials: &mut [Partials],
     ) {
-        for (i, instruction) in self.instructions.iter().enumerate() {
+        for (i, instruction) in self.flat.iter().enumerate() {
             let v = |j: u32| values[j as usize];
             let (value, partial) = match *instruction {
-                Instruction::SineAndCosine { argument, cosine } => {
+                Flat::SineAndCosine(argument, cosine) => {
                     let (sine, cos) = v(argument).sin_cos();
                     values[cosine as usize] = cos;
                     partials[cosine as usize] = [-sine, 0.0, -cos, 0.0, 0.0];
                     (sine, [cos, 0.0, -sine, 0.0, 0.0])
                 }
-                Instruction::CosineAndSine { argument, sine } => {
+                Flat::CosineAndSine(argument, sine) => {
                     let (sin, cosine) = v(argument).sin_cos();
                     values[sine as usize] = sin;
                     partials[sine as usize] = [cosine, 0.0, -sin, 0.0, 0.0];
                     (cosine, [-sin, 0.0, -cosine, 0.0, 0.0])
                 }
-                Instruction::Written => continue,
-                Instruction::State(k) => (x[k as usize], [1.0, 0.0, 0.0, 0.0, 0.0]),
-                Instruction::Lift(c) => (c, [0.0; 5]),
-                Instruction::Neg(a) => (-v(a), [-1.0, 0.0, 0.0, 0.0, 0.0]),
-                Instruction::Binary(op, a, b) => {
+                Flat::Written => continue,
+                Flat::State(k) => (x[k as usize], [1.0, 0.0, 0.0, 0.0, 0.0]),
+                Flat::Lift(c) => (c, [0.0; 5]),
+                Flat::Neg(a) => (-v(a), [-1.0, 0.0, 0.0, 0.0, 0.0]),
+                Flat::Add(a, b) => (v(a) + v(b), [1.0, 1.0, 0.0, 0.0, 0.0]),
+                Flat::Sub(a, b) => (v(a) - v(b), [1.0, -1.0, 0.0, 0.0, 0.0]),
+                Flat::Mul(a, b) => {
                     let (a, b) = (v(a), v(b));
-                    match op {
-                        Op::Add => (a + b, [1.0, 1.0, 0.0, 0.0, 0.0]),
-                        Op::Sub => (a - b, [1.0, -1.0, 0.0, 0.0, 0.0]),
-                        Op::Mul => (a * b, [b, a, 0.0, 1.0, 0.0]),
-                        // num-dual divides as a·(1/b).
-                        Op::Div => {
-                            let r = 1.0 / b;
-                            let q = a * r;
-                            (q, [r, -q * r, 0.0, -r * r, 2.0 * q * r * r])
-                        }
-                    }
+                    (a * b, [b, a, 0.0, 1.0, 0.0])
                 }
-                Instruction::BinaryConstant(op, a, c) => {
-                    let a = v(a);
-                    match op {
-                        Op::Add => (a + c, [1.0, 0.0, 0.0, 0.0, 0.0]),
-                        Op::Sub => (a - c, [1.0, 0.0, 0.0, 0.0, 0.0]),
-                        Op::Mul => (a * c, [c, 0.0, 0.0, 0.0, 0.0]),
-                        Op::Div => (a / c, [1.0 / c, 0.0, 0.0, 0.0, 0.0]),
-                    }
+                // num-dual divides as a·(1/b).
+                Flat::Div(a, b) => {
+                    let r = 1.0 / v(b);
+                    let q = v(a) * r;
+                    (q, [r, -q * r, 0.0, -r * r, 2.0 * q * r * r])
                 }
-                Instruction::ConstantMinus(c, b) => (c - v(b), [-1.0, 0.0, 0.0, 0.0, 0.0]),
-                Instruction::ConstantOver(c, b) => {
+                Flat::AddConstant(a, c) => (v(a) + c, [1.0, 0.0, 0.0, 0.0, 0.0]),
+                Flat::SubConstant(a, c) => (v(a) - c, [1.0, 0.0, 0.0, 0.0, 0.0]),
+                Flat::MulConstant(a, c) => (v(a) * c, [c, 0.0, 0.0, 0.0, 0.0]),
+                Flat::DivConstant(a, c) => (v(a) / c, [1.0 / c, 0.0, 0.0, 0.0, 0.0]),
+                Flat::ConstantMinus(c, b) => (c - v(b), [-1.0, 0.0, 0.0, 0.0, 0.0]),
+                Flat::ConstantOver(c, b) => {
                     let r = 1.0 / v(b);
                     let q = c * r;
                     (q, [-q * r, 0.0, 2.0 * q * r * r, 0.0, 0.0])
                 }
-                Instruction::Unary(func, a) => {
+                Flat::Sin(a) => {
+                    let (sin, cos) = v(a).sin_cos();
+                    (sin, [cos, 0.0, -sin, 0.0, 0.0])
+                }
+                Flat::Cos(a) => {
+                    let (sin, cos) = v(a).sin_cos();
+                    (cos, [-sin, 0.0, -cos, 0.0, 0.0])
+                }
+                Flat::Unary(func, a) => {
                     let a = v(a);
                     let value = match func {
                         // As num-dual: sin a / cos a and sinh a / cosh a.
@@ -454,7 +524,7 @@ impl Tape {
                     let (first, second) = unary_partials(func, a, value);
                     (value, [first, 0.0, second, 0.0, 0.0])
                 }
-                Instruction::Atan2(y, x) => {
+                Flat::Atan2(y, x) => {
                     let (y, x) = (v(y), v(x));
                     let r2 = x * x + y * y;
                     let r4 = r2 * r2;
@@ -469,7 +539,7 @@ impl Tape {
                         ],
                     )
                 }
-                Instruction::Powi(a, n) => {
+                Flat::Powi(a, n) => {
                     let a = v(a);
                     let partial = match n {
                         0 => [0.0; 5],
@@ -488,7 +558,7 @@ impl Tape {
                     };
                     (value, partial)
                 }
-                Instruction::Powf(a, p) => {
+                Flat::Powf(a, p) => {
                     let a = v(a);
                     let partial = if p == 0.0 {
                         [0.0; 5]
@@ -514,7 +584,7 @@ impl Tape {
                     };
                     (value, partial)
                 }
-                Instruction::PowfValue(a, p) => {
+                Flat::PowfValue(a, p) => {
                     let (a, p) = (v(a), v(p));
                     let ln = a.ln();
                     let value = (p * ln).exp();
@@ -631,33 +701,41 @@ impl Tape {
     /// Every value of the tape over `f64` into `values`.
     #[inline]
     fn values_f64(&self, x: impl Fn(usize) -> f64, values: &mut [f64]) {
-        let values = &mut values[..self.instructions.len()];
-        for (i, instruction) in self.instructions.iter().enumerate() {
+        let values = &mut values[..self.flat.len()];
+        for (i, instruction) in self.flat.iter().enumerate() {
             let v = |j: u32| values[j as usize];
             values[i] = match *instruction {
-                Instruction::SineAndCosine { argument, cosine } => {
+                Flat::State(k) => x(k as usize),
+                Flat::Lift(c) => c,
+                Flat::Neg(a) => -v(a),
+                Flat::Add(a, b) => v(a) + v(b),
+                Flat::Sub(a, b) => v(a) - v(b),
+                Flat::Mul(a, b) => v(a) * v(b),
+                Flat::Div(a, b) => v(a) / v(b),
+                Flat::AddConstant(a, c) => v(a) + c,
+                Flat::SubConstant(a, c) => v(a) - c,
+                Flat::MulConstant(a, c) => v(a) * c,
+                Flat::DivConstant(a, c) => v(a) / c,
+                Flat::ConstantMinus(c, b) => c - v(b),
+                Flat::ConstantOver(c, b) => c / v(b),
+                Flat::Sin(a) => v(a).sin(),
+                Flat::Cos(a) => v(a).cos(),
+                Flat::Unary(func, a) => call_f64(func, &[v(a)]),
+                Flat::SineAndCosine(argument, cosine) => {
                     let (sine, cos) = v(argument).sin_cos();
                     values[cosine as usize] = cos;
                     sine
                 }
-                Instruction::CosineAndSine { argument, sine } => {
+                Flat::CosineAndSine(argument, sine) => {
                     let (sin, cosine) = v(argument).sin_cos();
                     values[sine as usize] = sin;
                     cosine
                 }
-                Instruction::Written => continue,
-                Instruction::State(k) => x(k as usize),
-                Instruction::Lift(c) => c,
-                Instruction::Neg(a) => -v(a),
-                Instruction::Binary(op, a, b) => binary_f64(op, v(a), v(b)),
-                Instruction::BinaryConstant(op, a, c) => binary_f64(op, v(a), c),
-                Instruction::ConstantMinus(c, b) => c - v(b),
-                Instruction::ConstantOver(c, b) => c / v(b),
-                Instruction::Unary(func, a) => call_f64(func, &[v(a)]),
-                Instruction::Atan2(y, x) => v(y).atan2(v(x)),
-                Instruction::Powi(a, n) => v(a).powi(n),
-                Instruction::Powf(a, p) => v(a).powf(p),
-                Instruction::PowfValue(a, p) => (v(p) * v(a).ln()).exp(),
+                Flat::Written => continue,
+                Flat::Atan2(y, x) => v(y).atan2(v(x)),
+                Flat::Powi(a, n) => v(a).powi(n),
+                Flat::Powf(a, p) => v(a).powf(p),
+                Flat::PowfValue(a, p) => (v(p) * v(a).ln()).exp(),
             };
         }
     }
