@@ -595,83 +595,16 @@ mod tests {
         )
     }
 
-    /// A model of more states than the sweeps take (65) gets its derivatives from dual
-    /// numbers: those of its rows that a 64-state chain shares are the sweeps' values.
+    /// The sweeps take up to 64 states (a state set is one `u64`); a model of more has
+    /// none and its derivatives come from num-dual (`structured_*_by_ad`). Checked on
+    /// the definitions alone: comparing a `RuntimeModel<65, 1>`'s derivatives with a
+    /// 64-state one's compiled num-dual's generic code for both into the tests (63 s
+    /// of a release build on two cores).
     #[test]
-    fn a_model_of_more_than_64_states_falls_back_to_dual_numbers() {
-        let big: RuntimeModel<65, 1> = RuntimeModel::parse(&chain(65), &[]).unwrap();
-        assert!(big.definition.inner.sweeps.is_none());
-        let small: RuntimeModel<64, 1> = RuntimeModel::parse(&chain(64), &[]).unwrap();
-        assert!(small.definition.inner.sweeps.is_some());
-        let x = SVector::<f64, 65>::from_fn(|k, _| 0.1 + 0.01 * k as f64);
-        let xs = SVector::<f64, 64>::from_fn(|k, _| x[k]);
-        let (big_structure, small_structure) = (
-            big.derivative_structure().unwrap(),
-            small.derivative_structure().unwrap(),
-        );
-        let mut big_jacobian = vec![0.0; big_structure.jacobian_entries.len()];
-        let mut big_second = vec![0.0; big_structure.second_derivative_entries.len()];
-        big.structured_first_and_second_derivatives_at(&x, &mut big_jacobian, &mut big_second);
-        let mut small_jacobian = vec![0.0; small_structure.jacobian_entries.len()];
-        let mut small_second = vec![0.0; small_structure.second_derivative_entries.len()];
-        small.structured_first_and_second_derivatives_at(
-            &xs,
-            &mut small_jacobian,
-            &mut small_second,
-        );
-        // Rows k < 63 of g are sin(xₖ₊₁)·x₀ in both.
-        fn shared<E: Copy + PartialEq>(
-            entries: &[E],
-            values: &[f64],
-            keep: impl Fn(&E) -> bool,
-        ) -> Vec<(E, f64)> {
-            entries
-                .iter()
-                .zip(values)
-                .filter(|(e, _)| keep(e))
-                .map(|(e, v)| (*e, *v))
-                .collect()
-        }
-        let jacobian_row = |&(f, row, _): &(usize, usize, usize)| f == 0 && row < 63;
-        let second_row = |&(_, _, f, row): &(usize, usize, usize, usize)| f == 0 && row < 63;
-        let pairs = [
-            (
-                shared(big_structure.jacobian_entries, &big_jacobian, jacobian_row)
-                    .into_iter()
-                    .map(|((f, r, c), v)| ((f, r, c, 0), v))
-                    .collect::<Vec<_>>(),
-                shared(
-                    small_structure.jacobian_entries,
-                    &small_jacobian,
-                    jacobian_row,
-                )
-                .into_iter()
-                .map(|((f, r, c), v)| ((f, r, c, 0), v))
-                .collect::<Vec<_>>(),
-            ),
-            (
-                shared(
-                    big_structure.second_derivative_entries,
-                    &big_second,
-                    second_row,
-                ),
-                shared(
-                    small_structure.second_derivative_entries,
-                    &small_second,
-                    second_row,
-                ),
-            ),
-        ];
-        for (dual, swept) in pairs {
-            assert!(!dual.is_empty());
-            assert_eq!(dual.len(), swept.len());
-            for ((entry, a), (same, b)) in dual.iter().zip(&swept) {
-                assert_eq!(entry, same);
-                assert!(
-                    (a - b).abs() <= 1e-14 * (1.0 + a.abs()),
-                    "{entry:?}: {a} vs {b}"
-                );
-            }
+    fn a_model_of_more_than_64_states_has_no_sweeps() {
+        for (n, swept) in [(64, true), (65, false)] {
+            let definition = ModelDefinition::parse(&chain(n), &[]).unwrap();
+            assert_eq!(definition.inner.sweeps.is_some(), swept, "{n} states");
         }
     }
 }
