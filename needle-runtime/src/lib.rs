@@ -1,7 +1,7 @@
 #![deny(missing_docs)]
 
 //! Models and costs read from text at run time, in the grammar of needle's derive
-//! macros, and evaluated natively over num-dual numbers: no compiler at the user's end.
+//! macros, and evaluated natively with exact derivatives: no compiler at the user's end.
 //!
 //! The text is what a Rust user writes on a `#[derive(ControlAffine)]` or
 //! `#[derive(Cost)]` struct (the attributes alone will do). It is read by the same front
@@ -9,7 +9,9 @@
 //! same error messages, each with its line and column. The resolved expressions are
 //! compiled into a flat tape ([`tape`]), evaluated over any [`Scalar`](needle_core::Scalar)
 //! with the same operations as the derive's generated code; the structure analysis of
-//! the derive decides which derivative entries the solvers compute.
+//! the derive decides which derivative entries the solvers compute, and sparse forward
+//! sweeps over the tape in `f64` compute them (the values with their local partials
+//! once, then only the derivatives that exist).
 //!
 //! ```
 //! use nalgebra::SVector;
