@@ -6,7 +6,7 @@ use std::f64::consts::PI;
 
 /// The compile-pass model of the trybuild suite (six states, three inputs, every
 /// expression feature), compiled here too so its values can be checked.
-#[path = "../ui/pass/six_states_three_inputs.rs"]
+#[path = "../../needle-macros/tests/ui/pass/six_states_three_inputs.rs"]
 mod six_states;
 
 use six_states::SixStates as EveryFeature;

@@ -1,0 +1,13 @@
+#![allow(unused_imports)]
+use needle_core::prelude::*;
+use needle_macros::*;
+
+#[derive(ControlAffine)]
+#[state(theta, omega)]
+#[input(a)]
+#[drift(theta = omega)]
+#[field(a: omega = 1.0)]
+#[field(b: theta = 1.0)]
+pub struct Pendulum;
+
+fn main() {}

@@ -1,0 +1,14 @@
+#![allow(unused_imports)]
+use needle_core::prelude::*;
+use needle_macros::*;
+
+#[derive(ControlAffine)]
+#[state(theta, omega)]
+#[input(a)]
+#[drift(theta = omega, omega = -g * sin(theta))]
+#[field(a: omega = 1.0)]
+pub struct Pendulum {
+    pub g: f32,
+}
+
+fn main() {}

@@ -1,0 +1,14 @@
+#![allow(unused_imports)]
+use needle_core::prelude::*;
+use needle_macros::*;
+
+#[derive(ControlAffine)]
+#[state(theta, omega)]
+#[input(a)]
+#[drift(theta = omega, omega = -k * sin(theta))]
+#[field(a: omega = 1.0)]
+pub struct Pendulum {
+    pub g: f64,
+}
+
+fn main() {}

@@ -1,9 +1,0 @@
-use needle::prelude::*;
-
-#[derive(ControlAffine)]
-#[state(x)]
-#[input()]
-#[drift(x = -x)]
-pub struct Autonomous;
-
-fn main() {}
