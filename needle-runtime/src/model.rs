@@ -54,28 +54,55 @@ struct Definition {
 }
 
 /// The outputs of `drift_and_fields` that f = g + h·u sums, those that are zero by the
-/// structure left out: each drift row (row, output), then each field's rows in order
-/// (input, row, output).
+/// structure left out, as indices into the tape's values (or constants): each drift row
+/// (row, value), then each field's rows in order (input, row, value), then the terms
+/// whose field entry is a constant.
 #[derive(Debug)]
 struct DynamicsTerms {
-    drift: Vec<(usize, Operand)>,
-    fields: Vec<(usize, usize, Operand)>,
+    drift: Vec<(u32, u32)>,
+    drift_constants: Vec<(u32, f64)>,
+    fields: Vec<(u32, u32, u32)>,
+    field_constants: Vec<(u32, u32, f64)>,
 }
 
 impl DynamicsTerms {
     fn new(tape: &Tape, nx: usize) -> Self {
-        let outputs = tape.outputs();
-        let zero = |output: &Operand| *output == Operand::Constant(0.0);
-        DynamicsTerms {
-            drift: (0..nx)
-                .filter(|&row| !zero(&outputs[row]))
-                .map(|row| (row, outputs[row]))
-                .collect(),
-            fields: (nx..outputs.len())
-                .filter(|&k| !zero(&outputs[k]))
-                .map(|k| (k / nx - 1, k % nx, outputs[k]))
-                .collect(),
+        let mut terms = DynamicsTerms {
+            drift: Vec::new(),
+            drift_constants: Vec::new(),
+            fields: Vec::new(),
+            field_constants: Vec::new(),
+        };
+        for (k, output) in tape.outputs().iter().enumerate() {
+            let (input, row) = ((k / nx) as u32, (k % nx) as u32);
+            match (input, *output) {
+                (_, Operand::Constant(0.0)) => {}
+                (0, Operand::Value(v)) => terms.drift.push((row, v)),
+                (0, Operand::Constant(c)) => terms.drift_constants.push((row, c)),
+                (_, Operand::Value(v)) => terms.fields.push((input - 1, row, v)),
+                (_, Operand::Constant(c)) => terms.field_constants.push((input - 1, row, c)),
+            }
         }
+        terms
+    }
+
+    /// f = g + h·u from the tape's values over `f64`.
+    #[inline(always)]
+    fn sum<const NX: usize, const NU: usize>(&self, values: &[f64], u: &[f64; NU]) -> [f64; NX] {
+        let mut f = [0.0; NX];
+        for &(row, value) in &self.drift {
+            f[row as usize] = values[value as usize];
+        }
+        for &(row, c) in &self.drift_constants {
+            f[row as usize] = c;
+        }
+        for &(input, row, value) in &self.fields {
+            f[row as usize] += values[value as usize] * u[input as usize];
+        }
+        for &(input, row, c) in &self.field_constants {
+            f[row as usize] += c * u[input as usize];
+        }
+        f
     }
 }
 
@@ -392,22 +419,13 @@ impl<const NX: usize, const NU: usize> ControlAffine<NX, NU> for RuntimeModel<NX
     fn dynamics<S: Scalar>(&self, x: &SVector<S, NX>, u: &SVector<S, NU>) -> SVector<S, NX> {
         let inner = &self.definition.inner;
         if S::NDERIV == 0 {
-            let tape = &inner.drift_and_fields;
-            let f = tape.with_values_f64(
+            let u: [f64; NU] = std::array::from_fn(|i| u[i].re());
+            let f = inner.drift_and_fields.with_values_f64(
                 |k| x[k].re(),
-                |values| {
-                    let mut f = SVector::<S, NX>::from_element(S::from(0.0));
-                    for &(row, output) in &inner.dynamics_terms.drift {
-                        f[row] = S::from(tape.output_f64(output, values));
-                    }
-                    for &(input, row, output) in &inner.dynamics_terms.fields {
-                        f[row] += S::from(tape.output_f64(output, values)) * u[input];
-                    }
-                    f
-                },
+                |values| inner.dynamics_terms.sum::<NX, NU>(values, &u),
             );
             if let Some(f) = f {
-                return f;
+                return SVector::from_fn(|row, _| S::from(f[row]));
             }
         }
         let mut f = SVector::<S, NX>::from_element(S::from(0.0));

@@ -26,9 +26,12 @@ const ZERO: u32 = 0;
 /// The tangent slot that always holds 1: the seed of a state in itself.
 const ONE: u32 = 1;
 
-/// The local partial derivatives of an instruction's value v = φ(a, b) in its operands:
-/// [φₐ, φ_b, φₐₐ, φₐ_b, φ_bb] (zero for an operand it does not have).
-pub(crate) type Partials = [f64; 5];
+/// The local first partial derivatives of an instruction's value v = φ(a, b) in its
+/// operands: [φₐ, φ_b] (zero for an operand it does not have).
+pub(crate) type FirstPartials = [f64; 2];
+
+/// The local second partial derivatives of v = φ(a, b): [φₐₐ, φₐ_b, φ_bb].
+pub(crate) type SecondPartials = [f64; 3];
 
 /// The most states a model can have for the sweeps (a state set is one `u64`); a model
 /// with more uses dual numbers.
@@ -75,7 +78,8 @@ pub(crate) struct ForwardSweeps {
 #[derive(Default)]
 struct Scratch {
     values: Vec<f64>,
-    partials: Vec<Partials>,
+    first_partials: Vec<FirstPartials>,
+    second_partials: Vec<SecondPartials>,
     tangents: Vec<f64>,
     seconds: Vec<f64>,
 }
@@ -258,10 +262,15 @@ impl ForwardSweeps {
         second: Option<&mut [f64]>,
         mut out: impl FnMut(usize, f64),
     ) {
-        self.tangents_in(scratch, tape, x);
+        if second.is_some() {
+            self.tangents_in::<true>(scratch, tape, x);
+        } else {
+            self.tangents_in::<false>(scratch, tape, x);
+        }
         let Scratch {
             values,
-            partials,
+            first_partials,
+            second_partials,
             tangents,
             seconds,
         } = scratch;
@@ -284,7 +293,8 @@ impl ForwardSweeps {
         let seconds = &mut seconds[..1 + self.seconds.len()];
         seconds[0] = 0.0;
         for (e, entry) in self.seconds.iter().enumerate() {
-            let [pa, pb, paa, pab, pbb] = partials[entry.instruction as usize];
+            let [pa, pb] = first_partials[entry.instruction as usize];
+            let [paa, pab, pbb] = second_partials[entry.instruction as usize];
             let t = |slot: u32| tangents[slot as usize];
             let (a_i, a_j, b_i, b_j) = (t(entry.a_i), t(entry.a_j), t(entry.b_i), t(entry.b_j));
             seconds[1 + e] = pa * seconds[entry.a as usize]
@@ -298,19 +308,33 @@ impl ForwardSweeps {
         }
     }
 
-    /// Every value, its partials and its tangent entries at `x`, into `scratch`.
-    fn tangents_in(&self, scratch: &mut Scratch, tape: &Tape, x: &[f64]) {
+    /// Every value, its partials (the second ones if `SECOND`) and its tangent entries
+    /// at `x`, into `scratch`.
+    fn tangents_in<const SECOND: bool>(&self, scratch: &mut Scratch, tape: &Tape, x: &[f64]) {
         let n = self.value_count;
         grow(&mut scratch.values, n, 0.0);
-        grow(&mut scratch.partials, n, [0.0; 5]);
+        grow(&mut scratch.first_partials, n, [0.0; 2]);
+        if SECOND {
+            grow(&mut scratch.second_partials, n, [0.0; 3]);
+        }
         grow(&mut scratch.tangents, 2 + self.tangents.len(), 0.0);
-        tape.evaluate_with_partials(x, &mut scratch.values[..n], &mut scratch.partials[..n]);
-        let partials = &scratch.partials[..n];
+        let second_partials: &mut [SecondPartials] = if SECOND {
+            &mut scratch.second_partials[..n]
+        } else {
+            &mut []
+        };
+        tape.evaluate_with_partials::<SECOND>(
+            x,
+            &mut scratch.values[..n],
+            &mut scratch.first_partials[..n],
+            second_partials,
+        );
+        let partials = &scratch.first_partials[..n];
         let tangents = &mut scratch.tangents[..2 + self.tangents.len()];
         tangents[ZERO as usize] = 0.0;
         tangents[ONE as usize] = 1.0;
         for (e, entry) in self.tangents.iter().enumerate() {
-            let [pa, pb, ..] = partials[entry.instruction as usize];
+            let [pa, pb] = partials[entry.instruction as usize];
             tangents[2 + e] = pa * tangents[entry.a as usize] + pb * tangents[entry.b as usize];
         }
     }

@@ -3,7 +3,7 @@
 //! operations in the same order, constants (parameters, literals, `PI` and everything
 //! computed from them alone) folded in `f64`, a define computed once per evaluation.
 
-use crate::sweep::Partials;
+use crate::sweep::{FirstPartials, SecondPartials};
 use needle_core::Scalar;
 use needle_core::cost::{wrap, wrap_angle};
 use needle_dsl::resolve::{Func, Node, Op};
@@ -143,6 +143,37 @@ impl From<Instruction> for Flat {
             Instruction::Powf(a, p) => Flat::Powf(a, p),
             Instruction::PowfValue(a, p) => Flat::PowfValue(a, p),
         }
+    }
+}
+
+/// Where an evaluation over `f64` keeps its values.
+trait ValueSlots {
+    fn get(&self, i: usize) -> f64;
+    fn set(&mut self, i: usize, value: f64);
+}
+
+impl ValueSlots for [f64] {
+    #[inline(always)]
+    fn get(&self, i: usize) -> f64 {
+        self[i]
+    }
+    #[inline(always)]
+    fn set(&mut self, i: usize, value: f64) {
+        self[i] = value;
+    }
+}
+
+/// A stack array of a power-of-two length, indexed modulo its length (no bounds check).
+struct Masked<'a, const N: usize>(&'a mut [f64; N]);
+
+impl<const N: usize> ValueSlots for Masked<'_, N> {
+    #[inline(always)]
+    fn get(&self, i: usize) -> f64 {
+        self.0[i % N]
+    }
+    #[inline(always)]
+    fn set(&mut self, i: usize, value: f64) {
+        self.0[i % N] = value;
     }
 }
 
@@ -455,25 +486,36 @@ impl Tape {
     /// parts of an evaluation over num-dual numbers bit for bit (which divides as
     /// a·(1/b), and raises to a power as num-dual does), as the derive's derivative pass
     /// gives g and h.
-    pub(crate) fn evaluate_with_partials(
+    ///
+    /// The partials go to `first` ([φₐ, φ_b]) and, if `SECOND`, to `second`
+    /// ([φₐₐ, φₐ_b, φ_bb]); a first-order evaluation computes no second partial.
+    pub(crate) fn evaluate_with_partials<const SECOND: bool>(
         &self,
         x: &[f64],
         values: &mut [f64],
-        partials: &mut [Partials],
+        first: &mut [FirstPartials],
+        second: &mut [SecondPartials],
     ) {
+        let mut store = |i: usize, partial: [f64; 5]| {
+            let [pa, pb, paa, pab, pbb] = partial;
+            first[i] = [pa, pb];
+            if SECOND {
+                second[i] = [paa, pab, pbb];
+            }
+        };
         for (i, instruction) in self.flat.iter().enumerate() {
             let v = |j: u32| values[j as usize];
             let (value, partial) = match *instruction {
                 Flat::SineAndCosine(argument, cosine) => {
                     let (sine, cos) = v(argument).sin_cos();
                     values[cosine as usize] = cos;
-                    partials[cosine as usize] = [-sine, 0.0, -cos, 0.0, 0.0];
+                    store(cosine as usize, [-sine, 0.0, -cos, 0.0, 0.0]);
                     (sine, [cos, 0.0, -sine, 0.0, 0.0])
                 }
                 Flat::CosineAndSine(argument, sine) => {
                     let (sin, cosine) = v(argument).sin_cos();
                     values[sine as usize] = sin;
-                    partials[sine as usize] = [cosine, 0.0, -sin, 0.0, 0.0];
+                    store(sine as usize, [cosine, 0.0, -sin, 0.0, 0.0]);
                     (cosine, [-sin, 0.0, -cosine, 0.0, 0.0])
                 }
                 Flat::Written => continue,
@@ -602,7 +644,7 @@ impl Tape {
                 }
             };
             values[i] = value;
-            partials[i] = partial;
+            store(i, partial);
         }
     }
 
@@ -683,28 +725,44 @@ impl Tape {
         let len = self.instructions.len();
         if len <= STACK_VALUES / 4 {
             let values = &mut [0.0; STACK_VALUES / 4];
-            self.values_f64(x, values);
+            self.values_f64_on_stack(x, values);
             Some(then(values))
         } else if len <= STACK_VALUES / 2 {
             let values = &mut [0.0; STACK_VALUES / 2];
-            self.values_f64(x, values);
+            self.values_f64_on_stack(x, values);
             Some(then(values))
         } else if len <= STACK_VALUES {
             let values = &mut [0.0; STACK_VALUES];
-            self.values_f64(x, values);
+            self.values_f64_on_stack(x, values);
             Some(then(values))
         } else {
             None
         }
     }
 
-    /// Every value of the tape over `f64` into `values`.
+    /// Every value of the tape over `f64` into `values` (at least the tape's length).
     #[inline]
     fn values_f64(&self, x: impl Fn(usize) -> f64, values: &mut [f64]) {
         let values = &mut values[..self.flat.len()];
+        self.run_f64(x, values);
+    }
+
+    /// Every value of the tape over `f64` into a stack array of `N` ≥ its length: the
+    /// indices masked to the power of two `N` need no bounds checks (a tape's operands
+    /// precede it, so masking changes none of them).
+    #[inline]
+    fn values_f64_on_stack<const N: usize>(&self, x: impl Fn(usize) -> f64, values: &mut [f64; N]) {
+        const { assert!(N.is_power_of_two()) };
+        debug_assert!(self.flat.len() <= N);
+        self.run_f64(x, &mut Masked(values));
+    }
+
+    /// The instructions over `f64`, each value written to its index in `values`.
+    #[inline(always)]
+    fn run_f64<V: ValueSlots + ?Sized>(&self, x: impl Fn(usize) -> f64, values: &mut V) {
         for (i, instruction) in self.flat.iter().enumerate() {
-            let v = |j: u32| values[j as usize];
-            values[i] = match *instruction {
+            let v = |j: u32| values.get(j as usize);
+            let value = match *instruction {
                 Flat::State(k) => x(k as usize),
                 Flat::Lift(c) => c,
                 Flat::Neg(a) => -v(a),
@@ -723,12 +781,12 @@ impl Tape {
                 Flat::Unary(func, a) => call_f64(func, &[v(a)]),
                 Flat::SineAndCosine(argument, cosine) => {
                     let (sine, cos) = v(argument).sin_cos();
-                    values[cosine as usize] = cos;
+                    values.set(cosine as usize, cos);
                     sine
                 }
                 Flat::CosineAndSine(argument, sine) => {
                     let (sin, cosine) = v(argument).sin_cos();
-                    values[sine as usize] = sin;
+                    values.set(sine as usize, sin);
                     cosine
                 }
                 Flat::Written => continue,
@@ -737,6 +795,7 @@ impl Tape {
                 Flat::Powf(a, p) => v(a).powf(p),
                 Flat::PowfValue(a, p) => (v(p) * v(a).ln()).exp(),
             };
+            values.set(i, value);
         }
     }
 
