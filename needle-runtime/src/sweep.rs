@@ -18,6 +18,7 @@
 
 use crate::tape::{Instruction, Operand, Tape};
 use needle_core::derivatives::DerivativeStructure;
+use needle_dsl::resolve::Op;
 use std::cell::RefCell;
 
 /// The slot that always holds 0: an operand that does not exist, or a derivative
@@ -56,6 +57,46 @@ struct SecondEntry {
     a_j: u32,
     b_i: u32,
     b_j: u32,
+}
+
+impl SecondEntry {
+    /// Whether every term of vᵢⱼ is zero by the structure alone: no operand has a second
+    /// derivative in (i, j) and no second partial the operation can have meets tangents
+    /// that exist (a linear operation of values linear in i and j, a product of values
+    /// that depend on one state each …). `possible` is [φₐₐ, φₐ_b, φ_bb] ≠ 0.
+    fn is_structurally_zero(&self, possible: [bool; 3]) -> bool {
+        let [aa, ab, bb] = possible;
+        let exists = |slot: u32| slot != ZERO;
+        !(exists(self.a)
+            || exists(self.b)
+            || aa && exists(self.a_i) && exists(self.a_j)
+            || ab && (exists(self.a_i) && exists(self.b_j) || exists(self.a_j) && exists(self.b_i))
+            || bb && exists(self.b_i) && exists(self.b_j))
+    }
+}
+
+/// Which second partials [φₐₐ, φₐ_b, φ_bb] an instruction's operation can have nonzero
+/// (`Tape::evaluate_with_partials` computes them).
+fn second_partials_of(instruction: &Instruction) -> [bool; 3] {
+    match instruction {
+        Instruction::State(_)
+        | Instruction::Lift(_)
+        | Instruction::Neg(_)
+        | Instruction::BinaryConstant(..)
+        | Instruction::ConstantMinus(..)
+        | Instruction::Binary(Op::Add | Op::Sub, ..) => [false; 3],
+        Instruction::Binary(Op::Mul, ..) => [false, true, false],
+        Instruction::Binary(Op::Div, ..) => [false, true, true],
+        // Functions of one value (a fused pair's second value is a sine or cosine).
+        Instruction::ConstantOver(..)
+        | Instruction::Unary(..)
+        | Instruction::Powi(..)
+        | Instruction::Powf(..)
+        | Instruction::SineAndCosine { .. }
+        | Instruction::CosineAndSine { .. }
+        | Instruction::Written => [true, false, false],
+        Instruction::Atan2(..) | Instruction::PowfValue(..) => [true; 3],
+    }
 }
 
 /// The sweeps of one tape of g and h (the drift's outputs, then each field's), for the
@@ -217,6 +258,9 @@ impl ForwardSweeps {
                     b_i: tangent(b, i),
                     b_j: tangent(b, j),
                 };
+                if entry.is_structurally_zero(second_partials_of(&instructions[r])) {
+                    continue;
+                }
                 second_slot[r] = 1 + seconds.len() as u32;
                 seconds.push(entry);
             }
