@@ -79,7 +79,7 @@ NEEDLE = dict(order=2, horizon=1.5, dt=PERIOD, bounds=BOUNDS, lam=0.01,
               line_search={"kind": "model_guided_duration", "initial": 0.6})
 ILQR = dict(horizon=1.5, dt=PERIOD, bounds=BOUNDS, iterations=1)
 # What the measured runs showed (docs/mujoco.md), carried into the JSON.
-SHORTFALLS = "needle's step takes about 9-14 % of the 10 ms period on a shared 2-core machine (the goal is 10 %, met in one of five runs; 0.60-0.93x the iLQR-MPC-1 step in the same runs): 150 cells, about five line-search trials per step, and the text model's simulations interpret its tape (about 2.4x a compiled model's step)"
+SHORTFALLS = "needle's step is the closest to its budget of the three environments: 7.4-8.6 % of the 10 ms period in three runs on a shared 2-core machine (0.63-0.71x the iLQR-MPC-1 step in the same runs), up to 14 % when the host is busy: 150 cells, about five line-search trials per step, and the text model's simulations interpret its tape (about 2.2-2.5x a compiled model's step)"
 REFERENCE = {"value": 850.0, "label": "goal: 850"}
 
 
