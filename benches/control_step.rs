@@ -637,8 +637,7 @@ fn runtime_models(c: &mut Criterion) {
     use needle::runtime::RuntimeModel;
     let cart_text = needle::models::derive_text("CartPendulum").unwrap();
     let p = CartPendulum::default();
-    let cart: RuntimeModel<4, 1> =
-        RuntimeModel::parse(cart_text, &[("m", p.m), ("l", p.l), ("b", p.b), ("g", p.g)]).unwrap();
+    let cart: RuntimeModel<4, 1> = RuntimeModel::parse(cart_text, &p.text_parameters()).unwrap();
     let mut group = c.benchmark_group("runtime_model_cart_pendulum_T1.2_dt0.01");
     let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
     for order in [Order::First, Order::Second] {
@@ -668,13 +667,7 @@ fn runtime_models(c: &mut Criterion) {
     group.finish();
     let q = Quadrotor::default();
     let quad_text = needle::models::derive_text("Quadrotor").unwrap();
-    let parameters = [
-        ("m", q.m),
-        ("g", q.g),
-        ("ix", q.ix),
-        ("iy", q.iy),
-        ("iz", q.iz),
-    ];
+    let parameters = q.text_parameters();
     let quad: RuntimeModel<12, 4> = RuntimeModel::parse(quad_text, &parameters).unwrap();
     let mut group = c.benchmark_group("runtime_model_quadrotor_T1_dt0.01");
     let mut start = SVector::<f64, 12>::zeros();

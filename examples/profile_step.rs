@@ -38,13 +38,7 @@ fn main() -> Result<(), needle::Error> {
             let builder = needle::quadrotor::quadrotor_builder(q, bounds, order, cost);
             return profile(builder, x0, &args);
         }
-        let parameters = [
-            ("m", q.m),
-            ("g", q.g),
-            ("ix", q.ix),
-            ("iy", q.iy),
-            ("iz", q.iz),
-        ];
+        let parameters = q.text_parameters();
         let model: RuntimeModel<12, 4> = RuntimeModel::parse(
             needle::models::derive_text("Quadrotor").expect("a bundled model"),
             &parameters,
@@ -60,7 +54,7 @@ fn main() -> Result<(), needle::Error> {
     if text {
         let text = needle::models::derive_text("CartPendulum").expect("a bundled model");
         let p = CartPendulum::default();
-        let parameters = [("m", p.m), ("l", p.l), ("b", p.b), ("g", p.g)];
+        let parameters = p.text_parameters();
         let model: RuntimeModel<4, 1> =
             RuntimeModel::parse(text, &parameters).map_err(|e| needle::Error::InvalidArgument {
                 what: "model text",

@@ -356,13 +356,7 @@ fn a_step_on_the_quadrotor_read_from_text_does_not_allocate() {
     use needle::runtime::RuntimeModel;
     let q = Quadrotor::default();
     let text = needle::models::derive_text("Quadrotor").unwrap();
-    let parameters = [
-        ("m", q.m),
-        ("g", q.g),
-        ("ix", q.ix),
-        ("iy", q.iy),
-        ("iz", q.iz),
-    ];
+    let parameters = q.text_parameters();
     let model: RuntimeModel<12, 4> = RuntimeModel::parse(text, &parameters).unwrap();
     for order in [Order::First, Order::Second] {
         let cost = needle::quadrotor::quadrotor_cost(&q, None);

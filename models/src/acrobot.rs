@@ -135,3 +135,31 @@ impl Default for Pendubot {
         }
     }
 }
+
+/// The two-link models' `text_parameters` (their parameters are the same).
+macro_rules! two_link_text_parameters {
+    ($($model:ident),*) => {$(
+        impl $model {
+            #[doc = concat!(
+                "The parameters by name with this model's values, in the struct's order: ",
+                "what `needle::runtime` needs to read [`derive_text(\"",
+                stringify!($model),
+                "\")`](crate::derive_text) into the same model at run time."
+            )]
+            pub fn text_parameters(&self) -> [(&'static str, f64); 8] {
+                [
+                    ("m1", self.m1),
+                    ("m2", self.m2),
+                    ("l1", self.l1),
+                    ("lc1", self.lc1),
+                    ("lc2", self.lc2),
+                    ("i1", self.i1),
+                    ("i2", self.i2),
+                    ("g", self.g),
+                ]
+            }
+        }
+    )*};
+}
+
+two_link_text_parameters!(Acrobot, Pendubot);

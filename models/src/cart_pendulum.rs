@@ -48,3 +48,12 @@ impl Default for CartPendulum {
         }
     }
 }
+
+impl CartPendulum {
+    /// The parameters by name with this model's values, in the struct's order: what
+    /// `needle::runtime` needs to read [`derive_text("CartPendulum")`](crate::derive_text) into
+    /// the same model at run time.
+    pub fn text_parameters(&self) -> [(&'static str, f64); 4] {
+        [("m", self.m), ("l", self.l), ("b", self.b), ("g", self.g)]
+    }
+}

@@ -27,6 +27,13 @@ impl Default for DiffDrive {
 }
 
 impl DiffDrive {
+    /// The parameters by name with this model's values, in the struct's order: what
+    /// `needle::runtime` needs to read [`derive_text("DiffDrive")`](crate::derive_text) into
+    /// the same model at run time.
+    pub fn text_parameters(&self) -> [(&'static str, f64); 2] {
+        [("r", self.r), ("w", self.w)]
+    }
+
     /// The paper's robot in millimetres (r = 36 mm, w = 258 mm): the unit in which its
     /// differential-drive figures (targets of 10 mm and [800 mm, 1100 mm]) are drawn.
     pub fn paper_millimetres() -> Self {

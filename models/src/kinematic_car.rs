@@ -13,3 +13,12 @@ use needle_macros::ControlAffine;
 #[field(v: x = cos(theta), y = sin(theta))]
 #[field(omega: theta = 1.0)]
 pub struct KinematicCar;
+
+impl KinematicCar {
+    /// The parameters by name with this model's values (it has none): what
+    /// `needle::runtime` needs to read [`derive_text("KinematicCar")`](crate::derive_text)
+    /// into the same model at run time.
+    pub fn text_parameters(&self) -> [(&'static str, f64); 0] {
+        []
+    }
+}

@@ -69,6 +69,19 @@ impl Default for Quadrotor {
 }
 
 impl Quadrotor {
+    /// The parameters by name with this model's values, in the struct's order: what
+    /// `needle::runtime` needs to read [`derive_text("Quadrotor")`](crate::derive_text) into
+    /// the same model at run time.
+    pub fn text_parameters(&self) -> [(&'static str, f64); 5] {
+        [
+            ("m", self.m),
+            ("g", self.g),
+            ("ix", self.ix),
+            ("iy", self.iy),
+            ("iz", self.iz),
+        ]
+    }
+
     /// The thrust that holds the quadrotor level in hover, m·g.
     pub fn hover_thrust(&self) -> f64 {
         self.m * self.g

@@ -33,45 +33,12 @@ impl Bundled {
     /// The parameters by name, in the struct's order.
     pub fn parameters(&self) -> Vec<(&'static str, f64)> {
         match self {
-            Bundled::CartPendulum(p) => vec![("m", p.m), ("l", p.l), ("b", p.b), ("g", p.g)],
-            Bundled::DiffDrive(p) => vec![("r", p.r), ("w", p.w)],
-            Bundled::KinematicCar(_) => vec![],
-            Bundled::Acrobot(Acrobot {
-                m1,
-                m2,
-                l1,
-                lc1,
-                lc2,
-                i1,
-                i2,
-                g,
-            })
-            | Bundled::Pendubot(Pendubot {
-                m1,
-                m2,
-                l1,
-                lc1,
-                lc2,
-                i1,
-                i2,
-                g,
-            }) => vec![
-                ("m1", *m1),
-                ("m2", *m2),
-                ("l1", *l1),
-                ("lc1", *lc1),
-                ("lc2", *lc2),
-                ("i1", *i1),
-                ("i2", *i2),
-                ("g", *g),
-            ],
-            Bundled::Quadrotor(p) => vec![
-                ("m", p.m),
-                ("g", p.g),
-                ("ix", p.ix),
-                ("iy", p.iy),
-                ("iz", p.iz),
-            ],
+            Bundled::CartPendulum(p) => p.text_parameters().to_vec(),
+            Bundled::DiffDrive(p) => p.text_parameters().to_vec(),
+            Bundled::KinematicCar(p) => p.text_parameters().to_vec(),
+            Bundled::Acrobot(p) => p.text_parameters().to_vec(),
+            Bundled::Pendubot(p) => p.text_parameters().to_vec(),
+            Bundled::Quadrotor(p) => p.text_parameters().to_vec(),
         }
     }
 

@@ -107,51 +107,23 @@ fn same_model<M, const NX: usize, const NU: usize>(
 
 #[test]
 fn every_bundled_model_read_at_run_time_is_the_derived_model() {
+    // Each with the parameters its `text_parameters` gives: a wrong name or value there
+    // makes the run-time model differ from the derived one.
     let c = CartPendulum::default();
-    same_model(
-        &c,
-        "CartPendulum",
-        &[("m", c.m), ("l", c.l), ("b", c.b), ("g", c.g)],
-    );
+    same_model(&c, "CartPendulum", &c.text_parameters());
     let a = Acrobot::default();
-    let rods = |m1, m2, l1, lc1, lc2, i1, i2, g| {
-        [
-            ("m1", m1),
-            ("m2", m2),
-            ("l1", l1),
-            ("lc1", lc1),
-            ("lc2", lc2),
-            ("i1", i1),
-            ("i2", i2),
-            ("g", g),
-        ]
-    };
-    same_model(
-        &a,
-        "Acrobot",
-        &rods(a.m1, a.m2, a.l1, a.lc1, a.lc2, a.i1, a.i2, a.g),
-    );
+    same_model(&a, "Acrobot", &a.text_parameters());
     let p = Pendubot::default();
-    same_model(
-        &p,
-        "Pendubot",
-        &rods(p.m1, p.m2, p.l1, p.lc1, p.lc2, p.i1, p.i2, p.g),
-    );
+    same_model(&p, "Pendubot", &p.text_parameters());
     let d = DiffDrive::default();
-    same_model(&d, "DiffDrive", &[("r", d.r), ("w", d.w)]);
-    same_model(&KinematicCar, "KinematicCar", &[]);
-    let q = Quadrotor::default();
+    same_model(&d, "DiffDrive", &d.text_parameters());
     same_model(
-        &q,
-        "Quadrotor",
-        &[
-            ("m", q.m),
-            ("g", q.g),
-            ("ix", q.ix),
-            ("iy", q.iy),
-            ("iz", q.iz),
-        ],
+        &KinematicCar,
+        "KinematicCar",
+        &KinematicCar.text_parameters(),
     );
+    let q = Quadrotor::default();
+    same_model(&q, "Quadrotor", &q.text_parameters());
 }
 
 fn cart_text() -> &'static str {
@@ -159,8 +131,7 @@ fn cart_text() -> &'static str {
 }
 
 fn cart_parameters() -> [(&'static str, f64); 4] {
-    let c = CartPendulum::default();
-    [("m", c.m), ("l", c.l), ("b", c.b), ("g", c.g)]
+    CartPendulum::default().text_parameters()
 }
 
 /// The paper's cart-pendulum swing-up (T = 1.2 s, R = 0.3, |a| ≤ 20) for 4 s.
@@ -210,14 +181,7 @@ fn the_closed_loops_of_the_run_time_and_the_derived_cart_pendulum_agree() {
 fn the_closed_loops_of_the_run_time_and_the_derived_quadrotor_agree() {
     let q = Quadrotor::default();
     let text = derive_text("Quadrotor");
-    let parameters = [
-        ("m", q.m),
-        ("g", q.g),
-        ("ix", q.ix),
-        ("iy", q.iy),
-        ("iz", q.iz),
-    ];
-    let runtime: RuntimeModel<12, 4> = RuntimeModel::parse(text, &parameters).unwrap();
+    let runtime: RuntimeModel<12, 4> = RuntimeModel::parse(text, &q.text_parameters()).unwrap();
     let mut x0 = SVector::<f64, 12>::zeros();
     x0[0] = 0.5;
     x0[3] = 0.3;
