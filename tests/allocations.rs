@@ -393,3 +393,41 @@ fn a_step_on_the_quadrotor_read_from_text_does_not_allocate() {
         );
     }
 }
+
+/// A cost read from text of more states than the Python package's table (13, every
+/// Hessian pair coupled: 91 pairs) takes its gradient and Hessian without allocating.
+#[test]
+fn a_dense_cost_of_13_states_read_from_text_evaluates_without_allocating() {
+    use needle::runtime::RuntimeCost;
+    let names: Vec<String> = (0..13).map(|k| format!("x{k}")).collect();
+    let sum = names.join(" + ");
+    let text = format!(
+        "#[state({})] #[input(a)] #[running(exp(-({sum}) * ({sum}) / 10.0))] \
+         #[terminal(({sum}) * ({sum}))] #[control_weight(a = 1.0)]",
+        names.join(", ")
+    );
+    let cost: RuntimeCost<13, 1> = RuntimeCost::parse(&text, &[]).unwrap();
+    let x = SVector::<f64, 13>::from_fn(|k, _| 0.1 * k as f64 - 0.4);
+    let (_, warm) = cost.state_cost_gradient_hessian(0.0, &x);
+    COUNTED.set(true);
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let mut hessians = [warm; 2];
+    for _ in 0..10 {
+        hessians = [
+            cost.state_cost_gradient_hessian(0.0, &x).1,
+            cost.terminal_cost_gradient_hessian(1.0, &x).1,
+        ];
+    }
+    let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
+    COUNTED.set(false);
+    assert_eq!(
+        allocations, 0,
+        "{allocations} allocations in 20 evaluations"
+    );
+    // The terminal cost (Σx)² has the Hessian 2 in every entry: all 91 pairs were there.
+    assert!(
+        hessians[1].iter().all(|h| (h - 2.0).abs() < 1e-12),
+        "{}",
+        hessians[1]
+    );
+}

@@ -248,17 +248,19 @@ fn swept_gradient_hessian<const NX: usize>(
     x: &SVector<f64, NX>,
 ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>) {
     let mut gradient = SVector::<f64, NX>::zeros();
-    // One value per pair; at most NX(NX + 1)/2 of them, on the stack for NX ≤ 12.
-    let mut second = smallvec::SmallVec::<[f64; 78]>::from_elem(0.0, pairs.len());
+    // One value per pair, at most NX(NX + 1)/2 of them: room on the stack in an NX × NX
+    // matrix whatever NX is (no allocation per evaluation).
+    let mut second = SMatrix::<f64, NX, NX>::zeros();
+    let second = &mut second.as_mut_slice()[..pairs.len()];
     sweeps.evaluate(
         tape,
         x.as_slice(),
         gradient.as_mut_slice(),
-        Some(&mut second),
+        Some(second),
         |_, _| {},
     );
     let mut hessian = SMatrix::<f64, NX, NX>::zeros();
-    for (&(i, j), &value) in pairs.iter().zip(&second) {
+    for (&(i, j), &value) in pairs.iter().zip(second.iter()) {
         hessian[(i, j)] = value;
         hessian[(j, i)] = value;
     }
