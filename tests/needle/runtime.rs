@@ -107,22 +107,54 @@ fn same_model<M, const NX: usize, const NU: usize>(
 
 #[test]
 fn every_bundled_model_read_at_run_time_is_the_derived_model() {
-    // Each with the parameters its `text_parameters` gives: a wrong name or value there
-    // makes the run-time model differ from the derived one.
-    let c = CartPendulum::default();
+    // Each with the parameters its `text_parameters` gives, at values that differ from
+    // one another (the defaults share some: ix = iy, the acrobot's uniform rods), so that
+    // a wrong name or value there makes the run-time model differ from the derived one.
+    let c = CartPendulum {
+        m: 0.23,
+        l: 1.1,
+        b: 0.013,
+        g: 9.79,
+    };
     same_model(&c, "CartPendulum", &c.text_parameters());
-    let a = Acrobot::default();
+    let rods = (1.1, 0.9, 1.05, 0.48, 0.53, 0.085, 0.093, 9.8);
+    let (m1, m2, l1, lc1, lc2, i1, i2, g) = rods;
+    let a = Acrobot {
+        m1,
+        m2,
+        l1,
+        lc1,
+        lc2,
+        i1,
+        i2,
+        g,
+    };
     same_model(&a, "Acrobot", &a.text_parameters());
-    let p = Pendubot::default();
+    let p = Pendubot {
+        m1,
+        m2,
+        l1,
+        lc1,
+        lc2,
+        i1,
+        i2,
+        g,
+    };
     same_model(&p, "Pendubot", &p.text_parameters());
-    let d = DiffDrive::default();
+    let d = DiffDrive { r: 0.034, w: 0.261 };
     same_model(&d, "DiffDrive", &d.text_parameters());
     same_model(
         &KinematicCar,
         "KinematicCar",
         &KinematicCar.text_parameters(),
     );
-    let q = Quadrotor::default();
+    let q = Quadrotor {
+        m: 0.52,
+        g: 9.8,
+        ix: 2.1e-3,
+        iy: 2.5e-3,
+        iz: 4.2e-3,
+    };
     same_model(&q, "Quadrotor", &q.text_parameters());
 }
 
