@@ -10,6 +10,9 @@
 //! (`needle::runtime`), for the tape's instruction count against the derived model's.
 //! `--quadrotor` steps the bundled quadrotor instead (the benchmark's: 1 s into the
 //! hover from (1, 1, −0.5) m with yaw 0.5 rad), with `--bench-state` as above.
+//! `--policy` (with `--quadrotor`) steps the hovering controller over its LQR default
+//! policy (`needle::quadrotor::hovering_builder`) instead, without reusing the rollout
+//! (as the `policy_overhead` benchmark does, beside `--no-reuse` for the open loop).
 //! `--steps N` runs N steps instead of 3000.
 use needle::core::{ControlAffine, NeedleControllerBuilder};
 use needle::models::{CartPendulum, Quadrotor};
@@ -34,6 +37,10 @@ fn main() -> Result<(), needle::Error> {
         let cost = needle::quadrotor::quadrotor_cost(&q, None);
         let mut x0 = SVector::<f64, 12>::zeros();
         (x0[0], x0[1], x0[2], x0[5]) = (1.0, 1.0, -0.5, 0.5);
+        if args.iter().any(|a| a == "--policy") {
+            let builder = needle::quadrotor::hovering_builder(order)?;
+            return profile(builder, x0, &args);
+        }
         if !text {
             let builder = needle::quadrotor::quadrotor_builder(q, bounds, order, cost);
             return profile(builder, x0, &args);
@@ -77,12 +84,17 @@ fn main() -> Result<(), needle::Error> {
 }
 
 /// The steps the arguments ask for, with the controller `builder` builds.
-fn profile<M: ControlAffine<NX, NU> + Clone, const NX: usize, const NU: usize>(
-    builder: NeedleControllerBuilder<M, NX, NU>,
+fn profile<M, C, P, const NX: usize, const NU: usize>(
+    builder: NeedleControllerBuilder<M, NX, NU, C, P>,
     x0: SVector<f64, NX>,
     args: &[String],
-) -> Result<(), needle::Error> {
-    let reuse = !args.iter().any(|a| a == "--no-reuse");
+) -> Result<(), needle::Error>
+where
+    M: ControlAffine<NX, NU> + Clone,
+    C: Cost<NX, NU> + Clone,
+    P: DefaultPolicy<NX, NU> + Clone,
+{
+    let reuse = !args.iter().any(|a| a == "--no-reuse" || a == "--policy");
     let steps = args
         .iter()
         .position(|a| a == "--steps")

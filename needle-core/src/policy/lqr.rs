@@ -214,11 +214,18 @@ impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
         &self.angles
     }
     /// x ⊖ x_goal: the error, angle components wrapped to (−π, π].
+    #[inline(always)]
     pub fn error<S: Scalar>(&self, x: &SVector<S, NX>) -> SVector<S, NX> {
-        SVector::from_fn(|k, _| {
-            let e = x[k] - self.x_goal[k];
-            if self.angles[k] { wrap(e) } else { e }
-        })
+        // Plain loops rather than `from_fn`, whose closure the compiler did not inline
+        // into the rollout's stages (≈ 100 instructions a call on 12 states).
+        let mut e = *x;
+        for k in 0..NX {
+            e[k] -= self.x_goal[k];
+            if self.angles[k] {
+                e[k] = wrap(e[k]);
+            }
+        }
+        e
     }
 }
 
@@ -226,13 +233,14 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for Lqr<NX, NU> {
     #[inline(always)]
     fn control<S: Scalar>(&self, _t: f64, x: &SVector<S, NX>) -> SVector<S, NU> {
         let e = self.error(x);
-        SVector::from_fn(|i, _| {
-            let mut u = S::from(self.u_goal[i]);
+        let mut u = SVector::<S, NU>::from_element(S::from(0.0));
+        for i in 0..NU {
+            u[i] = S::from(self.u_goal[i]);
             for k in 0..NX {
-                u -= e[k] * self.gain[(i, k)];
+                u[i] -= e[k] * self.gain[(i, k)];
             }
-            u
-        })
+        }
+        u
     }
     fn is_time_invariant(&self) -> bool {
         true
