@@ -24,13 +24,15 @@ use crate::control_law::{ControlLaw, LawPoint};
 use crate::cost::Cost;
 use crate::error::Error;
 use crate::integrate::{Simulator, all_finite};
-use crate::layout::{DerivativeLayout, DriftAndFields, DynamicsEntries, StructuredPoint};
+use crate::layout::{DerivativeLayout, DriftAndFields, StructuredPoint};
 use crate::point::PointJacobians;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
 /// What the closed-loop adjoint rates need at one point of a step, computed once for
-/// the RK4 stages that use it.
+/// the RK4 stages that use it (in place, in one of the pass's three slots: a point is
+/// several kilobytes on 12 states, and moving it cost more than the policy's terms).
+#[derive(Clone, Copy)]
 struct ClosedLoopPoint<const NX: usize, const NU: usize> {
     t: f64,
     x: SVector<f64, NX>,
@@ -51,26 +53,27 @@ struct ClosedLoopPoint<const NX: usize, const NU: usize> {
     control_gradient: SVector<f64, NU>,
 }
 
-/// A₀ = Dₓf at the point's control from its stored Jacobian entries, in the format
-/// `entries` says.
-#[inline(always)]
-fn control_jacobian<M, const NX: usize, const NU: usize>(
-    model: &M,
-    layout: &DerivativeLayout,
-    entries: DynamicsEntries<'_>,
-    jacobian: &[f64],
-    law: &LawPoint<NX, NU>,
-) -> SMatrix<f64, NX, NX>
-where
-    M: ControlAffine<NX, NU>,
-{
-    let mut stored = SMatrix::<f64, NX, NX>::zeros();
-    dynamics_jacobian(model, layout, entries, jacobian, &law.control, &mut stored);
-    stored
+impl<const NX: usize, const NU: usize> ClosedLoopPoint<NX, NU> {
+    /// A slot before its first point: every entry zero.
+    fn zeroed() -> Self {
+        ClosedLoopPoint {
+            t: 0.0,
+            x: SVector::zeros(),
+            law: LawPoint::constant(SVector::zeros()),
+            a: SMatrix::zeros(),
+            fields: SMatrix::zeros(),
+            gradient: SVector::zeros(),
+            hessian: SMatrix::zeros(),
+            half_weighted: SMatrix::zeros(),
+            control_gradient: SVector::zeros(),
+        }
+    }
 }
 
 impl<M, C> Simulator<'_, M, C> {
-    /// The closed-loop point at (t, x) of cell `k`: its control and the rates' terms.
+    /// The closed-loop point at (t, x) of cell `k` into `out`: its control and the
+    /// rates' terms. `out.hessian` and `out.half_weighted` are written only where the
+    /// pass uses them (a slot keeps the zeros it starts with otherwise).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn closed_loop_point<L, const NX: usize, const NU: usize>(
@@ -83,40 +86,40 @@ impl<M, C> Simulator<'_, M, C> {
         jacobian: &[f64],
         layout: &DerivativeLayout,
         with_hessian: bool,
-    ) -> ClosedLoopPoint<NX, NU>
-    where
+        out: &mut ClosedLoopPoint<NX, NU>,
+    ) where
         M: ControlAffine<NX, NU>,
         C: Cost<NX, NU>,
         L: ControlLaw<NX, NU> + ?Sized,
     {
         let cost = self.cost;
-        let point = law.linearize(k, t, x);
+        out.law = law.linearize(k, t, x);
         let entries = dynamics_entries::<M, NX, NU>(layout);
-        let a = control_jacobian(self.model, layout, entries, jacobian, &point);
+        dynamics_jacobian(
+            self.model,
+            layout,
+            entries,
+            jacobian,
+            &out.law.control,
+            &mut out.a,
+        );
         let r = cost.control_weight();
-        let control_gradient = r * (point.control - cost.control_reference(t));
-        let (state_gradient, state_hessian) =
-            if with_hessian && cost.constant_state_cost_hessian().is_none() {
-                cost.state_cost_gradient_hessian(t, x)
-            } else {
-                (cost.state_cost_gradient(t, x), SMatrix::zeros())
-            };
-        let m = &point.jacobian;
-        ClosedLoopPoint {
-            t,
-            x: *x,
-            law: point,
-            gradient: state_gradient + m.tr_mul(&control_gradient),
-            hessian: state_hessian,
-            half_weighted: if with_hessian {
-                m.tr_mul(&r) * 0.5
-            } else {
-                SMatrix::zeros()
-            },
-            a,
-            fields: values.fields,
-            control_gradient,
+        out.control_gradient = r * (out.law.control - cost.control_reference(t));
+        let state_gradient = if with_hessian && cost.constant_state_cost_hessian().is_none() {
+            let (gradient, hessian) = cost.state_cost_gradient_hessian(t, x);
+            out.hessian = hessian;
+            gradient
+        } else {
+            cost.state_cost_gradient(t, x)
+        };
+        let m = &out.law.jacobian;
+        out.gradient = state_gradient + m.tr_mul(&out.control_gradient);
+        if with_hessian {
+            out.half_weighted = m.tr_mul(&r) * 0.5;
         }
+        out.t = t;
+        out.x = *x;
+        out.fields = values.fields;
     }
 
     /// Integrates ρ (and, if `out.omega` is given, Ω) backward along the closed loop of
@@ -187,8 +190,12 @@ impl<M, C> Simulator<'_, M, C> {
             }
         };
         let constant_hessian = cost.constant_state_cost_hessian();
-        // Cell k + 1's point at node k + 1, from the previous pass of the loop.
-        let mut later: Option<ClosedLoopPoint<NX, NU>> = None;
+        let symmetric_rates = cost.has_symmetric_hessians() && !law.has_curvature();
+        // The points of a step: node k's in slot k % 2, node k + 1's in the other (cell
+        // k + 1's point there, from the previous pass of the loop, while `later`), the
+        // midpoint's in slot 2.
+        let mut slots = [ClosedLoopPoint::<NX, NU>::zeroed(); 3];
+        let mut later = false;
         for k in (0..n).rev() {
             let (t_k, t_mid, t_next) = (
                 t0 + k as f64 * dt,
@@ -204,27 +211,41 @@ impl<M, C> Simulator<'_, M, C> {
             // Macros rather than closures here and below, so that everything is
             // inlined (and compiled for AVX2 with the step that calls it).
             macro_rules! point {
-                ($t:expr, $x:expr, $values:expr, $jacobian:expr) => {
-                    self.closed_loop_point(law, k, $t, $x, $values, $jacobian, layout, with_omega)
+                ($t:expr, $x:expr, $values:expr, $jacobian:expr, $out:expr) => {
+                    self.closed_loop_point(
+                        law, k, $t, $x, $values, $jacobian, layout, with_omega, $out,
+                    )
                 };
             }
-            let here = point!(t_k, x_k, &values_k, jacobians_k);
+            let (here_slot, next_slot) = (k % 2, (k + 1) % 2);
+            point!(t_k, x_k, &values_k, jacobians_k, &mut slots[here_slot]);
             // Cell k's point at node k + 1 is cell k + 1's there when the two cells hold
             // the same law (every cell without an action).
-            let next = match later.take() {
-                Some(later) if k + 1 < n && law.same_cells(k, k + 1) => later,
-                _ => point!(t_next, x_next, &values_next, jacobians_next),
-            };
+            if !(later && k + 1 < n && law.same_cells(k, k + 1)) {
+                point!(
+                    t_next,
+                    x_next,
+                    &values_next,
+                    jacobians_next,
+                    &mut slots[next_slot]
+                );
+            }
             let x_mid = hermite_midpoint(
                 x_k,
                 x_next,
-                &values_k.dynamics(&here.law.control),
-                &values_next.dynamics(&next.law.control),
+                &values_k.dynamics(&slots[here_slot].law.control),
+                &values_next.dynamics(&slots[next_slot].law.control),
                 dt,
             );
             let values_mid =
                 layout.evaluate_with_second(model, &x_mid, jacobian_mid, second_mid, with_omega);
-            let mid = point!(t_mid, &x_mid, &values_mid, jacobian_mid);
+            point!(t_mid, &x_mid, &values_mid, jacobian_mid, &mut slots[2]);
+            let [even, odd, mid] = &slots;
+            let (here, next) = if here_slot == 0 {
+                (even, odd)
+            } else {
+                (odd, even)
+            };
             if with_omega {
                 second_rows(second_next, &next.law.control, rows_next);
                 second_rows(second_mid, &mid.law.control, rows_mid);
@@ -354,7 +375,12 @@ impl<M, C> Simulator<'_, M, C> {
                 {
                     *out = w - (a + (b + c) * 2.0 + d) * (dt / 6.0);
                 }
-                *o = (*o + o.transpose()) * 0.5;
+                // As in the open-loop pass: with exactly symmetric Hessians of ℓ and m
+                // and no curvature of the law, every stage rate is exactly symmetric
+                // (−(M + Mᵀ), the pair terms mirrored), and so is Ω.
+                if !symmetric_rates {
+                    *o = (*o + o.transpose()) * 0.5;
+                }
                 if !all_finite(o) {
                     return Err(Error::Diverged {
                         what: "adjoint Ω",
@@ -365,7 +391,7 @@ impl<M, C> Simulator<'_, M, C> {
             rho[k] = rho_k;
             node_gradients[k] = cost.state_cost_gradient(t_k, x_k);
             node_laws[k] = here.law;
-            later = Some(here);
+            later = true;
             std::mem::swap(second_next, second_here);
         }
         Ok(())
