@@ -11,8 +11,7 @@
 //! `--quadrotor` steps the bundled quadrotor instead (the benchmark's: 1 s into the
 //! hover from (1, 1, −0.5) m with yaw 0.5 rad), with `--bench-state` as above.
 //! `--policy` (with `--quadrotor`) steps the hovering controller over its LQR default
-//! policy (`needle::quadrotor::hovering_builder`) instead, without reusing the rollout
-//! (as the `policy_overhead` benchmark does, beside `--no-reuse` for the open loop).
+//! policy (`needle::quadrotor::hovering_builder`) instead.
 //! `--steps N` runs N steps instead of 3000.
 use needle::core::{ControlAffine, NeedleControllerBuilder};
 use needle::models::{CartPendulum, Quadrotor};
@@ -94,7 +93,7 @@ where
     C: Cost<NX, NU> + Clone,
     P: DefaultPolicy<NX, NU> + Clone,
 {
-    let reuse = !args.iter().any(|a| a == "--no-reuse" || a == "--policy");
+    let reuse = !args.iter().any(|a| a == "--no-reuse");
     let steps = args
         .iter()
         .position(|a| a == "--steps")

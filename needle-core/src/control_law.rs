@@ -177,9 +177,15 @@ where
                 rate[j] = 0.0;
             }
         }
+        if share != 1.0 {
+            // (Where the policy has the whole cell, ·1 would change no bit: skipped.)
+            for entry in jacobian.as_mut_slice() {
+                *entry *= share;
+            }
+        }
         LawPoint {
             control: self.stored[k] + clamped * share,
-            jacobian: jacobian * share,
+            jacobian,
             rate: rate * share,
         }
     }

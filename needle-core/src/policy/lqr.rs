@@ -254,7 +254,13 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for Lqr<NX, NU> {
         t: f64,
         x: &SVector<f64, NX>,
     ) -> (SVector<f64, NU>, SMatrix<f64, NU, NX>) {
-        (self.control(t, x), -self.gain)
+        // Negated over the slice: nalgebra's `Neg` walks its element iterator, which
+        // was not inlined into the step.
+        let mut jacobian = self.gain;
+        for entry in jacobian.as_mut_slice() {
+            *entry = -*entry;
+        }
+        (self.control(t, x), jacobian)
     }
 }
 
