@@ -10,9 +10,12 @@
 //! (`needle::runtime`), for the tape's instruction count against the derived model's.
 //! `--quadrotor` steps the bundled quadrotor instead (the benchmark's: 1 s into the
 //! hover from (1, 1, −0.5) m with yaw 0.5 rad), with `--bench-state` as above.
-//! `--policy` (with `--quadrotor`) steps the hovering controller over its LQR default
-//! policy (`needle::quadrotor::hovering_builder`) instead.
+//! `--policy` steps the benchmark's controllers over an LQR default policy instead: for
+//! the quadrotor `needle::quadrotor::hovering_builder`, for the cart pendulum the LQR at
+//! upright with its cost-to-go as P₁ (`--lqr-terminal` runs that cost over the
+//! open-loop default, the `policy_overhead` benchmark's twin).
 //! `--steps N` runs N steps instead of 3000.
+use needle::core::policy::Lqr;
 use needle::core::{ControlAffine, NeedleControllerBuilder};
 use needle::models::{CartPendulum, Quadrotor};
 use needle::nalgebra::{SVector, Vector4};
@@ -57,6 +60,29 @@ fn main() -> Result<(), needle::Error> {
         return profile(builder, x0, &args);
     }
     let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let policy = args.iter().any(|a| a == "--policy");
+    if policy || args.iter().any(|a| a == "--lqr-terminal") {
+        let cart = CartPendulum::default();
+        let swing_up = paper::cart_pendulum_swing_up_cost(0.3);
+        let lqr = Lqr::at_equilibrium(&cart, &swing_up, SVector::zeros(), SVector::zeros())?;
+        let cost = QuadraticCost::new(
+            *swing_up.q(),
+            *swing_up.r(),
+            *lqr.cost_to_go(),
+            SVector::zeros(),
+        )?
+        .with_angles(&[0])?;
+        let builder = NeedleController::builder(cart, cost)
+            .order(order)
+            .horizon(1.2)
+            .dt(paper::DT)
+            .lambda(1e-3)
+            .bounds(SVector::from([-20.0]), SVector::from([20.0]));
+        if policy {
+            return profile(builder.default_policy(lqr), x0, &args);
+        }
+        return profile(builder, x0, &args);
+    }
     if text {
         let text = needle::models::derive_text("CartPendulum").expect("a bundled model");
         let p = CartPendulum::default();

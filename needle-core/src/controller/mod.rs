@@ -93,8 +93,10 @@ pub enum LineSearch {
     /// trajectory (Heun's method on the grid, Dₓf₁ at the nodes), so that
     /// (f₂ − f₁)ᵀΩ(τ)(f₂ − f₁) ≈ δx(t_f)ᵀ∇²m·δx(t_f) + ∫ δxᵀ∇²ℓ·δx dt (the trapezoid
     /// rule): Ω without its Σᵢ ρᵢ·D²ₓf₁ⁱ term, a Gauss–Newton curvature, at the cost of
-    /// a fraction of one simulation. The other terms of eq. (5) are exact. Second order
-    /// uses its MIH, as `ModelGuidedDuration` does.
+    /// a fraction of one simulation. Over a feedback default policy μ the sensitivity
+    /// follows its closed loop (Dₓf₁ = Dₓf + h·Dₓμ, ∇²ℓ₁ = ∇²ℓ + DₓμᵀRDₓμ). The other
+    /// terms of eq. (5) are exact. Second order uses its MIH, as `ModelGuidedDuration`
+    /// does.
     SensitivityGuidedDuration {
         /// The longest duration considered (s).
         initial: f64,

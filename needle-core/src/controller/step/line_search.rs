@@ -122,9 +122,7 @@ where
             self.settings.options.line_search,
         ) {
             (Order::Second, _) => report.mih,
-            (Order::First, LineSearch::SensitivityGuidedDuration { .. })
-                if !self.policy.is_feedback() =>
-            {
+            (Order::First, LineSearch::SensitivityGuidedDuration { .. }) => {
                 let estimate = self.estimated_mih(t0, k, u);
                 if estimate.is_finite() { estimate } else { 0.0 }
             }
@@ -143,7 +141,13 @@ where
             ..self.insertion_at_node(k, self.control_reference_at(t0 + tau))
         };
         let point = self.node_view(k);
-        let delta = point.dynamics(u) - point.dynamics(&self.controls[k]);
+        let feedback = self.policy.is_feedback();
+        let default = if feedback {
+            &self.node_laws[k].control
+        } else {
+            &self.controls[k]
+        };
+        let delta = point.dynamics(u) - point.dynamics(default);
         let along = Simulator {
             model: &self.model,
             cost: &self.cost,
@@ -157,6 +161,7 @@ where
             &self.states,
             &self.node_jacobians,
             &self.adjoint_workspace.layout,
+            feedback.then_some((&self.node_laws[..], &self.node_points[..])),
         );
         insertion.mih(u) + along
     }

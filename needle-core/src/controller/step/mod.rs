@@ -492,6 +492,71 @@ mod tests {
         check::<8>();
     }
 
+    /// The same along the closed loop of a linear feedback default μ = −Kx: the
+    /// estimate's Dₓf₁ = A − BK and ∇²ℓ₁ = Q + KᵀRK make it the MIH of that linear closed
+    /// loop (the `Rollout`'s, from its closed-loop Ω), to 1e-3 relative on a grid of
+    /// 2.5 ms (seen: ≤ 5.2e-4; on 10 ms ≤ 8.3e-3, 16× more: the second-order error of
+    /// Heun's method and the trapezoid rule). Without h·Dₓμ in Dₓf₁ every case is off by
+    /// 2.5e-2 or more, without DₓμᵀRDₓμ in ∇²ℓ₁ by 1.6e-3 or more.
+    #[test]
+    fn the_first_order_mih_estimate_is_the_mih_of_a_linear_closed_loop() {
+        fn check<const N: usize>() {
+            let cost = crate::cost::QuadraticCost::new(
+                nalgebra::SMatrix::<f64, N, N>::from_fn(
+                    |i, j| if i == j { 1.0 + i as f64 } else { 0.0 },
+                ),
+                nalgebra::SMatrix::from_element(0.1),
+                nalgebra::SMatrix::<f64, N, N>::identity() * 2.0,
+                SVector::zeros(),
+            )
+            .unwrap();
+            let gain = nalgebra::SMatrix::<f64, 1, N>::from_fn(|_, j| 0.8 + 0.3 * j as f64);
+            let policy = crate::policy::Lqr::from_gain(
+                gain,
+                nalgebra::SMatrix::zeros(),
+                SVector::zeros(),
+                SVector::zeros(),
+                [false; N],
+            )
+            .unwrap();
+            let mut controller = NeedleController::builder(LinearChain::<N>, cost.clone())
+                .order(Order::First)
+                .horizon(1.0)
+                .dt(0.0025)
+                .reuse_rollout(false)
+                .default_policy(policy.clone())
+                .build()
+                .unwrap();
+            let x0 = SVector::<f64, N>::from_fn(|i, _| (1.0 + i as f64 * 0.7).sin());
+            controller.simulate_nominal(0.0, &x0, false).unwrap();
+            controller.integrate_adjoints(0.0).unwrap();
+            let horizon = controller.settings.horizon;
+            let rollout = crate::rollout::Rollout::closed_loop(
+                &LinearChain::<N>,
+                &cost,
+                &horizon,
+                x0,
+                &policy,
+                None,
+            )
+            .unwrap();
+            for k in [0, 68, 200, 372] {
+                for u in [-3.0, 0.4, 2.5] {
+                    let u = SVector::from([u]);
+                    let estimate = controller.estimated_mih(0.0, k, &u);
+                    let exact = rollout.insertion_at(horizon.time(k)).unwrap().mih(&u);
+                    let relative = (estimate - exact).abs() / exact.abs().max(1e-9);
+                    assert!(
+                        relative < 1e-3,
+                        "N = {N}, node {k}, u = {u}: estimate {estimate}, MIH {exact}"
+                    );
+                }
+            }
+        }
+        check::<2>();
+        check::<8>();
+    }
+
     #[test]
     fn the_guided_line_search_skips_the_durations_the_model_rules_out() {
         // J₀ + d·MIG + ½d²·MIH with MIG = −1, MIH = 100, c = 0 passes for d ≤ 0.02:

@@ -5,6 +5,7 @@
 mod closed_loop;
 
 use super::{Simulator, all_finite};
+use crate::control_law::LawPoint;
 use crate::cost::Cost;
 use crate::error::Error;
 use crate::layout::{DerivativeLayout, DriftAndFields, DynamicsEntries, SMALL_MODEL_STATES};
@@ -311,10 +312,15 @@ fn dynamics_times<const NX: usize>(
 
 impl<M, C> Simulator<'_, M, C> {
     /// δxᵀΩ(t_k)δx without Ω's Σᵢ ρᵢ·D²ₓf₁ⁱ term, for δx(t_k) = `delta`:
-    /// δx(t_f)ᵀ∇²m·δx(t_f) + ∫ δxᵀ∇²ℓ·δx dt along δẋ = Dₓf₁·δx, by Heun's method on the
+    /// δx(t_f)ᵀ∇²m·δx(t_f) + ∫ δxᵀ∇²ℓ₁·δx dt along δẋ = Dₓf₁·δx, by Heun's method on the
     /// grid (Dₓf₁ at the nodes from the stored Jacobian entries, with each step's own
     /// control; the last node with the last step's) and the trapezoid rule. Node 0 is
     /// at absolute time `t0`. Allocates nothing.
+    ///
+    /// Along the closed loop of a feedback default, `closed_loop` holds each cell's
+    /// law at its node and g, h at the nodes: then each node's control is the law's,
+    /// Dₓf₁ = A₀ + h·Dₓc and ∇²ℓ₁ = ∇²ℓ + DₓcᵀRDₓc (the policy's curvature, like ρ's
+    /// D²f term, left out).
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn gauss_newton_omega<const NX: usize, const NU: usize>(
         &self,
@@ -325,6 +331,7 @@ impl<M, C> Simulator<'_, M, C> {
         states: &[SVector<f64, NX>],
         node_jacobians: &[f64],
         layout: &DerivativeLayout,
+        closed_loop: Option<(&[LawPoint<NX, NU>], &[DriftAndFields<NX, NU>])>,
     ) -> f64
     where
         M: ControlAffine<NX, NU>,
@@ -332,6 +339,25 @@ impl<M, C> Simulator<'_, M, C> {
     {
         let (cost, dt) = (self.cost, self.dt);
         let n = controls.len();
+        let r = cost.control_weight();
+        // Cell j's law (the last cell's at the last node), and h at node j.
+        let law_at = |j: usize| closed_loop.map(|(laws, points)| (&laws[j.min(n - 1)], &points[j]));
+        // δxᵀ(DₓcᵀRDₓc)δx of the closed loop's own control cost at node j.
+        let policy_weighted = |j: usize, w: &SVector<f64, NX>| match law_at(j) {
+            Some((law, _)) => {
+                let m = law.jacobian * w;
+                m.dot(&(r * m))
+            }
+            None => 0.0,
+        };
+        // Dₓf₁·w: the stored A₀ and, along a closed loop, h·(Dₓc·w).
+        let closed_times = |j: usize, a: &SMatrix<f64, NX, NX>, w: &SVector<f64, NX>| {
+            let open = dynamics_times(a, dynamics_entries::<M, NX, NU>(layout), w);
+            match law_at(j) {
+                Some((law, point)) => open + point.fields * (law.jacobian * w),
+                None => open,
+            }
+        };
         let entries = dynamics_entries::<M, NX, NU>(layout);
         let len = layout.jacobian_len();
         let constant = cost.constant_state_cost_hessian();
@@ -339,7 +365,7 @@ impl<M, C> Simulator<'_, M, C> {
         let diagonal = constant
             .filter(|h| (0..NX).all(|c| (0..NX).all(|r| r == c || h[(r, c)] == 0.0)))
             .map(|h| h.diagonal());
-        let weighted = |j: usize, w: &SVector<f64, NX>| match (diagonal, constant) {
+        let state_weighted = |j: usize, w: &SVector<f64, NX>| match (diagonal, constant) {
             (Some(d), _) => w.dot(&d.component_mul(w)),
             (None, Some(h)) => w.dot(&(h * w)),
             (None, None) => {
@@ -347,16 +373,20 @@ impl<M, C> Simulator<'_, M, C> {
                 w.dot(&(h * w))
             }
         };
+        let weighted = |j: usize, w: &SVector<f64, NX>| {
+            if closed_loop.is_some() {
+                state_weighted(j, w) + policy_weighted(j, w)
+            } else {
+                state_weighted(j, w)
+            }
+        };
         let jacobian_at = |j: usize, a: &mut SMatrix<f64, NX, NX>| {
             let jacobian = &node_jacobians[j * len..(j + 1) * len];
-            dynamics_jacobian(
-                self.model,
-                layout,
-                entries,
-                jacobian,
-                &controls[j.min(n - 1)],
-                a,
-            );
+            let control = match law_at(j) {
+                Some((law, _)) => &law.control,
+                None => &controls[j.min(n - 1)],
+            };
+            dynamics_jacobian(self.model, layout, entries, jacobian, control, a);
         };
         // Dₓf₁ at node j is `a[j % 2]` (no copy from one step to the next).
         let mut a = [SMatrix::<f64, NX, NX>::zeros(); 2];
@@ -371,9 +401,9 @@ impl<M, C> Simulator<'_, M, C> {
             } else {
                 (&*odd, even)
             };
-            let r1 = dynamics_times(a_here, entries, &w);
+            let r1 = closed_times(j, a_here, &w);
             jacobian_at(j + 1, a_next);
-            let r2 = dynamics_times(a_next, entries, &(w + r1 * dt));
+            let r2 = closed_times(j + 1, a_next, &(w + r1 * dt));
             w += (r1 + r2) * (dt / 2.0);
             let next = weighted(j + 1, &w);
             integral += (here + next) * (dt / 2.0);
