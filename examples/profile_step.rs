@@ -14,6 +14,7 @@
 //! the quadrotor `needle::quadrotor::hovering_builder`, for the cart pendulum the LQR at
 //! upright with its cost-to-go as P₁ (`--lqr-terminal` runs that cost over the
 //! open-loop default, the `policy_overhead` benchmark's twin).
+//! `--negligible R` sets the builder's `negligible_decrease(R)`.
 //! `--steps N` runs N steps instead of 3000.
 use needle::core::policy::Lqr;
 use needle::core::{ControlAffine, NeedleControllerBuilder};
@@ -125,6 +126,14 @@ where
         .position(|a| a == "--steps")
         .and_then(|i| args.get(i + 1)?.parse().ok())
         .unwrap_or(STEPS);
+    let negligible = args
+        .iter()
+        .position(|a| a == "--negligible")
+        .and_then(|i| args.get(i + 1)?.parse().ok());
+    let builder = match negligible {
+        Some(ratio) => builder.negligible_decrease(ratio),
+        None => builder,
+    };
     let mut controller = builder.reuse_rollout(reuse).build()?;
     if args.iter().any(|a| a == "--bench-state") {
         let warm_up = controller.run(x0, 1.0)?;
