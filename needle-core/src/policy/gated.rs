@@ -75,7 +75,12 @@ impl<const NX: usize, const NU: usize> GatedLqr<NX, NU> {
     }
     /// w(e) at `x`: 1 at the goal, towards 0 far from it.
     pub fn gate<S: Scalar>(&self, x: &SVector<S, NX>) -> S {
-        let e = self.lqr.error(x);
+        self.gate_at_error(&self.lqr.error(x))
+    }
+
+    /// w for an error e = x ⊖ x_goal already computed.
+    #[inline(always)]
+    fn gate_at_error<S: Scalar>(&self, e: &SVector<S, NX>) -> S {
         let p = self.lqr.cost_to_go();
         let mut v = S::from(0.0);
         for r in 0..NX {
@@ -101,10 +106,14 @@ impl<const NX: usize, const NU: usize> GatedLqr<NX, NU> {
 }
 
 impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for GatedLqr<NX, NU> {
-    fn control<S: Scalar>(&self, t: f64, x: &SVector<S, NX>) -> SVector<S, NU> {
-        let w = self.gate(x);
+    // Inlined into the step (compiled for its instruction set, the wrap's floor a
+    // single instruction there), with the error computed once for the gate and the law.
+    #[inline(always)]
+    fn control<S: Scalar>(&self, _t: f64, x: &SVector<S, NX>) -> SVector<S, NU> {
+        let e = self.lqr.error(x);
+        let w = self.gate_at_error(&e);
         let u_goal = self.lqr.goal_control();
-        let linear = self.lqr.control(t, x);
+        let linear = self.lqr.control_at_error(&e);
         SVector::from_fn(|i, _| S::from(u_goal[i]) + (linear[i] - S::from(u_goal[i])) * w)
     }
     fn is_time_invariant(&self) -> bool {

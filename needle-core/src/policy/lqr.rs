@@ -229,10 +229,10 @@ impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
     }
 }
 
-impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for Lqr<NX, NU> {
+impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
+    /// u_goal − K·e for an error e = x ⊖ x_goal already computed.
     #[inline(always)]
-    fn control<S: Scalar>(&self, _t: f64, x: &SVector<S, NX>) -> SVector<S, NU> {
-        let e = self.error(x);
+    pub(super) fn control_at_error<S: Scalar>(&self, e: &SVector<S, NX>) -> SVector<S, NU> {
         let mut u = SVector::<S, NU>::from_element(S::from(0.0));
         for i in 0..NU {
             u[i] = S::from(self.u_goal[i]);
@@ -241,6 +241,13 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for Lqr<NX, NU> {
             }
         }
         u
+    }
+}
+
+impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for Lqr<NX, NU> {
+    #[inline(always)]
+    fn control<S: Scalar>(&self, _t: f64, x: &SVector<S, NX>) -> SVector<S, NU> {
+        self.control_at_error(&self.error(x))
     }
     fn is_time_invariant(&self) -> bool {
         true
