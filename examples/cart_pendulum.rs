@@ -257,7 +257,8 @@ fn cart_task(config: &FrontConfig) -> FrontTask<CartPendulum, 4, 1> {
             )
             .expect("the cart pendulum is stabilizable at upright"),
         ),
-        lqr_gate: Some(CART_LQR_GATE),
+        lqr_gate: Some(config.lqr_gate.unwrap_or(CART_LQR_GATE)),
+        lqr_terminal: !config.task_terminal,
         needle_line_search: None,
         needle_horizon: None,
     }
@@ -328,6 +329,8 @@ fn cart_swing_up_optimum() -> Result<FrontOptimum, needle::Error> {
         mppi_temperature: MPPI_TEMPERATURE,
         mppi_samples: support::front::MPPI_SAMPLES.to_vec(),
         methods: None,
+        task_terminal: false,
+        lqr_gate: None,
     });
     let panoc = support::front::closed_loop_of(&task, FrontMethod::Panoc { iterations: 10 })?;
     let from_panoc = ilqr(&wrapped, paper::DT, Some(&panoc.controls))?;

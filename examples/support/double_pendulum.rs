@@ -409,7 +409,8 @@ pub fn front_task<M: DoublePendulum>(
                     .all(|x| balance::distance_from_upright(x) <= NOISY_BAND)
         },
         lqr,
-        lqr_gate: Some(balance::LQR_GATE),
+        lqr_gate: Some(config.lqr_gate.unwrap_or(balance::LQR_GATE)),
+        lqr_terminal: !config.task_terminal,
         needle_line_search: Some(LineSearch::Duration {
             initial: 0.3,
             halvings: 12,
@@ -492,6 +493,8 @@ fn optimum<M: DoublePendulum>() -> Result<FrontOptimum, Error> {
         mppi_temperature: FRONT_MPPI_TEMPERATURE,
         mppi_samples: FRONT_MPPI_SAMPLES.to_vec(),
         methods: None,
+        task_terminal: false,
+        lqr_gate: None,
     };
     let task = front_task::<M>(&config, balance::ILQR_HORIZON, balance::HORIZON);
     let settings = needle::core::baselines::IlqrSettings {

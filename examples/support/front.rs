@@ -186,6 +186,9 @@ pub struct FrontTask<M, const NX: usize, const NU: usize> {
     pub lqr: Option<Lqr<NX, NU>>,
     /// The level V₀ of the gate the LQR acts behind ([`Lqr::gated`]; `None`: everywhere).
     pub lqr_gate: Option<f64>,
+    /// Whether the needle points over the LQR plan with its cost-to-go as the terminal
+    /// weight P₁ (else with the task's P₁).
+    pub lqr_terminal: bool,
     /// The needle points' line search (`None`: the builder's default).
     pub needle_line_search: Option<LineSearch>,
     /// The needle points' horizon (s; `None`: [`horizon`](Self::horizon), as the peers).
@@ -312,8 +315,10 @@ where
                 None
             };
             let cost = match &lqr {
-                Some(lqr) => task.cost.clone().with_terminal_weight(*lqr.cost_to_go())?,
-                None => task.cost.clone(),
+                Some(lqr) if task.lqr_terminal => {
+                    task.cost.clone().with_terminal_weight(*lqr.cost_to_go())?
+                }
+                _ => task.cost.clone(),
             };
             let mut builder = NeedleController::builder(task.model.clone(), cost.clone())
                 .order(order)
@@ -475,6 +480,13 @@ pub struct FrontArgs {
     /// MPPI's samples K per planning step, one point each [default: the task's]
     #[arg(long, value_delimiter = ',')]
     pub mppi_samples: Option<Vec<usize>>,
+    /// The needle points over the LQR plan with the task's terminal weight P₁, not
+    /// the LQR's cost-to-go
+    #[arg(long)]
+    pub task_terminal: bool,
+    /// The level V₀ of the gate the LQR acts behind [default: the task's]
+    #[arg(long)]
+    pub lqr_gate: Option<f64>,
     #[command(flatten)]
     pub shard: super::shard::ShardArgs,
 }
@@ -495,6 +507,8 @@ impl FrontArgs {
             mppi_temperature,
             mppi_samples: self.mppi_samples.unwrap_or_else(|| MPPI_SAMPLES.to_vec()),
             methods: self.methods,
+            task_terminal: self.task_terminal,
+            lqr_gate: self.lqr_gate,
         }
     }
 }
@@ -517,6 +531,13 @@ pub struct FrontConfig {
     /// `needle_first_over_lqr`, `needle_second_over_lqr`, `ilqr_mpc`, `mppi`, `panoc`),
     /// if given.
     pub methods: Option<Vec<String>>,
+    /// Whether the needle points over the LQR plan with the task's terminal weight
+    /// instead of the LQR's cost-to-go.
+    #[serde(default)]
+    pub task_terminal: bool,
+    /// The gate level of the LQR (`None`: the task's).
+    #[serde(default)]
+    pub lqr_gate: Option<f64>,
 }
 
 /// MPPI's samples per planning step on a front unless given: K = 64, 256, 1024.
@@ -683,14 +704,28 @@ where
             p.noise_successes += usize::from(r["success"].as_bool() == Some(true));
         }
         let optimum = (self.optimum)()?;
+        let mut extra = self.extra.clone();
+        let mut title = self.title.clone();
+        if self.task.lqr.is_some() {
+            let terminal = if self.task.lqr_terminal {
+                "lqr_cost_to_go"
+            } else {
+                title.push_str("; over the LQR with the task's P₁");
+                "task"
+            };
+            if let serde_json::Value::Object(map) = &mut extra {
+                map.insert("over_lqr_terminal".into(), json!(terminal));
+                map.insert("over_lqr_gate".into(), json!(self.task.lqr_gate));
+            }
+        }
         report_front(
             out,
-            &self.title,
+            &title,
             &optimum,
             median(&mut units),
             &points,
             self.task.noise,
-            self.extra.clone(),
+            extra,
         )?;
         Ok(())
     }
