@@ -503,8 +503,8 @@ fn quadrotor(c: &mut Criterion) {
 /// benchmark's start, the policy's controller stepped along the same measured states
 /// (so each holds its own stored actions), neither reusing its predicted rollout (the
 /// open-loop one would, at its own state, and the policy's would not). Quadrotor: [`needle::quadrotor::
-/// hovering_controller`] against [`needle::quadrotor::quadrotor_controller`], from the
-/// hover start; cart pendulum: the benchmarked cart configuration with and without the
+/// hovering_controller`] against [`needle::quadrotor::quadrotor_controller`] with the
+/// hover's application time, from the hover start; cart pendulum: the benchmarked cart configuration with and without the
 /// LQR at upright (P₁ = its cost-to-go for both), 1 s into the swing-up. How many
 /// durations each step simulates is printed once (it differs between the two).
 fn policy_overhead(c: &mut Criterion) {
@@ -587,6 +587,7 @@ fn policy_overhead(c: &mut Criterion) {
             order,
             needle::quadrotor::quadrotor_cost(&model, None),
         )
+        .application_time(needle::quadrotor::HOVER_APPLICATION_TIME)
         .reuse_rollout(false)
         .build()
         .unwrap();

@@ -14,7 +14,10 @@
 //! the quadrotor `needle::quadrotor::hovering_builder`, for the cart pendulum the LQR at
 //! upright with its cost-to-go as P₁ (`--lqr-terminal` runs that cost over the
 //! open-loop default, the `policy_overhead` benchmark's twin).
-//! `--negligible R` sets the builder's `negligible_decrease(R)`.
+//! `--negligible R` sets the builder's `negligible_decrease(R)`; `--now` applies the
+//! actions at the start of the horizon (`needle::quadrotor::HOVER_APPLICATION_TIME`,
+//! which the hover's controller over the LQR uses: `--quadrotor --now` is the open-loop
+//! twin of `--quadrotor --policy` in the `policy_overhead` benchmark).
 //! `--steps N` runs N steps instead of 3000.
 use needle::core::policy::Lqr;
 use needle::core::{ControlAffine, NeedleControllerBuilder};
@@ -133,6 +136,11 @@ where
     let builder = match negligible {
         Some(ratio) => builder.negligible_decrease(ratio),
         None => builder,
+    };
+    let builder = if args.iter().any(|a| a == "--now") {
+        builder.application_time(needle::quadrotor::HOVER_APPLICATION_TIME)
+    } else {
+        builder
     };
     let mut controller = builder.reuse_rollout(reuse).build()?;
     if args.iter().any(|a| a == "--bench-state") {

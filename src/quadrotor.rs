@@ -3,7 +3,8 @@
 
 use crate::core::policy::Lqr;
 use crate::core::{
-    ControlAffine, Error, NeedleController, NeedleControllerBuilder, Order, QuadraticCost,
+    ApplicationTime, ControlAffine, Error, NeedleController, NeedleControllerBuilder, Order,
+    QuadraticCost,
 };
 use crate::models::Quadrotor;
 use crate::nalgebra::{SMatrix, SVector};
@@ -96,10 +97,21 @@ pub fn hover_control(model: &Quadrotor) -> SVector<f64, 4> {
     SVector::from([model.hover_thrust(), 0.0, 0.0, 0.0])
 }
 
+/// Where the hover's actions are applied: at the start of the horizon. Over the LQR the
+/// hover loses nothing by it and each step saves the mode insertion models of every
+/// other node (and some candidates): measured in `quadrotor -- hover`, three runs each,
+/// against [`ApplicationTime::MinimizeModel`] (the builder's default), second / first
+/// order within 5 cm from 1.35 / 1.37 s (1.32 / 1.33 s), the 48 random starts all
+/// within 5 cm by 4 s with no flip either way, the median step 15.6–16.0 / 7.24–7.29
+/// times the unit (18.7–24.2 / 7.7–10.0); callgrind at the benchmarked state
+/// 3.15·10⁶ / 1.82·10⁶ instructions a step (3.95·10⁶ / 2.27·10⁶).
+pub const HOVER_APPLICATION_TIME: ApplicationTime = ApplicationTime::Fixed(0.0);
+
 /// The controller of the `quadrotor -- hover` scenario: [`quadrotor_controller`]'s
 /// settings over the LQR at hover ([`hover_lqr`]) as the default policy, with the
 /// LQR's cost-to-go P as the terminal weight P₁ (the infinite-horizon cost beyond the
-/// horizon, so the actions do not undo what the LQR holds).
+/// horizon, so the actions do not undo what the LQR holds), its actions applied at the
+/// start of the horizon ([`HOVER_APPLICATION_TIME`]).
 ///
 /// # Errors
 /// As [`hover_lqr`] and [`NeedleControllerBuilder::build`].
@@ -123,7 +135,9 @@ pub fn hovering_builder(
         .with_angles(&[3, 4, 5])?
         .with_control_reference(hover_control(&model))?;
     let bounds = quadrotor_bounds(&model);
-    Ok(quadrotor_builder(model, bounds, order, cost).default_policy(lqr))
+    Ok(quadrotor_builder(model, bounds, order, cost)
+        .application_time(HOVER_APPLICATION_TIME)
+        .default_policy(lqr))
 }
 
 /// How many random starts the hover scenario flies from.
