@@ -13,7 +13,8 @@
 //! `--policy` steps the benchmark's controllers over an LQR default policy instead: for
 //! the quadrotor `needle::quadrotor::hovering_builder`, for the cart pendulum the LQR at
 //! upright with its cost-to-go as P₁ (`--lqr-terminal` runs that cost over the
-//! open-loop default, the `policy_overhead` benchmark's twin).
+//! open-loop default, the `policy_overhead` benchmark's twin; `--gate V₀` puts the
+//! cart's LQR behind the gate of level V₀, as the front's points over it).
 //! `--negligible R` sets the builder's `negligible_decrease(R)`; `--now` applies the
 //! actions at the start of the horizon (`needle::quadrotor::HOVER_APPLICATION_TIME`,
 //! which the hover's controller over the LQR uses: `--quadrotor --now` is the open-loop
@@ -82,6 +83,13 @@ fn main() -> Result<(), needle::Error> {
             .dt(paper::DT)
             .lambda(1e-3)
             .bounds(SVector::from([-20.0]), SVector::from([20.0]));
+        let gate = args
+            .iter()
+            .position(|a| a == "--gate")
+            .and_then(|i| args.get(i + 1)?.parse().ok());
+        if let (true, Some(level)) = (policy, gate) {
+            return profile(builder.default_policy(lqr.gated(level)?), x0, &args);
+        }
         if policy {
             return profile(builder.default_policy(lqr), x0, &args);
         }

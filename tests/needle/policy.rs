@@ -911,6 +911,34 @@ fn the_gated_lqr_is_the_lqr_at_the_goal_its_feedforward_far_away_and_smooth_betw
         gated.control(0.0, &far)[0].abs()
             < 1e-30 * lqr.control(0.0, &far)[0].abs().max(1.0) + 1e-100
     );
+    // Where exp(−(V/V₀)²) underflows (V = 36·V₀) the law is exactly its feedforward,
+    // with zero derivatives, over f64 and over dual numbers alike.
+    let closed = upright + direction * (6.0 * scale);
+    assert_eq!(gated.gate(&closed), 0.0);
+    assert_eq!(gated.control(0.0, &closed), *lqr.goal_control());
+    let (u, jacobian) = gated.control_and_jacobian(0.0, &closed);
+    assert_eq!((u, jacobian), (*lqr.goal_control(), SMatrix::zeros()));
+    assert_eq!(
+        gated.weighted_hessian(0.0, &closed, &SVector::from([1.7])),
+        SMatrix::<f64, 4, 4>::zeros()
+    );
+    let dual = gated.control(0.0, &closed.map(num_dual::Dual64::from_re))[0];
+    assert_eq!((dual.re, dual.eps), (lqr.goal_control()[0], 0.0));
+    // The same with a feedforward that is not zero: the quadrotor's hover thrust, 50 m
+    // off the hover point.
+    let quadrotor = needle::models::Quadrotor::default();
+    let hover = needle::quadrotor::hover_lqr(&quadrotor)
+        .unwrap()
+        .gated(1.0)
+        .unwrap();
+    let mut off = SVector::<f64, 12>::zeros();
+    off[0] = 50.0;
+    assert_eq!(hover.gate(&off), 0.0);
+    assert_eq!(
+        hover.control(0.0, &off),
+        needle::quadrotor::hover_control(&quadrotor)
+    );
+    assert_ne!(hover.control(0.0, &off)[0], 0.0);
     // Dₓμ (num-dual) against central differences, where the gate is changing fastest.
     let (u, jacobian) = gated.control_and_jacobian(0.0, &at_level);
     assert_eq!(u, gated.control(0.0, &at_level));

@@ -89,9 +89,18 @@ impl<const NX: usize, const NU: usize> GatedLqr<NX, NU> {
             }
         }
         let ratio = v * (0.5 / self.level);
-        (-(ratio * ratio)).exp()
+        let squared = ratio * ratio;
+        if squared.re() > CLOSED {
+            return S::from(0.0);
+        }
+        (-squared).exp()
     }
 }
+
+/// Beyond this (V/V₀)² the gate exp(−(V/V₀)²) is exactly zero in `f64` (exp underflows
+/// to 0 below −745.2): the law is its feedforward there, with zero derivatives, and
+/// neither the exponential nor the gain's products are computed.
+const CLOSED: f64 = 746.0;
 
 impl<const NX: usize, const NU: usize> GatedLqr<NX, NU> {
     /// At `x`: e, K·e, the gate w, s = V/V₀ and ∇s = P·e/V₀ (for the closed forms).
@@ -100,7 +109,11 @@ impl<const NX: usize, const NU: usize> GatedLqr<NX, NU> {
         let p = self.lqr.cost_to_go();
         let pe = p * e;
         let s = 0.5 * e.dot(&pe) / self.level;
-        let w = (-(s * s)).exp();
+        let w = if s * s > CLOSED {
+            0.0
+        } else {
+            (-(s * s)).exp()
+        };
         (self.lqr.gain() * e, w, s, pe / self.level)
     }
 }
@@ -113,6 +126,10 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for GatedLqr<NX, NU
         let e = self.lqr.error(x);
         let w = self.gate_at_error(&e);
         let u_goal = self.lqr.goal_control();
+        if S::NDERIV == 0 && w.re() == 0.0 {
+            // u_goal + (K·e − u_goal)·0, without the gain's product.
+            return SVector::from_fn(|i, _| S::from(u_goal[i]));
+        }
         let linear = self.lqr.control_at_error(&e);
         SVector::from_fn(|i, _| S::from(u_goal[i]) + (linear[i] - S::from(u_goal[i])) * w)
     }
@@ -127,6 +144,9 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for GatedLqr<NX, NU
         x: &SVector<f64, NX>,
     ) -> (SVector<f64, NU>, SMatrix<f64, NU, NX>) {
         let (ke, w, s, grad_s) = self.parts(x);
+        if w == 0.0 {
+            return (*self.lqr.goal_control(), SMatrix::zeros());
+        }
         let grad_w = grad_s * (-2.0 * s * w);
         let jacobian = -(self.lqr.gain() * w) - ke * grad_w.transpose();
         (self.control(t, x), jacobian)
@@ -140,6 +160,9 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for GatedLqr<NX, NU
         weights: &SVector<f64, NU>,
     ) -> SMatrix<f64, NX, NX> {
         let (ke, w, s, grad_s) = self.parts(x);
+        if w == 0.0 {
+            return SMatrix::zeros();
+        }
         let grad_w = grad_s * (-2.0 * s * w);
         let hessian_w = (grad_s * grad_s.transpose()) * (w * (4.0 * s * s - 2.0))
             - self.lqr.cost_to_go() * (2.0 * s * w / self.level);
