@@ -18,7 +18,8 @@
 
 use super::{
     AdjointTrajectory, AdjointWorkspace, StagePoint, dynamics_entries, dynamics_jacobian,
-    hermite_midpoint, omega_rate_from_product, omega_times_dynamics, rho_rate, stage_input,
+    hermite_midpoint, omega_backward_step, omega_rate_from_product, omega_times_dynamics, rho_rate,
+    stage_input,
 };
 use crate::control_law::{ControlLaw, LawPoint};
 use crate::cost::Cost;
@@ -363,30 +364,10 @@ impl<M, C> Simulator<'_, M, C> {
                     product,
                     o4,
                 );
-                let o = &mut done[k];
-                for (((((out, w), a), b), c), d) in o
-                    .as_mut_slice()
-                    .iter_mut()
-                    .zip(omega1.as_slice())
-                    .zip(o1.as_slice())
-                    .zip(o2.as_slice())
-                    .zip(o3.as_slice())
-                    .zip(o4.as_slice())
-                {
-                    *out = w - (a + (b + c) * 2.0 + d) * (dt / 6.0);
-                }
                 // As in the open-loop pass: with exactly symmetric Hessians of ℓ and m
                 // and no curvature of the law, every stage rate is exactly symmetric
                 // (−(M + Mᵀ), the pair terms mirrored), and so is Ω.
-                if !symmetric_rates {
-                    *o = (*o + o.transpose()) * 0.5;
-                }
-                if !all_finite(o) {
-                    return Err(Error::Diverged {
-                        what: "adjoint Ω",
-                        time: t_k,
-                    });
-                }
+                omega_backward_step(omega1, stage_rates, dt, symmetric_rates, t_k, &mut done[k])?;
             }
             rho[k] = rho_k;
             node_gradients[k] = cost.state_cost_gradient(t_k, x_k);

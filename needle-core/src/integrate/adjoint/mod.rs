@@ -236,6 +236,44 @@ fn dynamics_entries<M: ControlAffine<NX, NU>, const NX: usize, const NU: usize>(
     layout.dynamics_entries(const { crate::layout::dense_dynamics::<M, NX, NU>() })
 }
 
+/// Ω at node k into `out` from Ω at node k + 1 (`omega_next`) and the four RK4 stage
+/// rates, backward over `dt`; symmetrized unless `symmetric_rates` (then every rate is
+/// exactly symmetric and so is the result, which (Ω + Ωᵀ)/2 would return unchanged).
+///
+/// # Errors
+/// [`Error::Diverged`] at `time` if an entry is not finite.
+#[inline(always)]
+fn omega_backward_step<const NX: usize>(
+    omega_next: &SMatrix<f64, NX, NX>,
+    [o1, o2, o3, o4]: &[SMatrix<f64, NX, NX>; 4],
+    dt: f64,
+    symmetric_rates: bool,
+    time: f64,
+    out: &mut SMatrix<f64, NX, NX>,
+) -> Result<(), Error> {
+    for (((((o, w), a), b), c), d) in out
+        .as_mut_slice()
+        .iter_mut()
+        .zip(omega_next.as_slice())
+        .zip(o1.as_slice())
+        .zip(o2.as_slice())
+        .zip(o3.as_slice())
+        .zip(o4.as_slice())
+    {
+        *o = w - (a + (b + c) * 2.0 + d) * (dt / 6.0);
+    }
+    if !symmetric_rates {
+        *out = (*out + out.transpose()) * 0.5;
+    }
+    if !all_finite(out) {
+        return Err(Error::Diverged {
+            what: "adjoint Ω",
+            time,
+        });
+    }
+    Ok(())
+}
+
 /// `out` = `base` − `rate`·`h`, entry by entry: an RK4 stage's state of Ω.
 fn stage_input<const NX: usize>(
     base: &SMatrix<f64, NX, NX>,
@@ -588,11 +626,12 @@ impl<M, C> Simulator<'_, M, C> {
                 // registers; a larger one's in the workspace.
                 let mut local_rates = [SMatrix::<f64, NX, NX>::zeros(); 4];
                 let (mut local_stage, mut local_product) = (SMatrix::zeros(), SMatrix::zeros());
-                let ([o1, o2, o3, o4], stage, product) = if NX <= SMALL_MODEL_STATES {
+                let (rates, stage, product) = if NX <= SMALL_MODEL_STATES {
                     (&mut local_rates, &mut local_stage, &mut local_product)
                 } else {
                     (&mut *stage_rates, &mut *stage, &mut *product)
                 };
+                let [o1, o2, o3, o4] = &mut *rates;
                 let rate = |point: &StagePoint<'_, NX>,
                             r: &SVector<f64, NX>,
                             o: &SMatrix<f64, NX, NX>,
@@ -607,30 +646,10 @@ impl<M, C> Simulator<'_, M, C> {
                 rate(&mid, &(rho1 - r2 * (dt / 2.0)), stage, product, o3);
                 stage_input(omega1, o3, dt, stage);
                 rate(&here, &(rho1 - r3 * dt), stage, product, o4);
-                let o = &mut done[k];
-                for (((((out, w), a), b), c), d) in o
-                    .as_mut_slice()
-                    .iter_mut()
-                    .zip(omega1.as_slice())
-                    .zip(o1.as_slice())
-                    .zip(o2.as_slice())
-                    .zip(o3.as_slice())
-                    .zip(o4.as_slice())
-                {
-                    *out = w - (a + (b + c) * 2.0 + d) * (dt / 6.0);
-                }
                 // With exactly symmetric Hessians of ℓ and m, every stage rate is
                 // (−(M + Mᵀ) with M = ΩDₓf₁, the pair terms mirrored), so Ω stays
-                // symmetric bit for bit and (Ω + Ωᵀ)/2 would return it unchanged.
-                if !symmetric_hessians {
-                    *o = (*o + o.transpose()) * 0.5;
-                }
-                if !all_finite(o) {
-                    return Err(Error::Diverged {
-                        what: "adjoint Ω",
-                        time: t_k,
-                    });
-                }
+                // symmetric bit for bit.
+                omega_backward_step(omega1, rates, dt, symmetric_hessians, t_k, &mut done[k])?;
             }
             rho[k] = rho_k;
             node_gradients[k] = k_gradient;
