@@ -118,3 +118,25 @@ fn three_shards_of_the_sweep_merge_into_the_unsharded_run_bit_for_bit() {
     assert!(!ok && err.contains("trial 0 is foreign"), "{err}");
     let _ = std::fs::remove_dir_all(&scratch);
 }
+
+#[test]
+fn a_front_refuses_a_gate_level_that_is_not_positive_and_finite() {
+    let scratch = std::env::temp_dir().join(format!("needle-bad-gate-{}", std::process::id()));
+    for level in ["0", "-1", "NaN", "inf"] {
+        let (ok, _, err) = run(&[
+            "front",
+            "--methods",
+            "needle_second_over_lqr",
+            &format!("--lqr-gate={level}"),
+            "--out",
+            scratch.to_str().unwrap(),
+        ]);
+        assert!(!ok, "--lqr-gate {level} was accepted");
+        assert!(
+            err.contains("invalid gate level") && err.contains(level),
+            "--lqr-gate {level}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
+}
