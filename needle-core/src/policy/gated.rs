@@ -88,12 +88,7 @@ impl<const NX: usize, const NU: usize> GatedLqr<NX, NU> {
                 v += e[r] * e[c] * p[(r, c)];
             }
         }
-        let ratio = v * (0.5 / self.level);
-        let squared = ratio * ratio;
-        if squared.re() > CLOSED {
-            return S::from(0.0);
-        }
-        (-squared).exp()
+        gate_of_ratio(v * (0.5 / self.level))
     }
 }
 
@@ -102,19 +97,33 @@ impl<const NX: usize, const NU: usize> GatedLqr<NX, NU> {
 /// neither the exponential nor the gain's products are computed.
 const CLOSED: f64 = 746.0;
 
+/// The gate w = exp(−s²) at s = V/V₀: exactly 0, without the exponential, past
+/// [`CLOSED`].
+#[inline(always)]
+fn gate_of_ratio<S: Scalar>(ratio: S) -> S {
+    let squared = ratio * ratio;
+    if squared.re() > CLOSED {
+        return S::from(0.0);
+    }
+    (-squared).exp()
+}
+
 impl<const NX: usize, const NU: usize> GatedLqr<NX, NU> {
-    /// At `x`: e, K·e, the gate w, s = V/V₀ and ∇s = P·e/V₀ (for the closed forms).
-    fn parts(&self, x: &SVector<f64, NX>) -> (SVector<f64, NU>, f64, f64, SVector<f64, NX>) {
+    /// At `x`, where the gate is open (w > 0): K·e, w, s = V/V₀ and ∇s = P·e/V₀ (for
+    /// the closed forms); `None` where it is closed, the law's derivatives all zero.
+    fn open_parts(
+        &self,
+        x: &SVector<f64, NX>,
+    ) -> Option<(SVector<f64, NU>, f64, f64, SVector<f64, NX>)> {
         let e = self.lqr.error(x);
         let p = self.lqr.cost_to_go();
         let pe = p * e;
         let s = 0.5 * e.dot(&pe) / self.level;
-        let w = if s * s > CLOSED {
-            0.0
-        } else {
-            (-(s * s)).exp()
-        };
-        (self.lqr.gain() * e, w, s, pe / self.level)
+        let w = gate_of_ratio(s);
+        if w == 0.0 {
+            return None;
+        }
+        Some((self.lqr.gain() * e, w, s, pe / self.level))
     }
 }
 
@@ -126,7 +135,7 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for GatedLqr<NX, NU
         let e = self.lqr.error(x);
         let w = self.gate_at_error(&e);
         let u_goal = self.lqr.goal_control();
-        if S::NDERIV == 0 && w.re() == 0.0 {
+        if w.re() == 0.0 {
             // u_goal + (K·e − u_goal)·0, without the gain's product.
             return SVector::from_fn(|i, _| S::from(u_goal[i]));
         }
@@ -143,10 +152,9 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for GatedLqr<NX, NU
         t: f64,
         x: &SVector<f64, NX>,
     ) -> (SVector<f64, NU>, SMatrix<f64, NU, NX>) {
-        let (ke, w, s, grad_s) = self.parts(x);
-        if w == 0.0 {
+        let Some((ke, w, s, grad_s)) = self.open_parts(x) else {
             return (*self.lqr.goal_control(), SMatrix::zeros());
-        }
+        };
         let grad_w = grad_s * (-2.0 * s * w);
         let jacobian = -(self.lqr.gain() * w) - ke * grad_w.transpose();
         (self.control(t, x), jacobian)
@@ -159,10 +167,9 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for GatedLqr<NX, NU
         x: &SVector<f64, NX>,
         weights: &SVector<f64, NU>,
     ) -> SMatrix<f64, NX, NX> {
-        let (ke, w, s, grad_s) = self.parts(x);
-        if w == 0.0 {
+        let Some((ke, w, s, grad_s)) = self.open_parts(x) else {
             return SMatrix::zeros();
-        }
+        };
         let grad_w = grad_s * (-2.0 * s * w);
         let hessian_w = (grad_s * grad_s.transpose()) * (w * (4.0 * s * s - 2.0))
             - self.lqr.cost_to_go() * (2.0 * s * w / self.level);
