@@ -137,22 +137,46 @@ where
     })
 }
 
-/// Runs every method on `model`, writes CSV and SVG, prints the table or JSON.
+/// What a swing-up comparison runs.
+#[derive(Clone, Copy)]
+pub struct SwingUpSettings {
+    /// Simulated time (s).
+    pub duration: f64,
+    /// Seed of the random starts.
+    pub seed: u64,
+    /// needle's settings.
+    pub needle: NeedleChoices,
+    /// The factors the default model's link masses were scaled by (recorded).
+    pub mass_scale: [f64; 2],
+}
+
+/// Runs every method on `model` (the default model with its links' masses scaled by
+/// `settings.mass_scale`), writes CSV and SVG, prints the table or JSON.
 pub fn swing_up<M>(
     out: &Output,
     name: &str,
     model: M,
-    duration: f64,
-    seed: u64,
-    needle: NeedleChoices,
+    settings: SwingUpSettings,
     animate: Option<(f64, f64)>,
 ) -> Result<(), Box<dyn std::error::Error>>
 where
     M: ControlAffine<4, 1> + Clone + Send + Sync,
 {
+    let SwingUpSettings {
+        duration,
+        seed,
+        needle,
+        mass_scale,
+    } = settings;
     let mut report = serde_json::Map::new();
     let mut animated = Vec::new();
     let mut distance_series = Vec::new();
+    if mass_scale != [1.0, 1.0] {
+        out.say(format!(
+            "{name} with the links' masses and inertias scaled by {} and {}",
+            mass_scale[0], mass_scale[1]
+        ));
+    }
     out.say(format!(
         "{name} swing-up and balance from hanging, |τ| ≤ 15, {duration} s: needle (T = {} s, λ₀ = 0.01) over an \
          LQR default policy behind a gate (V₀ = {}) with P₁ = its cost-to-go, acceptance {:?}, τ {:?}; iLQR-MPC (T = {} s, 1 iteration per sample) with P₁ = Q and with P₁ = P",
@@ -286,6 +310,7 @@ where
         );
     }
     report.insert("seed".to_owned(), json!(seed));
+    report.insert("mass_scale".to_owned(), json!(mass_scale));
     report.insert(
         "needle_acceptance".to_owned(),
         json!(format!("{:?}", needle.acceptance).to_lowercase()),
@@ -618,6 +643,10 @@ enum Scenario {
         /// horizon (`minimize`), or at the start of the horizon (`now`)
         #[arg(long, value_enum, default_value_t = ApplicationTimeArg::Minimize)]
         application_time: ApplicationTimeArg,
+        /// The links' masses (and inertias) scaled by FIRST,SECOND: every method
+        /// controls and is scored on this model (a held-out parameter set)
+        #[arg(long, value_delimiter = ',', value_name = "FIRST,SECOND", default_value = "1,1")]
+        mass_scale: Vec<f64>,
     },
     /// The swing-up's cost-per-compute front: needle (over the open-loop default and over
     /// the LQR), iLQR-MPC 1/2/4, MPPI, PANOC on one horizon, plant and box
@@ -692,21 +721,34 @@ pub fn main<M: DoublePendulum>(
             animate,
             acceptance,
             application_time,
+            mass_scale,
         } => {
-            let model = M::default();
+            let [first, second] = mass_scale[..] else {
+                return Err("--mass-scale takes two factors, FIRST,SECOND".into());
+            };
+            if !(first.is_finite() && second.is_finite() && first > 0.0 && second > 0.0) {
+                return Err(format!(
+                    "--mass-scale: factors must be finite and > 0, got {first},{second}"
+                )
+                .into());
+            }
+            let model = M::default().with_link_masses_scaled(first, second);
             let lengths = links(&model);
             swing_up(
                 &Output::new(slug, "swing-up", &cli.output)?,
                 name,
                 model,
-                duration,
-                seed,
-                NeedleChoices {
-                    acceptance: acceptance.into(),
-                    application_time: match application_time {
-                        ApplicationTimeArg::Minimize => ApplicationTime::MinimizeModel,
-                        ApplicationTimeArg::Now => ApplicationTime::Fixed(0.0),
+                SwingUpSettings {
+                    duration,
+                    seed,
+                    needle: NeedleChoices {
+                        acceptance: acceptance.into(),
+                        application_time: match application_time {
+                            ApplicationTimeArg::Minimize => ApplicationTime::MinimizeModel,
+                            ApplicationTimeArg::Now => ApplicationTime::Fixed(0.0),
+                        },
                     },
+                    mass_scale: [first, second],
                 },
                 animate.then_some(lengths),
             )
