@@ -645,7 +645,12 @@ enum Scenario {
         application_time: ApplicationTimeArg,
         /// The links' masses (and inertias) scaled by FIRST,SECOND: every method
         /// controls and is scored on this model (a held-out parameter set)
-        #[arg(long, value_delimiter = ',', value_name = "FIRST,SECOND", default_value = "1,1")]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            value_name = "FIRST,SECOND",
+            default_value = "1,1"
+        )]
         mass_scale: Vec<f64>,
     },
     /// The swing-up's cost-per-compute front: needle (over the open-loop default and over

@@ -1,7 +1,7 @@
 //! The default control of each cell of a rollout: a stored open-loop sample, or the
 //! stored share of an action plus the rest of a feedback policy clamped to the box.
 
-use crate::policy::DefaultPolicy;
+use crate::policy::{DefaultPolicy, PolicyCurvature};
 use nalgebra::{SMatrix, SVector};
 
 /// The default control u₁ on each cell [k·dt, (k+1)·dt) of a rollout, as the
@@ -30,14 +30,22 @@ pub(crate) trait ControlLaw<const NX: usize, const NU: usize> {
     fn linearize(&self, k: usize, t: f64, x: &SVector<f64, NX>) -> LawPoint<NX, NU>;
 
     /// Whether some cell's control may have second derivatives in x (false for an
-    /// open-loop law and an affine policy): else
-    /// [`weighted_hessian`](Self::weighted_hessian) is `None` everywhere.
+    /// open-loop law and an affine policy): else [`curvature`](Self::curvature) is
+    /// [`PolicyCurvature::Zero`] everywhere.
     fn has_curvature(&self) -> bool;
 
-    /// Σⱼ wⱼ·D²ₓu₁ⱼ of cell k at (t, x), or `None` where it is zero.
-    fn weighted_hessian(
+    /// The weight-free part of Σⱼ wⱼ·D²ₓu₁ⱼ of cell k at (t, x), kept while the point
+    /// is weighed at several stages.
+    fn curvature(&self, k: usize, t: f64, x: &SVector<f64, NX>) -> PolicyCurvature<NX, NU>;
+
+    /// Σⱼ wⱼ·D²ₓu₁ⱼ of cell k at (t, x) from its [`curvature`](Self::curvature) there
+    /// and its linearization `point` (whose box mask it takes), or `None` where it is
+    /// zero.
+    fn weighted_curvature(
         &self,
         k: usize,
+        point: &LawPoint<NX, NU>,
+        curvature: &PolicyCurvature<NX, NU>,
         t: f64,
         x: &SVector<f64, NX>,
         weights: &SVector<f64, NU>,
@@ -62,6 +70,9 @@ pub(crate) struct LawPoint<const NX: usize, const NU: usize> {
     pub(crate) jacobian: SMatrix<f64, NU, NX>,
     /// ∂ₜu₁(t, x).
     pub(crate) rate: SVector<f64, NU>,
+    /// Which components of the policy the box left free at (t, x) (all, for a control
+    /// without a policy).
+    pub(crate) free: [bool; NU],
 }
 
 impl<const NX: usize, const NU: usize> LawPoint<NX, NU> {
@@ -71,6 +82,7 @@ impl<const NX: usize, const NU: usize> LawPoint<NX, NU> {
             control,
             jacobian: SMatrix::zeros(),
             rate: SVector::zeros(),
+            free: [true; NU],
         }
     }
 }
@@ -98,9 +110,14 @@ impl<const NX: usize, const NU: usize> ControlLaw<NX, NU> for [SVector<f64, NU>]
     fn linearize(&self, k: usize, _t: f64, _x: &SVector<f64, NX>) -> LawPoint<NX, NU> {
         LawPoint::constant(self[k])
     }
-    fn weighted_hessian(
+    fn curvature(&self, _k: usize, _t: f64, _x: &SVector<f64, NX>) -> PolicyCurvature<NX, NU> {
+        PolicyCurvature::Zero
+    }
+    fn weighted_curvature(
         &self,
         _k: usize,
+        _point: &LawPoint<NX, NU>,
+        _curvature: &PolicyCurvature<NX, NU>,
         _t: f64,
         _x: &SVector<f64, NX>,
         _weights: &SVector<f64, NU>,
@@ -187,23 +204,41 @@ where
             control: self.stored[k] + clamped * share,
             jacobian,
             rate: rate * share,
+            free,
         }
     }
-    fn weighted_hessian(
+    #[inline(always)]
+    fn curvature(&self, k: usize, t: f64, x: &SVector<f64, NX>) -> PolicyCurvature<NX, NU> {
+        if self.shares[k] == 0.0 || self.policy.is_affine() {
+            return PolicyCurvature::Zero;
+        }
+        self.policy.curvature(t, x)
+    }
+    #[inline(always)]
+    fn weighted_curvature(
         &self,
         k: usize,
+        point: &LawPoint<NX, NU>,
+        curvature: &PolicyCurvature<NX, NU>,
         t: f64,
         x: &SVector<f64, NX>,
         weights: &SVector<f64, NU>,
     ) -> Option<SMatrix<f64, NX, NX>> {
         let share = self.shares[k];
-        if share == 0.0 || self.policy.is_affine() {
+        if share == 0.0 || matches!(curvature, PolicyCurvature::Zero) {
             return None;
         }
-        let (mu, free) = self.clamp(self.policy.control(t, x));
-        let _ = mu;
-        let masked =
-            SVector::<f64, NU>::from_fn(|j, _| if free[j] { weights[j] * share } else { 0.0 });
-        Some(self.policy.weighted_hessian(t, x, &masked))
+        let masked = SVector::<f64, NU>::from_fn(|j, _| {
+            if point.free[j] {
+                weights[j] * share
+            } else {
+                0.0
+            }
+        });
+        Some(
+            curvature
+                .weighted(&masked)
+                .unwrap_or_else(|| self.policy.weighted_hessian(t, x, &masked)),
+        )
     }
 }

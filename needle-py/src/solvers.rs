@@ -9,7 +9,7 @@ use needle_core::baselines::{Ilqr, IlqrSettings};
 use needle_core::controller::{
     Acceptance, ApplicationTime, FailurePolicy, LineSearch, NonConvexPolicy, Observer, Window,
 };
-use needle_core::policy::{DefaultPolicy, GatedLqr, Lqr};
+use needle_core::policy::{DefaultPolicy, GatedLqr, Lqr, PolicyCurvature};
 use needle_core::{ControlAffine, Cost, Horizon, NeedleController, Order, Scalar, StepReport};
 use needle_runtime::RuntimeModel;
 
@@ -235,6 +235,12 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for RunTimePolicy<N
         match self {
             RunTimePolicy::GatedLqr(g) => g.weighted_hessian(t, x, weights),
             _ => nalgebra::SMatrix::zeros(),
+        }
+    }
+    fn curvature(&self, t: f64, x: &SVector<f64, NX>) -> PolicyCurvature<NX, NU> {
+        match self {
+            RunTimePolicy::GatedLqr(g) => g.curvature(t, x),
+            _ => PolicyCurvature::Zero,
         }
     }
     fn control_and_jacobian(

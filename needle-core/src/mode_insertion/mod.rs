@@ -82,6 +82,7 @@ impl<const NX: usize, const NU: usize> ModeInsertion<NX, NU> {
             control: self.v,
             jacobian,
             rate,
+            free: [true; NU],
         });
         self
     }

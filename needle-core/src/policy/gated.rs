@@ -1,6 +1,6 @@
 //! An LQR that acts only near its goal: a smooth "catch".
 
-use super::{DefaultPolicy, Lqr};
+use super::{DefaultPolicy, Lqr, PolicyCurvature};
 use crate::error::Error;
 use crate::system::Scalar;
 use nalgebra::{SMatrix, SVector};
@@ -163,19 +163,27 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for GatedLqr<NX, NU
     /// ∇²w = w·[(4s² − 2)·∇s∇sᵀ − 2s·P/V₀].
     fn weighted_hessian(
         &self,
-        _t: f64,
+        t: f64,
         x: &SVector<f64, NX>,
         weights: &SVector<f64, NU>,
     ) -> SMatrix<f64, NX, NX> {
+        self.curvature(t, x)
+            .weighted(weights)
+            .unwrap_or_else(SMatrix::zeros)
+    }
+    /// [`PolicyCurvature::GatedGain`] with A = ∇²w, b = K·e, C = K, d = ∇w where the
+    /// gate is open, [`PolicyCurvature::Zero`] where it is closed.
+    #[inline(always)]
+    fn curvature(&self, _t: f64, x: &SVector<f64, NX>) -> PolicyCurvature<NX, NU> {
         let Some((ke, w, s, grad_s)) = self.open_parts(x) else {
-            return SMatrix::zeros();
+            return PolicyCurvature::Zero;
         };
-        let grad_w = grad_s * (-2.0 * s * w);
-        let hessian_w = (grad_s * grad_s.transpose()) * (w * (4.0 * s * s - 2.0))
-            - self.lqr.cost_to_go() * (2.0 * s * w / self.level);
-        let kt_sigma = self.lqr.gain().tr_mul(weights);
-        -(hessian_w * weights.dot(&ke)
-            + kt_sigma * grad_w.transpose()
-            + grad_w * kt_sigma.transpose())
+        PolicyCurvature::GatedGain {
+            a: (grad_s * grad_s.transpose()) * (w * (4.0 * s * s - 2.0))
+                - self.lqr.cost_to_go() * (2.0 * s * w / self.level),
+            b: ke,
+            c: *self.lqr.gain(),
+            d: grad_s * (-2.0 * s * w),
+        }
     }
 }

@@ -49,11 +49,13 @@
 //! # Ok::<(), needle_core::Error>(())
 //! ```
 
+mod curvature;
 mod gated;
 mod lqr;
 mod riccati;
 mod sampled;
 
+pub use curvature::PolicyCurvature;
 pub use gated::GatedLqr;
 pub use lqr::{EQUILIBRIUM_TOLERANCE, Lqr};
 pub use riccati::solve_continuous_riccati;
@@ -138,6 +140,20 @@ pub trait DefaultPolicy<const NX: usize, const NU: usize> {
             return SMatrix::zeros();
         }
         crate::derivatives::policy_weighted_hessian_by_ad(|y| self.control(t, y), x, weights)
+    }
+
+    /// What [`weighted_hessian`](Self::weighted_hessian) at (t, x) is made of apart from
+    /// the weights: the adjoint pass weighs each point of its grid at two RK4 stages
+    /// and keeps this in between. The default: [`PolicyCurvature::Zero`] for an
+    /// [affine](Self::is_affine) policy, else [`PolicyCurvature::Evaluate`] (each
+    /// weighing calls `weighted_hessian`). A policy that returns a form must give
+    /// through it the numbers `weighted_hessian` gives.
+    fn curvature(&self, _t: f64, _x: &SVector<f64, NX>) -> PolicyCurvature<NX, NU> {
+        if self.is_affine() {
+            PolicyCurvature::Zero
+        } else {
+            PolicyCurvature::Evaluate
+        }
     }
 
     /// Whether this is a feedback law the rollout must simulate (every policy but

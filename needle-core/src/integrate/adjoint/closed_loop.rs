@@ -27,6 +27,7 @@ use crate::error::Error;
 use crate::integrate::{Simulator, all_finite};
 use crate::layout::{DerivativeLayout, DriftAndFields, StructuredPoint};
 use crate::point::PointJacobians;
+use crate::policy::PolicyCurvature;
 use crate::system::ControlAffine;
 use nalgebra::{SMatrix, SVector};
 
@@ -52,6 +53,8 @@ struct ClosedLoopPoint<const NX: usize, const NU: usize> {
     half_weighted: SMatrix<f64, NX, NU>,
     /// R(c − u_ref).
     control_gradient: SVector<f64, NU>,
+    /// The law's curvature at the point apart from σ (with Ω, for a law that has one).
+    curvature: PolicyCurvature<NX, NU>,
 }
 
 impl<const NX: usize, const NU: usize> ClosedLoopPoint<NX, NU> {
@@ -67,6 +70,7 @@ impl<const NX: usize, const NU: usize> ClosedLoopPoint<NX, NU> {
             hessian: SMatrix::zeros(),
             half_weighted: SMatrix::zeros(),
             control_gradient: SVector::zeros(),
+            curvature: PolicyCurvature::Zero,
         }
     }
 }
@@ -117,6 +121,9 @@ impl<M, C> Simulator<'_, M, C> {
         out.gradient = state_gradient + m.tr_mul(&out.control_gradient);
         if with_hessian {
             out.half_weighted = m.tr_mul(&r) * 0.5;
+            if law.has_curvature() {
+                out.curvature = law.curvature(k, t, x);
+            }
         }
         out.t = t;
         out.x = *x;
@@ -397,7 +404,9 @@ impl<M, C> Simulator<'_, M, C> {
             return;
         }
         let sigma = values.fields().tr_mul(rho) + point.control_gradient;
-        if let Some(h) = law.weighted_hessian(k, point.t, &point.x, &sigma) {
+        if let Some(h) =
+            law.weighted_curvature(k, &point.law, &point.curvature, point.t, &point.x, &sigma)
+        {
             *rate -= h;
         }
     }
