@@ -111,6 +111,7 @@ fn gate_of_ratio<S: Scalar>(ratio: S) -> S {
 impl<const NX: usize, const NU: usize> GatedLqr<NX, NU> {
     /// At `x`, where the gate is open (w > 0): K·e, w, s = V/V₀ and ∇s = P·e/V₀ (for
     /// the closed forms); `None` where it is closed, the law's derivatives all zero.
+    #[inline(always)]
     fn open_parts(
         &self,
         x: &SVector<f64, NX>,
@@ -147,6 +148,7 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for GatedLqr<NX, NU
     }
     /// The closed form: Dₓμ = −w·K − (K·e)(∇w)ᵀ, ∇w = −2s·w·∇s (P symmetric; the
     /// angle wrap has derivative 1).
+    #[inline(always)]
     fn control_and_jacobian(
         &self,
         t: f64,
