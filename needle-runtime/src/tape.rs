@@ -82,8 +82,12 @@ pub struct Tape {
     instructions: Vec<Instruction>,
     outputs: Vec<Operand>,
     /// The instructions with their operation in the instruction itself, for the
-    /// evaluation over `f64` (one dispatch per instruction).
+    /// evaluation over `f64` (one dispatch per instruction), without the leading
+    /// state reads.
     flat: Vec<Flat>,
+    /// The state each leading [`Instruction::State`] reads: the tape's first values,
+    /// copied in without a dispatch each.
+    states_read: Vec<u32>,
 }
 
 /// An [`Instruction`] as the `f64` evaluation runs it: one variant per operation.
@@ -216,13 +220,9 @@ impl<'a> TapeBuilder<'a> {
     /// The tape of every output added, a sine and a cosine of the same value fused
     /// into one evaluation.
     pub fn finish(mut self) -> Tape {
+        self.tape.read_states_first();
         self.tape.fuse_sines_and_cosines();
-        self.tape.flat = self
-            .tape
-            .instructions
-            .iter()
-            .map(|&i| Flat::from(i))
-            .collect();
+        self.tape.flatten();
         self.tape
     }
 
@@ -279,11 +279,15 @@ impl<'a> TapeBuilder<'a> {
                         self.push(Instruction::Binary(*op, a, b))
                     }
                     (Operand::Value(a), Operand::Constant(c)) => {
+                        if is_identity(*op, c) {
+                            return Operand::Value(a);
+                        }
                         self.push(Instruction::BinaryConstant(*op, a, c))
                     }
                     // f64 ∘ scalar: commuted where the operation allows, as the derive
                     // emits it.
                     (Operand::Constant(c), Operand::Value(b)) => match op {
+                        Op::Mul if is_identity(Op::Mul, c) => Operand::Value(b),
                         Op::Add | Op::Mul => self.push(Instruction::BinaryConstant(*op, b, c)),
                         Op::Sub => self.push(Instruction::ConstantMinus(c, b)),
                         Op::Div => self.push(Instruction::ConstantOver(c, b)),
@@ -328,6 +332,16 @@ impl<'a> TapeBuilder<'a> {
                 }
             }
         }
+    }
+}
+
+/// Whether a ∘ c is a itself bit for bit for every a (over `f64` and every num-dual
+/// part): a·1, a/1 and a − 0 (not a + 0, which turns −0 into +0).
+fn is_identity(op: Op, c: f64) -> bool {
+    match op {
+        Op::Mul | Op::Div => c == 1.0,
+        Op::Sub => c == 0.0 && c.is_sign_positive(),
+        Op::Add => false,
     }
 }
 
@@ -428,6 +442,72 @@ fn unary<S: Scalar>(func: Func, a: S) -> S {
 }
 
 impl Tape {
+    /// The leading state reads and the `f64` form of the rest.
+    fn flatten(&mut self) {
+        self.states_read = self
+            .instructions
+            .iter()
+            .map_while(|i| match i {
+                Instruction::State(k) => Some(*k),
+                _ => None,
+            })
+            .collect();
+        self.flat = self.instructions[self.states_read.len()..]
+            .iter()
+            .map(|&i| Flat::from(i))
+            .collect();
+    }
+
+    /// Moves every state read to the front of the tape (in their order), the other
+    /// instructions keeping theirs: a state read has no operand, so every instruction
+    /// still follows its operands, and each value is the same.
+    fn read_states_first(&mut self) {
+        let n = self.instructions.len();
+        let is_state = |i: &Instruction| matches!(i, Instruction::State(_));
+        let order: Vec<usize> = (0..n)
+            .filter(|&i| is_state(&self.instructions[i]))
+            .chain((0..n).filter(|&i| !is_state(&self.instructions[i])))
+            .collect();
+        let mut place = vec![0u32; n];
+        for (new, &old) in order.iter().enumerate() {
+            place[old] = new as u32;
+        }
+        let moved = |a: u32| place[a as usize];
+        self.instructions = order
+            .iter()
+            .map(|&old| match self.instructions[old] {
+                Instruction::State(k) => Instruction::State(k),
+                Instruction::Lift(c) => Instruction::Lift(c),
+                Instruction::Neg(a) => Instruction::Neg(moved(a)),
+                Instruction::Binary(op, a, b) => Instruction::Binary(op, moved(a), moved(b)),
+                Instruction::BinaryConstant(op, a, c) => {
+                    Instruction::BinaryConstant(op, moved(a), c)
+                }
+                Instruction::ConstantMinus(c, b) => Instruction::ConstantMinus(c, moved(b)),
+                Instruction::ConstantOver(c, b) => Instruction::ConstantOver(c, moved(b)),
+                Instruction::Unary(func, a) => Instruction::Unary(func, moved(a)),
+                Instruction::Atan2(y, x) => Instruction::Atan2(moved(y), moved(x)),
+                Instruction::Powi(a, k) => Instruction::Powi(moved(a), k),
+                Instruction::Powf(a, p) => Instruction::Powf(moved(a), p),
+                Instruction::PowfValue(a, p) => Instruction::PowfValue(moved(a), moved(p)),
+                Instruction::SineAndCosine { argument, cosine } => Instruction::SineAndCosine {
+                    argument: moved(argument),
+                    cosine: moved(cosine),
+                },
+                Instruction::CosineAndSine { argument, sine } => Instruction::CosineAndSine {
+                    argument: moved(argument),
+                    sine: moved(sine),
+                },
+                Instruction::Written => Instruction::Written,
+            })
+            .collect();
+        for output in &mut self.outputs {
+            if let Operand::Value(i) = output {
+                *i = moved(*i);
+            }
+        }
+    }
+
     /// Rewrites the first of each sin a / cos a pair (the same value a) into one
     /// instruction that computes both, the second into [`Instruction::Written`], as long
     /// as no more than [`FUSED_PAIRS_AHEAD`] fused pairs are open at any instruction.
@@ -503,7 +583,12 @@ impl Tape {
                 second[i] = [paa, pab, pbb];
             }
         };
-        for (i, instruction) in self.flat.iter().enumerate() {
+        let read = self.states_read.len();
+        for (i, &k) in self.states_read.iter().enumerate() {
+            values[i] = x[k as usize];
+            store(i, [1.0, 0.0, 0.0, 0.0, 0.0]);
+        }
+        for (i, instruction) in (read..).zip(&self.flat) {
             let v = |j: u32| values[j as usize];
             let (value, partial) = match *instruction {
                 Flat::SineAndCosine(argument, cosine) => {
@@ -743,7 +828,7 @@ impl Tape {
     /// Every value of the tape over `f64` into `values` (at least the tape's length).
     #[inline]
     fn values_f64(&self, x: impl Fn(usize) -> f64, values: &mut [f64]) {
-        let values = &mut values[..self.flat.len()];
+        let values = &mut values[..self.instructions.len()];
         self.run_f64(x, values);
     }
 
@@ -753,14 +838,17 @@ impl Tape {
     #[inline]
     fn values_f64_on_stack<const N: usize>(&self, x: impl Fn(usize) -> f64, values: &mut [f64; N]) {
         const { assert!(N.is_power_of_two()) };
-        debug_assert!(self.flat.len() <= N);
+        debug_assert!(self.instructions.len() <= N);
         self.run_f64(x, &mut Masked(values));
     }
 
     /// The instructions over `f64`, each value written to its index in `values`.
     #[inline(always)]
     fn run_f64<V: ValueSlots + ?Sized>(&self, x: impl Fn(usize) -> f64, values: &mut V) {
-        for (i, instruction) in self.flat.iter().enumerate() {
+        for (i, &k) in self.states_read.iter().enumerate() {
+            values.set(i, x(k as usize));
+        }
+        for (i, instruction) in (self.states_read.len()..).zip(&self.flat) {
             let v = |j: u32| values.get(j as usize);
             let value = match *instruction {
                 Flat::State(k) => x(k as usize),
@@ -902,6 +990,71 @@ mod tests {
             let mut dual = [Dual64::from(0.0); 2];
             tape.evaluate(&x, |k, v| dual[k] = v);
             let expected = [x[0].sin() * 2.0 + x[0].cos(), x[0].cos() - x[1].sin()];
+            for (d, e) in dual.iter().zip(&expected) {
+                assert_eq!(
+                    (d.re.to_bits(), d.eps.to_bits()),
+                    (e.re.to_bits(), e.eps.to_bits())
+                );
+            }
+        }
+    }
+
+    /// a·1, 1·a, a/1 and a − 0 are a itself, over f64 (−0, NaN, ±∞ included) and over
+    /// dual numbers, and take no instruction; a + 0 (which makes −0 into +0) and a − (−0)
+    /// stay. The states are read first, each once, however late an expression reads
+    /// one.
+    #[test]
+    fn the_identities_of_a_constant_take_no_instruction_and_change_no_bit() {
+        let state = |k| Box::new(Node::State(k));
+        let with = |op, a: Box<Node>, c: f64| Node::Binary(op, a, Box::new(Node::Literal(c)));
+        let outputs = vec![
+            with(Op::Add, state(1), 0.0),
+            with(Op::Mul, state(1), 1.0),
+            Node::Binary(Op::Mul, Box::new(Node::Literal(1.0)), state(1)),
+            with(Op::Div, state(1), 1.0),
+            with(Op::Sub, state(0), 0.0),
+            with(Op::Sub, state(0), -0.0),
+        ];
+        let mut builder = TapeBuilder::new(2, &[], &|_| 0.0);
+        for node in &outputs {
+            builder.output(Some(node));
+        }
+        let tape = builder.finish();
+        assert_eq!(
+            tape.instructions,
+            vec![
+                Instruction::State(1),
+                Instruction::State(0),
+                Instruction::BinaryConstant(Op::Add, 0, 0.0),
+                Instruction::BinaryConstant(Op::Sub, 1, -0.0),
+            ]
+        );
+        assert_eq!(tape.states_read, vec![1, 0]);
+        for (a, b) in [
+            (-0.0, -0.0),
+            (f64::NAN, 1.5),
+            (f64::INFINITY, -0.0),
+            (0.3, -2.5),
+        ] {
+            let mut got = [0.0; 6];
+            tape.evaluate(&[a, b], |k, v: f64| got[k] = v);
+            let expected = [b + 0.0, b * 1.0, 1.0 * b, b / 1.0, a - 0.0, a - -0.0];
+            assert_eq!(
+                got.map(f64::to_bits),
+                expected.map(f64::to_bits),
+                "at ({a}, {b})"
+            );
+            let x = [Dual64::new(a, 1.0), Dual64::new(b, -2.0)];
+            let mut dual = [Dual64::from(0.0); 6];
+            tape.evaluate(&x, |k, v| dual[k] = v);
+            let expected = [
+                x[1] + 0.0,
+                x[1] * 1.0,
+                x[1] * 1.0,
+                x[1] / 1.0,
+                x[0] - 0.0,
+                x[0] - -0.0,
+            ];
             for (d, e) in dual.iter().zip(&expected) {
                 assert_eq!(
                     (d.re.to_bits(), d.eps.to_bits()),
