@@ -83,10 +83,17 @@ fn main() -> Result<(), needle::Error> {
             .dt(paper::DT)
             .lambda(1e-3)
             .bounds(SVector::from([-20.0]), SVector::from([20.0]));
-        let gate = args
-            .iter()
-            .position(|a| a == "--gate")
-            .and_then(|i| args.get(i + 1)?.parse().ok());
+        let gate = match args.iter().position(|a| a == "--gate") {
+            Some(i) => Some(
+                args.get(i + 1)
+                    .and_then(|v| v.parse::<f64>().ok())
+                    .ok_or_else(|| needle::Error::InvalidArgument {
+                        what: "--gate",
+                        reason: "takes a level V₀ (a number)".to_owned(),
+                    })?,
+            ),
+            None => None,
+        };
         if let (true, Some(level)) = (policy, gate) {
             return profile(builder.default_policy(lqr.gated(level)?), x0, &args);
         }

@@ -35,7 +35,8 @@ pub(crate) trait ControlLaw<const NX: usize, const NU: usize> {
     fn has_curvature(&self) -> bool;
 
     /// The weight-free part of Σⱼ wⱼ·D²ₓu₁ⱼ of cell k at (t, x), kept while the point
-    /// is weighed at several stages.
+    /// is weighed at several stages: [`PolicyCurvature::Zero`] where the cell's control
+    /// has no second derivatives (no policy, an affine one, or no share of it).
     fn curvature(&self, k: usize, t: f64, x: &SVector<f64, NX>) -> PolicyCurvature<NX, NU>;
 
     /// Σⱼ wⱼ·D²ₓu₁ⱼ of cell k at (t, x) from its [`curvature`](Self::curvature) there
@@ -224,10 +225,11 @@ where
         x: &SVector<f64, NX>,
         weights: &SVector<f64, NU>,
     ) -> Option<SMatrix<f64, NX, NX>> {
-        let share = self.shares[k];
-        if share == 0.0 || matches!(curvature, PolicyCurvature::Zero) {
+        // (`curvature` is Zero where the policy has no share of the cell.)
+        if matches!(curvature, PolicyCurvature::Zero) {
             return None;
         }
+        let share = self.shares[k];
         let masked = SVector::<f64, NU>::from_fn(|j, _| {
             if point.free[j] {
                 weights[j] * share

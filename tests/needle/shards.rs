@@ -140,3 +140,33 @@ fn a_front_refuses_a_gate_level_that_is_not_positive_and_finite() {
     }
     let _ = std::fs::remove_dir_all(&scratch);
 }
+
+#[test]
+fn a_swing_up_refuses_mass_factors_that_are_not_two_positive_finite_numbers() {
+    for (factors, says) in [
+        ("1", "takes two factors"),
+        ("1,2,3", "takes two factors"),
+        ("0,1", "must be finite and > 0"),
+        ("1,-2", "must be finite and > 0"),
+        ("NaN,1", "must be finite and > 0"),
+        ("1,inf", "must be finite and > 0"),
+        ("a,1", "invalid value"),
+    ] {
+        let output = Command::new(example("acrobot"))
+            .args([
+                "swing-up",
+                "--duration",
+                "0.01",
+                &format!("--mass-scale={factors}"),
+            ])
+            .output()
+            .expect("the acrobot example runs (cargo test builds it)");
+        let err = String::from_utf8(output.stderr).expect("UTF-8");
+        assert!(
+            !output.status.success(),
+            "--mass-scale {factors} was accepted"
+        );
+        assert!(err.contains(says), "--mass-scale {factors}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}

@@ -400,7 +400,9 @@ impl<M, C> Simulator<'_, M, C> {
         M: ControlAffine<NX, NU>,
         L: ControlLaw<NX, NU> + ?Sized,
     {
-        if !law.has_curvature() {
+        // (Zero for a law without curvature, a cell without the policy's share and a
+        // closed gate: then σ is not needed either.)
+        if matches!(point.curvature, PolicyCurvature::Zero) {
             return;
         }
         let sigma = values.fields().tr_mul(rho) + point.control_gradient;
