@@ -3,7 +3,7 @@
 
 use crate::error::Error;
 use crate::sweep::ForwardSweeps;
-use crate::tape::{Operand, Tape, TapeBuilder};
+use crate::tape::{OnValues, Operand, Tape, TapeBuilder, masked};
 use crate::text::{self, ParameterValues, Source};
 use nalgebra::{SMatrix, SVector};
 use needle_core::derivatives::DerivativeStructure;
@@ -53,54 +53,69 @@ struct Definition {
     dynamics_terms: DynamicsTerms,
 }
 
-/// The outputs of `drift_and_fields` that f = g + h·u sums, those that are zero by the
-/// structure left out, as indices into the tape's values (or constants): each drift row
-/// (row, value), then each field's rows in order (input, row, value), then the terms
-/// whose field entry is a constant.
+/// The outputs of `drift_and_fields` that f = g + h·u sums, as the default
+/// `ControlAffine::dynamics` sums them: f = g, then hᵢ·uᵢ added input by input, row by
+/// row, leaving out the entries of h that are zero by the structure.
 #[derive(Debug)]
 struct DynamicsTerms {
-    drift: Vec<(u32, u32)>,
-    drift_constants: Vec<(u32, f64)>,
-    fields: Vec<(u32, u32, u32)>,
-    field_constants: Vec<(u32, u32, f64)>,
+    /// g, row by row (a row zero by the structure is the constant 0).
+    drift: Vec<Term>,
+    /// h's entries that are not zero by the structure, by input, then row:
+    /// (input, row, entry).
+    fields: Vec<(u32, u32, Term)>,
+}
+
+/// A term of f = g + h·u: a value of the tape or a constant.
+#[derive(Clone, Copy, Debug)]
+enum Term {
+    Value(u32),
+    Constant(f64),
+}
+
+impl From<Operand> for Term {
+    fn from(operand: Operand) -> Self {
+        match operand {
+            Operand::Value(v) => Term::Value(v),
+            Operand::Constant(c) => Term::Constant(c),
+        }
+    }
 }
 
 impl DynamicsTerms {
     fn new(tape: &Tape, nx: usize) -> Self {
-        let mut terms = DynamicsTerms {
-            drift: Vec::new(),
-            drift_constants: Vec::new(),
-            fields: Vec::new(),
-            field_constants: Vec::new(),
-        };
-        for (k, output) in tape.outputs().iter().enumerate() {
-            let (input, row) = ((k / nx) as u32, (k % nx) as u32);
-            match (input, *output) {
-                (_, Operand::Constant(0.0)) => {}
-                (0, Operand::Value(v)) => terms.drift.push((row, v)),
-                (0, Operand::Constant(c)) => terms.drift_constants.push((row, c)),
-                (_, Operand::Value(v)) => terms.fields.push((input - 1, row, v)),
-                (_, Operand::Constant(c)) => terms.field_constants.push((input - 1, row, c)),
-            }
-        }
-        terms
+        let outputs = tape.outputs();
+        let drift = outputs[..nx].iter().map(|&o| Term::from(o)).collect();
+        let fields = outputs[nx..]
+            .iter()
+            .enumerate()
+            .filter(|(_, output)| **output != Operand::Constant(0.0))
+            .map(|(k, &output)| ((k / nx) as u32, (k % nx) as u32, Term::from(output)))
+            .collect();
+        DynamicsTerms { drift, fields }
     }
+}
 
-    /// f = g + h·u from the tape's values over `f64`.
+/// f = g + h·u from the values of `drift_and_fields` over `f64`.
+struct SumDynamics<'a, const NX: usize, const NU: usize> {
+    terms: &'a DynamicsTerms,
+    u: [f64; NU],
+}
+
+impl<const NX: usize, const NU: usize> OnValues for SumDynamics<'_, NX, NU> {
+    type Output = [f64; NX];
+
     #[inline(always)]
-    fn sum<const NX: usize, const NU: usize>(&self, values: &[f64], u: &[f64; NU]) -> [f64; NX] {
+    fn on<const N: usize>(self, values: &[f64; N]) -> [f64; NX] {
+        let term = |t: Term| match t {
+            Term::Value(v) => values[masked::<N>(v as usize)],
+            Term::Constant(c) => c,
+        };
         let mut f = [0.0; NX];
-        for &(row, value) in &self.drift {
-            f[row as usize] = values[value as usize];
+        for (f, &t) in f.iter_mut().zip(&self.terms.drift) {
+            *f = term(t);
         }
-        for &(row, c) in &self.drift_constants {
-            f[row as usize] = c;
-        }
-        for &(input, row, value) in &self.fields {
-            f[row as usize] += values[value as usize] * u[input as usize];
-        }
-        for &(input, row, c) in &self.field_constants {
-            f[row as usize] += c * u[input as usize];
+        for &(input, row, t) in &self.terms.fields {
+            f[row as usize] += term(t) * self.u[input as usize];
         }
         f
     }
@@ -419,11 +434,13 @@ impl<const NX: usize, const NU: usize> ControlAffine<NX, NU> for RuntimeModel<NX
     fn dynamics<S: Scalar>(&self, x: &SVector<S, NX>, u: &SVector<S, NU>) -> SVector<S, NX> {
         let inner = &self.definition.inner;
         if S::NDERIV == 0 {
-            let u: [f64; NU] = std::array::from_fn(|i| u[i].re());
-            let f = inner.drift_and_fields.with_values_f64(
-                |k| x[k].re(),
-                |values| inner.dynamics_terms.sum::<NX, NU>(values, &u),
-            );
+            let sum = SumDynamics::<NX, NU> {
+                terms: &inner.dynamics_terms,
+                u: std::array::from_fn(|i| u[i].re()),
+            };
+            let f = inner
+                .drift_and_fields
+                .with_values_f64::<NX, _>(|k| x[k].re(), sum);
             if let Some(f) = f {
                 return SVector::from_fn(|row, _| S::from(f[row]));
             }
@@ -548,14 +565,93 @@ mod tests {
     #[test]
     fn the_sweeps_give_num_duals_derivatives_for_every_function() {
         let model: RuntimeModel<3, 1> = RuntimeModel::parse(EVERY_FUNCTION, &[("k", 1.7)]).unwrap();
+        assert_sweeps_match_num_dual(
+            &model,
+            &[[0.3, 0.4, 0.5], [0.45, 0.21, 1.3], [0.12, 0.9, 0.35]],
+        );
+    }
+
+    /// A model of `n` states whose values each depend on all of them through a chain
+    /// of `links` defines: its sweeps' scratch grows with `n` and `links`.
+    fn entangled(n: usize, links: usize) -> String {
+        let states: Vec<String> = (0..n).map(|k| format!("x{k}")).collect();
+        let mut defines = vec![format!(
+            "d0 = {}",
+            (0..n)
+                .map(|k| format!("x{k} * x{}", (k + 1) % n))
+                .collect::<Vec<_>>()
+                .join(" + ")
+        )];
+        for k in 1..=links {
+            defines.push(format!(
+                "d{k} = sin(d{}) * x{} + d{} * 0.5",
+                k - 1,
+                k % n,
+                k - 1
+            ));
+        }
+        let drift: Vec<String> = (0..n)
+            .map(|k| format!("x{k} = cos(d{links}) * x{k}"))
+            .collect();
+        format!(
+            "#[state({})] #[input(u)] #[define({})] #[drift({})] \
+             #[field(u: x0 = sqrt(1.0 + d{links} * d{links}))]",
+            states.join(", "),
+            defines.join(", "),
+            drift.join(", ")
+        )
+    }
+
+    /// The size class of an entangled model's sweeps, after checking them against
+    /// num-dual at two points.
+    fn checked_size_class<const NX: usize>(links: usize) -> usize {
+        let model: RuntimeModel<NX, 1> = RuntimeModel::parse(&entangled(NX, links), &[]).unwrap();
+        let x: [f64; NX] = std::array::from_fn(|k| 0.1 + 0.05 * k as f64);
+        let y: [f64; NX] = std::array::from_fn(|k| 0.3 - 0.04 * k as f64);
+        assert_sweeps_match_num_dual(&model, &[x, y]);
+        let sweeps = model.definition.inner.sweeps.as_ref().unwrap();
+        let (class, need) = sweeps.size_class_and_need();
+        // The top half of the class: a class half as long would not hold it.
+        assert!(
+            need > if class == 0 { 4096 } else { class / 2 },
+            "{need} of {class}"
+        );
+        class
+    }
+
+    /// The sweeps index their scratch modulo its size class's power of two, or (the
+    /// largest tapes) with every index checked: each class gives num-dual's
+    /// derivatives, on a model that fills more than half of it (an index past the
+    /// class would wrap onto another value).
+    #[test]
+    fn the_sweeps_give_num_duals_derivatives_in_every_size_class() {
+        let classes = [
+            checked_size_class::<1>(1),
+            checked_size_class::<2>(2),
+            checked_size_class::<2>(10),
+            checked_size_class::<3>(24),
+            checked_size_class::<4>(60),
+            checked_size_class::<6>(60),
+        ];
+        assert_eq!(classes, [16, 64, 256, 1024, 4096, 0]);
+    }
+
+    /// g and h bit for bit num-dual's real parts, the Jacobian entries to 1e-13 and the
+    /// second derivatives to 1e-12 (relative) of num-dual's over the same model, at
+    /// each of `points`.
+    fn assert_sweeps_match_num_dual<const NX: usize>(
+        model: &RuntimeModel<NX, 1>,
+        points: &[[f64; NX]],
+    ) {
         assert!(model.definition.inner.sweeps.is_some());
         let structure = model.derivative_structure().unwrap();
-        let pairs: Vec<(usize, usize)> = (0..3).flat_map(|i| (i..3).map(move |j| (i, j))).collect();
-        for x in [[0.3, 0.4, 0.5], [0.45, 0.21, 1.3], [0.12, 0.9, 0.35]] {
+        let pairs: Vec<(usize, usize)> =
+            (0..NX).flat_map(|i| (i..NX).map(move |j| (i, j))).collect();
+        for &x in points {
             let x = SVector::from(x);
             let mut jacobian = vec![0.0; structure.jacobian_entries.len()];
             let (g, h) = model.structured_derivatives_at(&x, &mut jacobian);
-            let reference = point_derivatives_by_ad(&model, &x);
+            let reference = point_derivatives_by_ad(model, &x);
             assert_eq!((g, h), (reference.drift, reference.fields), "at {x:?}");
             for (&(f, row, column), value) in structure.jacobian_entries.iter().zip(&jacobian) {
                 let expected = if f == 0 {
@@ -570,11 +666,11 @@ mod tests {
             }
             let mut second = vec![0.0; structure.second_derivative_entries.len()];
             model.structured_second_derivatives_at(&x, &mut second);
-            let mut dense = vec![0.0; pairs.len() * 2 * 3];
+            let mut dense = vec![0.0; pairs.len() * 2 * NX];
             model.pair_second_derivatives_at(&x, &pairs, &mut dense);
             for (&(i, j, f, c), value) in structure.second_derivative_entries.iter().zip(&second) {
                 let p = pairs.iter().position(|&q| q == (i, j)).unwrap();
-                let expected = dense[(p * 2 + f) * 3 + c];
+                let expected = dense[(p * 2 + f) * NX + c];
                 assert!(
                     (value - expected).abs() <= 1e-12 * (1.0 + expected.abs()),
                     "∂²F{f}[{c}]/∂x{i}∂x{j} at {x:?}: {value} vs {expected}"

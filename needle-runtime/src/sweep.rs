@@ -16,7 +16,7 @@
 //! The values are the real parts of a num-dual evaluation bit for bit; the derivatives
 //! agree with num-dual's to rounding (the same chain rule, summed in another order).
 
-use crate::tape::{Instruction, Operand, Tape};
+use crate::tape::{Instruction, Operand, Tape, masked};
 use needle_core::derivatives::DerivativeStructure;
 use needle_dsl::resolve::Op;
 use std::cell::RefCell;
@@ -112,7 +112,14 @@ pub(crate) struct ForwardSweeps {
     jacobian_slots: Vec<u32>,
     /// Per second-derivative entry of the structure, its second slot.
     second_slots: Vec<u32>,
+    /// The power of two every scratch slice is as long as (values, partials, tangent
+    /// and second slots), at least 16; 0 above [`LARGEST_MASKED`].
+    size_class: usize,
 }
+
+/// The largest size class the sweeps index without bounds checks; a larger tape's
+/// scratch is as long as it needs, each index checked.
+const LARGEST_MASKED: usize = 4096;
 
 /// The values, partials and derivatives of one evaluation; one per thread, grown to the
 /// largest tape it has evaluated (no allocation once warm).
@@ -146,6 +153,16 @@ impl ForwardSweeps {
             structure.jacobian_entries,
             structure.second_derivative_entries,
         )
+    }
+
+    /// The size class and the longest scratch slice the sweeps need (for the tests).
+    #[cfg(test)]
+    pub(crate) fn size_class_and_need(&self) -> (usize, usize) {
+        let need = self
+            .value_count
+            .max(2 + self.tangents.len())
+            .max(1 + self.seconds.len());
+        (self.size_class, need)
     }
 
     /// The sweeps of a cost's tape (one output, ℓ or m) for its gradient (every state)
@@ -187,14 +204,16 @@ impl ForwardSweeps {
         let mut tangents = Vec::new();
         for (r, instruction) in instructions.iter().enumerate() {
             for k in states(depends[r]) {
+                // A state's derivative in itself is the seed: the slot that holds 1.
+                if let Instruction::State(_) = instruction {
+                    tangent_slot[r * nx + k] = ONE;
+                    continue;
+                }
                 let slot = |operand: Option<u32>| match operand {
                     Some(a) => tangent_slot[a as usize * nx + k],
                     None => ZERO,
                 };
-                let (a, b) = match instruction {
-                    Instruction::State(_) => (ONE, ZERO),
-                    _ => (slot(operands[r][0]), slot(operands[r][1])),
-                };
+                let (a, b) = (slot(operands[r][0]), slot(operands[r][1]));
                 tangent_slot[r * nx + k] = 2 + tangents.len() as u32;
                 tangents.push(TangentEntry {
                     instruction: r as u32,
@@ -268,7 +287,17 @@ impl ForwardSweeps {
                 second_slots.push(output_value(f, c).map_or(ZERO, |o| second_slot[o]));
             }
         }
+        let largest = n.max(2 + tangents.len()).max(1 + seconds.len());
+        let size_class = match largest.next_power_of_two().max(16) {
+            16 => 16,
+            32 | 64 => 64,
+            128 | 256 => 256,
+            512 | 1024 => 1024,
+            2048 | LARGEST_MASKED => LARGEST_MASKED,
+            _ => 0,
+        };
         Some(ForwardSweeps {
+            size_class,
             value_count: n,
             tangents,
             seconds,
@@ -297,7 +326,33 @@ impl ForwardSweeps {
         })
     }
 
+    /// [`evaluate`](Self::evaluate) in `scratch`, its slices as long as the sweeps'
+    /// size class: a power of two up to [`LARGEST_MASKED`] (indexed without bounds
+    /// checks), else exactly as long as needed.
     fn evaluate_in(
+        &self,
+        scratch: &mut Scratch,
+        tape: &Tape,
+        x: &[f64],
+        jacobian: &mut [f64],
+        second: Option<&mut [f64]>,
+        out: impl FnMut(usize, f64),
+    ) {
+        match self.size_class {
+            16 => self.evaluate_sized::<16>(scratch, tape, x, jacobian, second, out),
+            64 => self.evaluate_sized::<64>(scratch, tape, x, jacobian, second, out),
+            256 => self.evaluate_sized::<256>(scratch, tape, x, jacobian, second, out),
+            1024 => self.evaluate_sized::<1024>(scratch, tape, x, jacobian, second, out),
+            LARGEST_MASKED => {
+                self.evaluate_sized::<LARGEST_MASKED>(scratch, tape, x, jacobian, second, out)
+            }
+            _ => self.evaluate_sized::<0>(scratch, tape, x, jacobian, second, out),
+        }
+    }
+
+    /// [`evaluate_in`](Self::evaluate_in) for the size class `N` (0: unmasked).
+    #[inline(always)]
+    fn evaluate_sized<const N: usize>(
         &self,
         scratch: &mut Scratch,
         tape: &Tape,
@@ -306,10 +361,11 @@ impl ForwardSweeps {
         second: Option<&mut [f64]>,
         mut out: impl FnMut(usize, f64),
     ) {
+        let at = masked::<N>;
         if second.is_some() {
-            self.tangents_in::<true>(scratch, tape, x);
+            self.tangents_in::<true, N>(scratch, tape, x);
         } else {
-            self.tangents_in::<false>(scratch, tape, x);
+            self.tangents_in::<false, N>(scratch, tape, x);
         }
         let Scratch {
             values,
@@ -318,68 +374,88 @@ impl ForwardSweeps {
             tangents,
             seconds,
         } = scratch;
+        let values = &values[..self.length::<N>(self.value_count)];
+        let tangents = &tangents[..self.length::<N>(2 + self.tangents.len())];
         for (k, output) in self.outputs.iter().enumerate() {
             out(
                 k,
                 match *output {
-                    Operand::Value(o) => values[o as usize],
+                    Operand::Value(o) => values[at(o as usize)],
                     Operand::Constant(c) => c,
                 },
             );
         }
         for (entry, &slot) in jacobian.iter_mut().zip(&self.jacobian_slots) {
-            *entry = tangents[slot as usize];
+            *entry = tangents[at(slot as usize)];
         }
         let Some(second) = second else {
             return;
         };
-        grow(seconds, 1 + self.seconds.len(), 0.0);
-        let seconds = &mut seconds[..1 + self.seconds.len()];
+        let length = self.length::<N>(1 + self.seconds.len());
+        grow(seconds, length, 0.0);
+        let seconds = &mut seconds[..length];
+        let first_partials = &first_partials[..self.length::<N>(self.value_count)];
+        let second_partials = &second_partials[..self.length::<N>(self.value_count)];
         seconds[0] = 0.0;
         for (e, entry) in self.seconds.iter().enumerate() {
-            let [pa, pb] = first_partials[entry.instruction as usize];
-            let [paa, pab, pbb] = second_partials[entry.instruction as usize];
-            let t = |slot: u32| tangents[slot as usize];
+            let [pa, pb] = first_partials[at(entry.instruction as usize)];
+            let [paa, pab, pbb] = second_partials[at(entry.instruction as usize)];
+            let t = |slot: u32| tangents[at(slot as usize)];
             let (a_i, a_j, b_i, b_j) = (t(entry.a_i), t(entry.a_j), t(entry.b_i), t(entry.b_j));
-            seconds[1 + e] = pa * seconds[entry.a as usize]
-                + pb * seconds[entry.b as usize]
+            seconds[at(1 + e)] = pa * seconds[at(entry.a as usize)]
+                + pb * seconds[at(entry.b as usize)]
                 + paa * (a_i * a_j)
                 + pab * (a_i * b_j + a_j * b_i)
                 + pbb * (b_i * b_j);
         }
         for (value, &slot) in second.iter_mut().zip(&self.second_slots) {
-            *value = seconds[slot as usize];
+            *value = seconds[at(slot as usize)];
         }
     }
 
+    /// How long a scratch slice of `needed` entries is in the size class `N`.
+    #[inline(always)]
+    fn length<const N: usize>(&self, needed: usize) -> usize {
+        if N == 0 { needed } else { N }
+    }
+
     /// Every value, its partials (the second ones if `SECOND`) and its tangent entries
-    /// at `x`, into `scratch`.
-    fn tangents_in<const SECOND: bool>(&self, scratch: &mut Scratch, tape: &Tape, x: &[f64]) {
-        let n = self.value_count;
+    /// at `x`, into `scratch`, in the size class `N`.
+    #[inline(always)]
+    fn tangents_in<const SECOND: bool, const N: usize>(
+        &self,
+        scratch: &mut Scratch,
+        tape: &Tape,
+        x: &[f64],
+    ) {
+        let at = masked::<N>;
+        let n = self.length::<N>(self.value_count);
+        let tangent_count = self.length::<N>(2 + self.tangents.len());
         grow(&mut scratch.values, n, 0.0);
         grow(&mut scratch.first_partials, n, [0.0; 2]);
         if SECOND {
             grow(&mut scratch.second_partials, n, [0.0; 3]);
         }
-        grow(&mut scratch.tangents, 2 + self.tangents.len(), 0.0);
+        grow(&mut scratch.tangents, tangent_count, 0.0);
         let second_partials: &mut [SecondPartials] = if SECOND {
             &mut scratch.second_partials[..n]
         } else {
             &mut []
         };
-        tape.evaluate_with_partials::<SECOND>(
+        tape.evaluate_with_partials::<SECOND, N>(
             x,
             &mut scratch.values[..n],
             &mut scratch.first_partials[..n],
             second_partials,
         );
         let partials = &scratch.first_partials[..n];
-        let tangents = &mut scratch.tangents[..2 + self.tangents.len()];
-        tangents[ZERO as usize] = 0.0;
-        tangents[ONE as usize] = 1.0;
+        let tangents = &mut scratch.tangents[..tangent_count];
+        tangents[at(ZERO as usize)] = 0.0;
+        tangents[at(ONE as usize)] = 1.0;
         for (e, entry) in self.tangents.iter().enumerate() {
-            let [pa, pb] = partials[entry.instruction as usize];
-            tangents[2 + e] = pa * tangents[entry.a as usize] + pb * tangents[entry.b as usize];
+            let [pa, pb] = partials[at(entry.instruction as usize)];
+            tangents[at(2 + e)] =
+                pa * tangents[at(entry.a as usize)] + pb * tangents[at(entry.b as usize)];
         }
     }
 }

@@ -85,9 +85,9 @@ pub struct Tape {
     /// evaluation over `f64` (one dispatch per instruction), without the leading
     /// state reads.
     flat: Vec<Flat>,
-    /// The state each leading [`Instruction::State`] reads: the tape's first values,
-    /// copied in without a dispatch each.
-    states_read: Vec<u32>,
+    /// How many states the tape's expressions take: its first values are those states,
+    /// in order (every one, read or not), copied in without a dispatch each.
+    state_count: usize,
 }
 
 /// An [`Instruction`] as the `f64` evaluation runs it: one variant per operation.
@@ -181,6 +181,33 @@ impl<const N: usize> ValueSlots for Masked<'_, N> {
     }
 }
 
+/// Index `i` into a slice exactly `N` long for a power of two `N` (`i` modulo `N`: the
+/// compiler drops the bounds check), or `i` itself for `N` = 0 (a slice of any length,
+/// checked).
+#[inline(always)]
+pub(crate) const fn masked<const N: usize>(i: usize) -> usize {
+    if N == 0 { i } else { i % N }
+}
+
+/// What an evaluation over `f64` on the stack hands the tape's values to: a closure of
+/// the values as a slice, or a type that reads them as an array of a power-of-two
+/// length `N`, indexing it with [`masked`] (without bounds checks; a closure cannot be
+/// generic over `N`).
+pub(crate) trait OnValues {
+    /// What it makes of the values.
+    type Output;
+    /// Reads the values.
+    fn on<const N: usize>(self, values: &[f64; N]) -> Self::Output;
+}
+
+impl<R, F: FnOnce(&[f64]) -> R> OnValues for F {
+    type Output = R;
+    #[inline(always)]
+    fn on<const N: usize>(self, values: &[f64; N]) -> R {
+        self(values)
+    }
+}
+
 /// Compiles expressions into a [`Tape`]: the states they read, the defines they use
 /// (each once), then the expressions themselves.
 pub struct TapeBuilder<'a> {
@@ -220,7 +247,7 @@ impl<'a> TapeBuilder<'a> {
     /// The tape of every output added, a sine and a cosine of the same value fused
     /// into one evaluation.
     pub fn finish(mut self) -> Tape {
-        self.tape.read_states_first();
+        self.tape.place_states_first(self.states.len());
         self.tape.fuse_sines_and_cosines();
         self.tape.flatten();
         self.tape
@@ -442,40 +469,36 @@ fn unary<S: Scalar>(func: Func, a: S) -> S {
 }
 
 impl Tape {
-    /// The leading state reads and the `f64` form of the rest.
+    /// The `f64` form of the instructions after the leading states.
     fn flatten(&mut self) {
-        self.states_read = self
-            .instructions
-            .iter()
-            .map_while(|i| match i {
-                Instruction::State(k) => Some(*k),
-                _ => None,
-            })
-            .collect();
-        self.flat = self.instructions[self.states_read.len()..]
+        self.flat = self.instructions[self.state_count..]
             .iter()
             .map(|&i| Flat::from(i))
             .collect();
     }
 
-    /// Moves every state read to the front of the tape (in their order), the other
-    /// instructions keeping theirs: a state read has no operand, so every instruction
-    /// still follows its operands, and each value is the same.
-    fn read_states_first(&mut self) {
+    /// Puts the `state_count` states in the tape's first values, state k in value k
+    /// (read by the expressions or not), the other instructions after them in their
+    /// order: a state read has no operand, so every instruction still follows its
+    /// operands, and each value is the same.
+    fn place_states_first(&mut self, state_count: usize) {
         let n = self.instructions.len();
-        let is_state = |i: &Instruction| matches!(i, Instruction::State(_));
-        let order: Vec<usize> = (0..n)
-            .filter(|&i| is_state(&self.instructions[i]))
-            .chain((0..n).filter(|&i| !is_state(&self.instructions[i])))
+        let others: Vec<usize> = (0..n)
+            .filter(|&i| !matches!(self.instructions[i], Instruction::State(_)))
             .collect();
         let mut place = vec![0u32; n];
-        for (new, &old) in order.iter().enumerate() {
-            place[old] = new as u32;
+        for (old, instruction) in self.instructions.iter().enumerate() {
+            if let Instruction::State(k) = instruction {
+                place[old] = *k;
+            }
+        }
+        for (rank, &old) in others.iter().enumerate() {
+            place[old] = (state_count + rank) as u32;
         }
         let moved = |a: u32| place[a as usize];
-        self.instructions = order
-            .iter()
-            .map(|&old| match self.instructions[old] {
+        let states = (0..state_count as u32).map(Instruction::State);
+        self.instructions = states
+            .chain(others.iter().map(|&old| match self.instructions[old] {
                 Instruction::State(k) => Instruction::State(k),
                 Instruction::Lift(c) => Instruction::Lift(c),
                 Instruction::Neg(a) => Instruction::Neg(moved(a)),
@@ -499,8 +522,9 @@ impl Tape {
                     sine: moved(sine),
                 },
                 Instruction::Written => Instruction::Written,
-            })
+            }))
             .collect();
+        self.state_count = state_count;
         for output in &mut self.outputs {
             if let Operand::Value(i) = output {
                 *i = moved(*i);
@@ -568,38 +592,43 @@ impl Tape {
     /// gives g and h.
     ///
     /// The partials go to `first` ([φₐ, φ_b]) and, if `SECOND`, to `second`
-    /// ([φₐₐ, φₐ_b, φ_bb]); a first-order evaluation computes no second partial.
-    pub(crate) fn evaluate_with_partials<const SECOND: bool>(
+    /// ([φₐₐ, φₐ_b, φ_bb]); a first-order evaluation computes no second partial. A state
+    /// read has no partials written (its derivative is the seed itself).
+    ///
+    /// `N` is 0 for slices of any length at least the tape's, or a power of two for
+    /// slices exactly `N` long, indexed modulo `N` without a bounds check
+    /// ([`masked`]).
+    pub(crate) fn evaluate_with_partials<const SECOND: bool, const N: usize>(
         &self,
         x: &[f64],
         values: &mut [f64],
         first: &mut [FirstPartials],
         second: &mut [SecondPartials],
     ) {
+        let at = masked::<N>;
         let mut store = |i: usize, partial: [f64; 5]| {
             let [pa, pb, paa, pab, pbb] = partial;
-            first[i] = [pa, pb];
+            first[at(i)] = [pa, pb];
             if SECOND {
-                second[i] = [paa, pab, pbb];
+                second[at(i)] = [paa, pab, pbb];
             }
         };
-        let read = self.states_read.len();
-        for (i, &k) in self.states_read.iter().enumerate() {
-            values[i] = x[k as usize];
-            store(i, [1.0, 0.0, 0.0, 0.0, 0.0]);
+        let read = self.state_count;
+        for (value, &state) in values[..read].iter_mut().zip(x) {
+            *value = state;
         }
         for (i, instruction) in (read..).zip(&self.flat) {
-            let v = |j: u32| values[j as usize];
+            let v = |j: u32| values[at(j as usize)];
             let (value, partial) = match *instruction {
                 Flat::SineAndCosine(argument, cosine) => {
                     let (sine, cos) = v(argument).sin_cos();
-                    values[cosine as usize] = cos;
+                    values[at(cosine as usize)] = cos;
                     store(cosine as usize, [-sine, 0.0, -cos, 0.0, 0.0]);
                     (sine, [cos, 0.0, -sine, 0.0, 0.0])
                 }
                 Flat::CosineAndSine(argument, sine) => {
                     let (sin, cosine) = v(argument).sin_cos();
-                    values[sine as usize] = sin;
+                    values[at(sine as usize)] = sin;
                     store(sine as usize, [cosine, 0.0, -sin, 0.0, 0.0]);
                     (cosine, [-sin, 0.0, -cosine, 0.0, 0.0])
                 }
@@ -728,7 +757,7 @@ impl Tape {
                     )
                 }
             };
-            values[i] = value;
+            values[at(i)] = value;
             store(i, partial);
         }
     }
@@ -738,12 +767,13 @@ impl Tape {
         self.outputs.len()
     }
 
-    /// How many instructions the tape runs.
+    /// How many values the tape holds: its states (every one), then one per
+    /// instruction it runs.
     pub fn len(&self) -> usize {
         self.instructions.len()
     }
 
-    /// Whether the tape runs no instruction (every output constant).
+    /// Whether the tape holds no value (no state and every output constant).
     pub fn is_empty(&self) -> bool {
         self.instructions.is_empty()
     }
@@ -755,9 +785,9 @@ impl Tape {
     #[inline]
     pub fn evaluate<S: Scalar>(&self, x: &[S], mut out: impl FnMut(usize, S)) {
         if S::NDERIV == 0 {
-            let written = self.with_values_f64(
+            let written = self.with_values_f64::<0, _>(
                 |k| x[k].re(),
-                |values| {
+                |values: &[f64]| {
                     for (k, output) in self.outputs.iter().enumerate() {
                         out(k, S::from(self.output_f64(*output, values)));
                     }
@@ -800,26 +830,28 @@ impl Tape {
 
     /// The tape's values over `f64` on the stack (in the smallest of three sizes that
     /// holds them: zeroing them is part of the cost of a short tape), handed to
-    /// `then`; `None` for a tape longer than [`STACK_VALUES`].
+    /// `then`; `None` for a tape longer than [`STACK_VALUES`]. `NX` is the tape's
+    /// state count where the caller knows it at compile time (the states are then
+    /// copied in an unrolled loop), or 0 for any.
     #[inline]
-    pub(crate) fn with_values_f64<R>(
+    pub(crate) fn with_values_f64<const NX: usize, T: OnValues>(
         &self,
         x: impl Fn(usize) -> f64,
-        then: impl FnOnce(&[f64]) -> R,
-    ) -> Option<R> {
+        then: T,
+    ) -> Option<T::Output> {
         let len = self.instructions.len();
         if len <= STACK_VALUES / 4 {
             let values = &mut [0.0; STACK_VALUES / 4];
-            self.values_f64_on_stack(x, values);
-            Some(then(values))
+            self.values_f64_on_stack::<NX, _>(x, values);
+            Some(then.on(values))
         } else if len <= STACK_VALUES / 2 {
             let values = &mut [0.0; STACK_VALUES / 2];
-            self.values_f64_on_stack(x, values);
-            Some(then(values))
+            self.values_f64_on_stack::<NX, _>(x, values);
+            Some(then.on(values))
         } else if len <= STACK_VALUES {
             let values = &mut [0.0; STACK_VALUES];
-            self.values_f64_on_stack(x, values);
-            Some(then(values))
+            self.values_f64_on_stack::<NX, _>(x, values);
+            Some(then.on(values))
         } else {
             None
         }
@@ -829,26 +861,42 @@ impl Tape {
     #[inline]
     fn values_f64(&self, x: impl Fn(usize) -> f64, values: &mut [f64]) {
         let values = &mut values[..self.instructions.len()];
-        self.run_f64(x, values);
+        self.run_f64::<0, _>(x, values);
     }
 
     /// Every value of the tape over `f64` into a stack array of `N` ≥ its length: the
     /// indices masked to the power of two `N` need no bounds checks (a tape's operands
     /// precede it, so masking changes none of them).
     #[inline]
-    fn values_f64_on_stack<const N: usize>(&self, x: impl Fn(usize) -> f64, values: &mut [f64; N]) {
+    fn values_f64_on_stack<const NX: usize, const N: usize>(
+        &self,
+        x: impl Fn(usize) -> f64,
+        values: &mut [f64; N],
+    ) {
         const { assert!(N.is_power_of_two()) };
         debug_assert!(self.instructions.len() <= N);
-        self.run_f64(x, &mut Masked(values));
+        self.run_f64::<NX, _>(x, &mut Masked(values));
     }
 
-    /// The instructions over `f64`, each value written to its index in `values`.
+    /// The instructions over `f64`, each value written to its index in `values`; the
+    /// states first, `NX` of them (0: the tape's count, known only at run time).
     #[inline(always)]
-    fn run_f64<V: ValueSlots + ?Sized>(&self, x: impl Fn(usize) -> f64, values: &mut V) {
-        for (i, &k) in self.states_read.iter().enumerate() {
-            values.set(i, x(k as usize));
+    fn run_f64<const NX: usize, V: ValueSlots + ?Sized>(
+        &self,
+        x: impl Fn(usize) -> f64,
+        values: &mut V,
+    ) {
+        if NX == 0 {
+            for k in 0..self.state_count {
+                values.set(k, x(k));
+            }
+        } else {
+            debug_assert_eq!(NX, self.state_count);
+            for k in 0..NX {
+                values.set(k, x(k));
+            }
         }
-        for (i, instruction) in (self.states_read.len()..).zip(&self.flat) {
+        for (i, instruction) in (self.state_count..).zip(&self.flat) {
             let v = |j: u32| values.get(j as usize);
             let value = match *instruction {
                 Flat::State(k) => x(k as usize),
@@ -1001,8 +1049,8 @@ mod tests {
 
     /// a·1, 1·a, a/1 and a − 0 are a itself, over f64 (−0, NaN, ±∞ included) and over
     /// dual numbers, and take no instruction; a + 0 (which makes −0 into +0) and a − (−0)
-    /// stay. The states are read first, each once, however late an expression reads
-    /// one.
+    /// stay. State k is the tape's value k, whatever order the expressions read them
+    /// in.
     #[test]
     fn the_identities_of_a_constant_take_no_instruction_and_change_no_bit() {
         let state = |k| Box::new(Node::State(k));
@@ -1023,13 +1071,13 @@ mod tests {
         assert_eq!(
             tape.instructions,
             vec![
-                Instruction::State(1),
                 Instruction::State(0),
-                Instruction::BinaryConstant(Op::Add, 0, 0.0),
-                Instruction::BinaryConstant(Op::Sub, 1, -0.0),
+                Instruction::State(1),
+                Instruction::BinaryConstant(Op::Add, 1, 0.0),
+                Instruction::BinaryConstant(Op::Sub, 0, -0.0),
             ]
         );
-        assert_eq!(tape.states_read, vec![1, 0]);
+        assert_eq!(tape.state_count, 2);
         for (a, b) in [
             (-0.0, -0.0),
             (f64::NAN, 1.5),
