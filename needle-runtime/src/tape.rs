@@ -8,6 +8,7 @@ use needle_core::Scalar;
 use needle_core::cost::{wrap, wrap_angle};
 use needle_dsl::resolve::{Func, Node, Op};
 use smallvec::SmallVec;
+use std::cell::Cell;
 
 /// How many values an evaluation keeps on the stack; a longer tape spills its values
 /// to the heap (one allocation per evaluation; `tests/allocations.rs` fails if a step
@@ -147,37 +148,6 @@ impl From<Instruction> for Flat {
             Instruction::Powf(a, p) => Flat::Powf(a, p),
             Instruction::PowfValue(a, p) => Flat::PowfValue(a, p),
         }
-    }
-}
-
-/// Where an evaluation over `f64` keeps its values.
-trait ValueSlots {
-    fn get(&self, i: usize) -> f64;
-    fn set(&mut self, i: usize, value: f64);
-}
-
-impl ValueSlots for [f64] {
-    #[inline(always)]
-    fn get(&self, i: usize) -> f64 {
-        self[i]
-    }
-    #[inline(always)]
-    fn set(&mut self, i: usize, value: f64) {
-        self[i] = value;
-    }
-}
-
-/// A stack array of a power-of-two length, indexed modulo its length (no bounds check).
-struct Masked<'a, const N: usize>(&'a mut [f64; N]);
-
-impl<const N: usize> ValueSlots for Masked<'_, N> {
-    #[inline(always)]
-    fn get(&self, i: usize) -> f64 {
-        self.0[i % N]
-    }
-    #[inline(always)]
-    fn set(&mut self, i: usize, value: f64) {
-        self.0[i % N] = value;
     }
 }
 
@@ -861,7 +831,7 @@ impl Tape {
     #[inline]
     fn values_f64(&self, x: impl Fn(usize) -> f64, values: &mut [f64]) {
         let values = &mut values[..self.instructions.len()];
-        self.run_f64::<0, _>(x, values);
+        self.run_f64::<0, 0>(x, values);
     }
 
     /// Every value of the tape over `f64` into a stack array of `N` ≥ its length: the
@@ -875,29 +845,29 @@ impl Tape {
     ) {
         const { assert!(N.is_power_of_two()) };
         debug_assert!(self.instructions.len() <= N);
-        self.run_f64::<NX, _>(x, &mut Masked(values));
+        self.run_f64::<NX, N>(x, values);
     }
 
     /// The instructions over `f64`, each value written to its index in `values`; the
     /// states first, `NX` of them (0: the tape's count, known only at run time).
+    /// `values` is `N` long, indexed with [`masked`] (or, for `N` = 0, at least the
+    /// tape's length); each instruction writes the next value in order, its operands
+    /// read back through shared cells.
     #[inline(always)]
-    fn run_f64<const NX: usize, V: ValueSlots + ?Sized>(
+    fn run_f64<const NX: usize, const N: usize>(
         &self,
         x: impl Fn(usize) -> f64,
-        values: &mut V,
+        values: &mut [f64],
     ) {
-        if NX == 0 {
-            for k in 0..self.state_count {
-                values.set(k, x(k));
-            }
-        } else {
-            debug_assert_eq!(NX, self.state_count);
-            for k in 0..NX {
-                values.set(k, x(k));
-            }
+        let values = Cell::from_mut(values).as_slice_of_cells();
+        let count = if NX == 0 { self.state_count } else { NX };
+        debug_assert_eq!(count, self.state_count);
+        for (k, value) in values[..count].iter().enumerate() {
+            value.set(x(k));
         }
-        for (i, instruction) in (self.state_count..).zip(&self.flat) {
-            let v = |j: u32| values.get(j as usize);
+        let v = |j: u32| values[masked::<N>(j as usize)].get();
+        let set = |j: u32, value: f64| values[masked::<N>(j as usize)].set(value);
+        for (slot, instruction) in values[count..].iter().zip(&self.flat) {
             let value = match *instruction {
                 Flat::State(k) => x(k as usize),
                 Flat::Lift(c) => c,
@@ -917,12 +887,12 @@ impl Tape {
                 Flat::Unary(func, a) => call_f64(func, &[v(a)]),
                 Flat::SineAndCosine(argument, cosine) => {
                     let (sine, cos) = v(argument).sin_cos();
-                    values.set(cosine as usize, cos);
+                    set(cosine, cos);
                     sine
                 }
                 Flat::CosineAndSine(argument, sine) => {
                     let (sin, cosine) = v(argument).sin_cos();
-                    values.set(sine as usize, sin);
+                    set(sine, sin);
                     cosine
                 }
                 Flat::Written => continue,
@@ -931,7 +901,7 @@ impl Tape {
                 Flat::Powf(a, p) => v(a).powf(p),
                 Flat::PowfValue(a, p) => (v(p) * v(a).ln()).exp(),
             };
-            values.set(i, value);
+            slot.set(value);
         }
     }
 
