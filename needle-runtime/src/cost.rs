@@ -235,7 +235,7 @@ fn swept_gradient<const NX: usize>(
     x: &SVector<f64, NX>,
 ) -> SVector<f64, NX> {
     let mut gradient = SVector::<f64, NX>::zeros();
-    sweeps.evaluate(tape, x.as_slice(), gradient.as_mut_slice(), None, |_, _| {});
+    sweeps.evaluate(tape, &x.data.0[0], gradient.as_mut_slice(), None, |_, _| {});
     gradient
 }
 
@@ -254,7 +254,7 @@ fn swept_gradient_hessian<const NX: usize>(
     let second = &mut second.as_mut_slice()[..pairs.len()];
     sweeps.evaluate(
         tape,
-        x.as_slice(),
+        &x.data.0[0],
         gradient.as_mut_slice(),
         Some(second),
         |_, _| {},

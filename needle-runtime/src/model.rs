@@ -520,7 +520,7 @@ impl<const NX: usize, const NU: usize> RuntimeModel<NX, NU> {
         if let Some(sweeps) = &inner.sweeps {
             sweeps.evaluate(
                 &inner.drift_and_fields,
-                x.as_slice(),
+                &x.data.0[0],
                 jacobian,
                 second,
                 |k, value| {

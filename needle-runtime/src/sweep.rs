@@ -106,8 +106,9 @@ pub(crate) struct ForwardSweeps {
     value_count: usize,
     tangents: Vec<TangentEntry>,
     seconds: Vec<SecondEntry>,
-    /// Per output of the tape: its value's index, or its constant.
-    outputs: Vec<Operand>,
+    /// Per output of the tape that is not the constant +0: its index and its value's
+    /// index or its constant.
+    outputs: Vec<(u32, Operand)>,
     /// Per Jacobian entry of the structure, its tangent slot.
     jacobian_slots: Vec<u32>,
     /// Per second-derivative entry of the structure, its second slot.
@@ -301,19 +302,25 @@ impl ForwardSweeps {
             value_count: n,
             tangents,
             seconds,
-            outputs,
+            outputs: outputs
+                .iter()
+                .enumerate()
+                .filter(|(_, output)| !matches!(output, Operand::Constant(c) if c.to_bits() == 0))
+                .map(|(k, &output)| (k as u32, output))
+                .collect(),
             jacobian_slots,
             second_slots,
         })
     }
 
-    /// The tape's outputs at `x` into `out(k, value)`, the structure's Jacobian entries
+    /// The tape's outputs at `x` into `out(k, value)` (every output k but those that are
+    /// the constant +0, which the caller has in place), the structure's Jacobian entries
     /// into `jacobian` (as many as it is long) and, if given, its second derivatives
     /// into `second`, in order: one evaluation of the tape for all three.
-    pub(crate) fn evaluate(
+    pub(crate) fn evaluate<const NX: usize>(
         &self,
         tape: &Tape,
-        x: &[f64],
+        x: &[f64; NX],
         jacobian: &mut [f64],
         second: Option<&mut [f64]>,
         out: impl FnMut(usize, f64),
@@ -322,50 +329,53 @@ impl ForwardSweeps {
             Ok(mut scratch) => self.evaluate_in(&mut scratch, tape, x, jacobian, second, out),
             // Only if an evaluation is already running on this thread (it never calls
             // another): its own scratch, allocated.
-            Err(_) => self.evaluate_in(&mut Scratch::default(), tape, x, jacobian, second, out),
+            Err(_) => {
+                let mut scratch = Scratch::default();
+                self.evaluate_in(&mut scratch, tape, x, jacobian, second, out)
+            }
         })
     }
 
     /// [`evaluate`](Self::evaluate) in `scratch`, its slices as long as the sweeps'
     /// size class: a power of two up to [`LARGEST_MASKED`] (indexed without bounds
     /// checks), else exactly as long as needed.
-    fn evaluate_in(
+    fn evaluate_in<const NX: usize>(
         &self,
         scratch: &mut Scratch,
         tape: &Tape,
-        x: &[f64],
+        x: &[f64; NX],
         jacobian: &mut [f64],
         second: Option<&mut [f64]>,
         out: impl FnMut(usize, f64),
     ) {
         match self.size_class {
-            16 => self.evaluate_sized::<16>(scratch, tape, x, jacobian, second, out),
-            64 => self.evaluate_sized::<64>(scratch, tape, x, jacobian, second, out),
-            256 => self.evaluate_sized::<256>(scratch, tape, x, jacobian, second, out),
-            1024 => self.evaluate_sized::<1024>(scratch, tape, x, jacobian, second, out),
+            16 => self.evaluate_sized::<NX, 16>(scratch, tape, x, jacobian, second, out),
+            64 => self.evaluate_sized::<NX, 64>(scratch, tape, x, jacobian, second, out),
+            256 => self.evaluate_sized::<NX, 256>(scratch, tape, x, jacobian, second, out),
+            1024 => self.evaluate_sized::<NX, 1024>(scratch, tape, x, jacobian, second, out),
             LARGEST_MASKED => {
-                self.evaluate_sized::<LARGEST_MASKED>(scratch, tape, x, jacobian, second, out)
+                self.evaluate_sized::<NX, LARGEST_MASKED>(scratch, tape, x, jacobian, second, out)
             }
-            _ => self.evaluate_sized::<0>(scratch, tape, x, jacobian, second, out),
+            _ => self.evaluate_sized::<NX, 0>(scratch, tape, x, jacobian, second, out),
         }
     }
 
     /// [`evaluate_in`](Self::evaluate_in) for the size class `N` (0: unmasked).
     #[inline(always)]
-    fn evaluate_sized<const N: usize>(
+    fn evaluate_sized<const NX: usize, const N: usize>(
         &self,
         scratch: &mut Scratch,
         tape: &Tape,
-        x: &[f64],
+        x: &[f64; NX],
         jacobian: &mut [f64],
         second: Option<&mut [f64]>,
         mut out: impl FnMut(usize, f64),
     ) {
         let at = masked::<N>;
         if second.is_some() {
-            self.tangents_in::<true, N>(scratch, tape, x);
+            self.tangents_in::<NX, true, N>(scratch, tape, x);
         } else {
-            self.tangents_in::<false, N>(scratch, tape, x);
+            self.tangents_in::<NX, false, N>(scratch, tape, x);
         }
         let Scratch {
             values,
@@ -376,10 +386,10 @@ impl ForwardSweeps {
         } = scratch;
         let values = &values[..self.length::<N>(self.value_count)];
         let tangents = &tangents[..self.length::<N>(2 + self.tangents.len())];
-        for (k, output) in self.outputs.iter().enumerate() {
+        for &(k, output) in &self.outputs {
             out(
-                k,
-                match *output {
+                k as usize,
+                match output {
                     Operand::Value(o) => values[at(o as usize)],
                     Operand::Constant(c) => c,
                 },
@@ -422,11 +432,11 @@ impl ForwardSweeps {
     /// Every value, its partials (the second ones if `SECOND`) and its tangent entries
     /// at `x`, into `scratch`, in the size class `N`.
     #[inline(always)]
-    fn tangents_in<const SECOND: bool, const N: usize>(
+    fn tangents_in<const NX: usize, const SECOND: bool, const N: usize>(
         &self,
         scratch: &mut Scratch,
         tape: &Tape,
-        x: &[f64],
+        x: &[f64; NX],
     ) {
         let at = masked::<N>;
         let n = self.length::<N>(self.value_count);
@@ -442,7 +452,7 @@ impl ForwardSweeps {
         } else {
             &mut []
         };
-        tape.evaluate_with_partials::<SECOND, N>(
+        tape.evaluate_with_partials::<NX, SECOND, N>(
             x,
             &mut scratch.values[..n],
             &mut scratch.first_partials[..n],

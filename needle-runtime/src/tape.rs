@@ -568,9 +568,9 @@ impl Tape {
     /// `N` is 0 for slices of any length at least the tape's, or a power of two for
     /// slices exactly `N` long, indexed modulo `N` without a bounds check
     /// ([`masked`]).
-    pub(crate) fn evaluate_with_partials<const SECOND: bool, const N: usize>(
+    pub(crate) fn evaluate_with_partials<const NX: usize, const SECOND: bool, const N: usize>(
         &self,
-        x: &[f64],
+        x: &[f64; NX],
         values: &mut [f64],
         first: &mut [FirstPartials],
         second: &mut [SecondPartials],
@@ -583,8 +583,9 @@ impl Tape {
                 second[at(i)] = [paa, pab, pbb];
             }
         };
-        let read = self.state_count;
-        for (value, &state) in values[..read].iter_mut().zip(x) {
+        debug_assert_eq!(NX, self.state_count);
+        let read = NX;
+        for (value, &state) in values[..NX].iter_mut().zip(x) {
             *value = state;
         }
         for (i, instruction) in (read..).zip(&self.flat) {
