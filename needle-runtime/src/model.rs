@@ -60,9 +60,9 @@ struct Definition {
 struct DynamicsTerms {
     /// g, row by row (a row zero by the structure is the constant 0).
     drift: Vec<Term>,
-    /// h's entries that are not zero by the structure, by input, then row:
-    /// (input, row, entry).
-    fields: Vec<(u32, u32, Term)>,
+    /// h's entries by input, then row (input·NX + row), `None` where the structure
+    /// says zero.
+    fields: Vec<Option<Term>>,
 }
 
 /// A term of f = g + h·u: a value of the tape or a constant.
@@ -87,9 +87,7 @@ impl DynamicsTerms {
         let drift = outputs[..nx].iter().map(|&o| Term::from(o)).collect();
         let fields = outputs[nx..]
             .iter()
-            .enumerate()
-            .filter(|(_, output)| **output != Operand::Constant(0.0))
-            .map(|(k, &output)| ((k / nx) as u32, (k % nx) as u32, Term::from(output)))
+            .map(|&output| (output != Operand::Constant(0.0)).then(|| Term::from(output)))
             .collect();
         DynamicsTerms { drift, fields }
     }
@@ -110,12 +108,16 @@ impl<const NX: usize, const NU: usize> OnValues for SumDynamics<'_, NX, NU> {
             Term::Value(v) => values[masked::<N>(v as usize)],
             Term::Constant(c) => c,
         };
-        let mut f = [0.0; NX];
-        for (f, &t) in f.iter_mut().zip(&self.terms.drift) {
-            *f = term(t);
-        }
-        for &(input, row, t) in &self.terms.fields {
-            f[row as usize] += term(t) * self.u[input as usize];
+        // Every index a constant once the loops unroll: f stays in registers (a row
+        // summed in memory and read back wide stalls the store forwarding).
+        let (drift, fields) = (&self.terms.drift[..NX], &self.terms.fields[..NX * NU]);
+        let mut f: [f64; NX] = std::array::from_fn(|row| term(drift[row]));
+        for (input, &u) in self.u.iter().enumerate() {
+            for (row, f) in f.iter_mut().enumerate() {
+                if let Some(t) = fields[input * NX + row] {
+                    *f += term(t) * u;
+                }
+            }
         }
         f
     }

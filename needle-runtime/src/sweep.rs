@@ -27,12 +27,18 @@ const ZERO: u32 = 0;
 /// The tangent slot that always holds 1: the seed of a state in itself.
 const ONE: u32 = 1;
 
-/// The local first partial derivatives of an instruction's value v = φ(a, b) in its
-/// operands: [φₐ, φ_b] (zero for an operand it does not have).
-pub(crate) type FirstPartials = [f64; 2];
-
-/// The local second partial derivatives of v = φ(a, b): [φₐₐ, φₐ_b, φ_bb].
-pub(crate) type SecondPartials = [f64; 3];
+/// The local partial derivatives of every value v = φ(a, b) of a tape in its operands,
+/// each kind in its own array: φₐ, φ_b (zero for an operand it does not have) and the
+/// second ones φₐₐ, φₐ_b, φ_bb. A value's partials are written one by one and read one by
+/// one (read as one wide load, a pair written as two would wait on the store
+/// forwarding).
+pub(crate) struct PartialsMut<'a> {
+    pub(crate) a: &'a mut [f64],
+    pub(crate) b: &'a mut [f64],
+    pub(crate) aa: &'a mut [f64],
+    pub(crate) ab: &'a mut [f64],
+    pub(crate) bb: &'a mut [f64],
+}
 
 /// The most states a model can have for the sweeps (a state set is one `u64`); a model
 /// with more uses dual numbers.
@@ -127,8 +133,8 @@ const LARGEST_MASKED: usize = 4096;
 #[derive(Default)]
 struct Scratch {
     values: Vec<f64>,
-    first_partials: Vec<FirstPartials>,
-    second_partials: Vec<SecondPartials>,
+    /// φₐ, φ_b, φₐₐ, φₐ_b, φ_bb ([`PartialsMut`]).
+    partials: [Vec<f64>; 5],
     tangents: Vec<f64>,
     seconds: Vec<f64>,
 }
@@ -379,8 +385,7 @@ impl ForwardSweeps {
         }
         let Scratch {
             values,
-            first_partials,
-            second_partials,
+            partials,
             tangents,
             seconds,
         } = scratch;
@@ -404,12 +409,12 @@ impl ForwardSweeps {
         let length = self.length::<N>(1 + self.seconds.len());
         grow(seconds, length, 0.0);
         let seconds = &mut seconds[..length];
-        let first_partials = &first_partials[..self.length::<N>(self.value_count)];
-        let second_partials = &second_partials[..self.length::<N>(self.value_count)];
+        let n = self.length::<N>(self.value_count);
+        let [a, b, aa, ab, bb] = partials.each_ref().map(|p| &p[..n]);
         seconds[0] = 0.0;
         for (e, entry) in self.seconds.iter().enumerate() {
-            let [pa, pb] = first_partials[at(entry.instruction as usize)];
-            let [paa, pab, pbb] = second_partials[at(entry.instruction as usize)];
+            let r = at(entry.instruction as usize);
+            let (pa, pb, paa, pab, pbb) = (a[r], b[r], aa[r], ab[r], bb[r]);
             let t = |slot: u32| tangents[at(slot as usize)];
             let (a_i, a_j, b_i, b_j) = (t(entry.a_i), t(entry.a_j), t(entry.b_i), t(entry.b_j));
             seconds[at(1 + e)] = pa * seconds[at(entry.a as usize)]
@@ -442,28 +447,36 @@ impl ForwardSweeps {
         let n = self.length::<N>(self.value_count);
         let tangent_count = self.length::<N>(2 + self.tangents.len());
         grow(&mut scratch.values, n, 0.0);
-        grow(&mut scratch.first_partials, n, [0.0; 2]);
-        if SECOND {
-            grow(&mut scratch.second_partials, n, [0.0; 3]);
+        // The second partials only for a second-order evaluation.
+        let kinds = if SECOND { 5 } else { 2 };
+        for partials in &mut scratch.partials[..kinds] {
+            grow(partials, n, 0.0);
         }
         grow(&mut scratch.tangents, tangent_count, 0.0);
-        let second_partials: &mut [SecondPartials] = if SECOND {
-            &mut scratch.second_partials[..n]
+        let [a, b, aa, ab, bb] = &mut scratch.partials;
+        let (aa, ab, bb): (&mut [f64], &mut [f64], &mut [f64]) = if SECOND {
+            (&mut aa[..n], &mut ab[..n], &mut bb[..n])
         } else {
-            &mut []
+            (&mut [], &mut [], &mut [])
         };
         tape.evaluate_with_partials::<NX, SECOND, N>(
             x,
             &mut scratch.values[..n],
-            &mut scratch.first_partials[..n],
-            second_partials,
+            PartialsMut {
+                a: &mut a[..n],
+                b: &mut b[..n],
+                aa,
+                ab,
+                bb,
+            },
         );
-        let partials = &scratch.first_partials[..n];
+        let (a, b) = (&a[..n], &b[..n]);
         let tangents = &mut scratch.tangents[..tangent_count];
         tangents[at(ZERO as usize)] = 0.0;
         tangents[at(ONE as usize)] = 1.0;
         for (e, entry) in self.tangents.iter().enumerate() {
-            let [pa, pb] = partials[at(entry.instruction as usize)];
+            let r = at(entry.instruction as usize);
+            let (pa, pb) = (a[r], b[r]);
             tangents[at(2 + e)] =
                 pa * tangents[at(entry.a as usize)] + pb * tangents[at(entry.b as usize)];
         }

@@ -3,7 +3,7 @@
 //! operations in the same order, constants (parameters, literals, `PI` and everything
 //! computed from them alone) folded in `f64`, a define computed once per evaluation.
 
-use crate::sweep::{FirstPartials, SecondPartials};
+use crate::sweep::PartialsMut;
 use needle_core::Scalar;
 use needle_core::cost::{wrap, wrap_angle};
 use needle_dsl::resolve::{Func, Node, Op};
@@ -561,9 +561,9 @@ impl Tape {
     /// a·(1/b), and raises to a power as num-dual does), as the derive's derivative pass
     /// gives g and h.
     ///
-    /// The partials go to `first` ([φₐ, φ_b]) and, if `SECOND`, to `second`
-    /// ([φₐₐ, φₐ_b, φ_bb]); a first-order evaluation computes no second partial. A state
-    /// read has no partials written (its derivative is the seed itself).
+    /// The partials go to `partials`: φₐ and φ_b, and if `SECOND` φₐₐ, φₐ_b and φ_bb (a
+    /// first-order evaluation computes no second partial). A state read has no partials
+    /// written (its derivative is the seed itself).
     ///
     /// `N` is 0 for slices of any length at least the tape's, or a power of two for
     /// slices exactly `N` long, indexed modulo `N` without a bounds check
@@ -572,15 +572,15 @@ impl Tape {
         &self,
         x: &[f64; NX],
         values: &mut [f64],
-        first: &mut [FirstPartials],
-        second: &mut [SecondPartials],
+        partials: PartialsMut<'_>,
     ) {
         let at = masked::<N>;
+        let PartialsMut { a, b, aa, ab, bb } = partials;
         let mut store = |i: usize, partial: [f64; 5]| {
             let [pa, pb, paa, pab, pbb] = partial;
-            first[at(i)] = [pa, pb];
+            (a[at(i)], b[at(i)]) = (pa, pb);
             if SECOND {
-                second[at(i)] = [paa, pab, pbb];
+                (aa[at(i)], ab[at(i)], bb[at(i)]) = (paa, pab, pbb);
             }
         };
         debug_assert_eq!(NX, self.state_count);
