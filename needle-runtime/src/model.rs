@@ -60,9 +60,10 @@ struct Definition {
 struct DynamicsTerms {
     /// g, row by row (a row zero by the structure is the constant 0).
     drift: Vec<Term>,
-    /// h's entries by input, then row (input·NX + row), `None` where the structure
-    /// says zero.
-    fields: Vec<Option<Term>>,
+    /// h's entries that are not zero by the structure, row by row, each row's by input:
+    /// (input, entry); row r's are `fields[row_starts[r]..row_starts[r + 1]]`.
+    fields: Vec<(u32, Term)>,
+    row_starts: Vec<u32>,
 }
 
 /// A term of f = g + h·u: a value of the tape or a constant.
@@ -85,11 +86,20 @@ impl DynamicsTerms {
     fn new(tape: &Tape, nx: usize) -> Self {
         let outputs = tape.outputs();
         let drift = outputs[..nx].iter().map(|&o| Term::from(o)).collect();
-        let fields = outputs[nx..]
-            .iter()
-            .map(|&output| (output != Operand::Constant(0.0)).then(|| Term::from(output)))
-            .collect();
-        DynamicsTerms { drift, fields }
+        let (mut fields, mut row_starts) = (Vec::new(), vec![0]);
+        for row in 0..nx {
+            for (input, column) in outputs[nx..].chunks_exact(nx).enumerate() {
+                if column[row] != Operand::Constant(0.0) {
+                    fields.push((input as u32, Term::from(column[row])));
+                }
+            }
+            row_starts.push(fields.len() as u32);
+        }
+        DynamicsTerms {
+            drift,
+            fields,
+            row_starts,
+        }
     }
 }
 
@@ -108,18 +118,15 @@ impl<const NX: usize, const NU: usize> OnValues for SumDynamics<'_, NX, NU> {
             Term::Value(v) => values[masked::<N>(v as usize)],
             Term::Constant(c) => c,
         };
-        // Every index a constant once the loops unroll: f stays in registers (a row
-        // summed in memory and read back wide stalls the store forwarding).
-        let (drift, fields) = (&self.terms.drift[..NX], &self.terms.fields[..NX * NU]);
-        let mut f: [f64; NX] = std::array::from_fn(|row| term(drift[row]));
-        for (input, &u) in self.u.iter().enumerate() {
-            for (row, f) in f.iter_mut().enumerate() {
-                if let Some(t) = fields[input * NX + row] {
-                    *f += term(t) * u;
-                }
-            }
-        }
-        f
+        // Row by row, each row summed in a register: f is never summed in memory and
+        // read back wide (which stalls the store forwarding).
+        let (drift, starts) = (&self.terms.drift[..NX], &self.terms.row_starts[..=NX]);
+        std::array::from_fn(|row| {
+            let terms = &self.terms.fields[starts[row] as usize..starts[row + 1] as usize];
+            terms.iter().fold(term(drift[row]), |f, &(input, t)| {
+                f + term(t) * self.u[input as usize]
+            })
+        })
     }
 }
 
