@@ -9,6 +9,7 @@ use needle_core::cost::{wrap, wrap_angle};
 use needle_dsl::resolve::{Func, Node, Op};
 use smallvec::SmallVec;
 use std::cell::Cell;
+use std::collections::HashMap;
 
 /// How many values an evaluation keeps on the stack; a longer tape spills its values
 /// to the heap (one allocation per evaluation; `tests/allocations.rs` fails if a step
@@ -186,6 +187,35 @@ pub struct TapeBuilder<'a> {
     tape: Tape,
     states: Vec<Option<u32>>,
     define_values: Vec<Option<Operand>>,
+    /// Every instruction pushed, by its operation, operands and constants (bit for
+    /// bit): an expression the text writes twice is computed once.
+    computed: HashMap<InstructionKey, u32>,
+}
+
+/// An instruction's operation, operands and constants' bits.
+type InstructionKey = (u8, u8, u32, u32, u64);
+
+/// The key of an instruction that computes a value from its operands ([`Instruction`]s
+/// of the same key compute the same value bit for bit).
+fn key_of(instruction: &Instruction) -> Option<InstructionKey> {
+    Some(match *instruction {
+        Instruction::State(k) => (0, 0, k, 0, 0),
+        Instruction::Lift(c) => (1, 0, 0, 0, c.to_bits()),
+        Instruction::Neg(a) => (2, 0, a, 0, 0),
+        Instruction::Binary(op, a, b) => (3, op as u8, a, b, 0),
+        Instruction::BinaryConstant(op, a, c) => (4, op as u8, a, 0, c.to_bits()),
+        Instruction::ConstantMinus(c, b) => (5, 0, b, 0, c.to_bits()),
+        Instruction::ConstantOver(c, b) => (6, 0, b, 0, c.to_bits()),
+        Instruction::Unary(func, a) => (7, func as u8, a, 0, 0),
+        Instruction::Atan2(y, x) => (8, 0, y, x, 0),
+        Instruction::Powi(a, n) => (9, 0, a, 0, n as u64),
+        Instruction::Powf(a, p) => (10, 0, a, 0, p.to_bits()),
+        Instruction::PowfValue(a, p) => (11, 0, a, p, 0),
+        // Made by the fusion of sines and cosines, after the expressions are compiled.
+        Instruction::SineAndCosine { .. }
+        | Instruction::CosineAndSine { .. }
+        | Instruction::Written => return None,
+    })
 }
 
 impl<'a> TapeBuilder<'a> {
@@ -202,6 +232,7 @@ impl<'a> TapeBuilder<'a> {
             tape: Tape::default(),
             states: vec![None; state_count],
             define_values: vec![None; defines.len()],
+            computed: HashMap::new(),
         }
     }
 
@@ -224,8 +255,16 @@ impl<'a> TapeBuilder<'a> {
     }
 
     fn push(&mut self, instruction: Instruction) -> Operand {
+        let key = key_of(&instruction);
+        if let Some(&value) = key.and_then(|key| self.computed.get(&key)) {
+            return Operand::Value(value);
+        }
         self.tape.instructions.push(instruction);
-        Operand::Value((self.tape.instructions.len() - 1) as u32)
+        let value = (self.tape.instructions.len() - 1) as u32;
+        if let Some(key) = key {
+            self.computed.insert(key, value);
+        }
+        Operand::Value(value)
     }
 
     fn value(&mut self, operand: Operand) -> u32 {
@@ -1102,6 +1141,47 @@ mod tests {
                 Box::new(call(Func::Sin, 1)),
             ),
         ]
+    }
+
+    /// An expression written twice is computed once, and every value is as if computed
+    /// where it is written, bit for bit.
+    #[test]
+    fn an_expression_written_twice_is_computed_once() {
+        let (x0, x1) = (|| Box::new(Node::State(0)), || Box::new(Node::State(1)));
+        let sine = || Box::new(Node::Call(Func::Sin, vec![Node::State(0)]));
+        let product = || Box::new(Node::Binary(Op::Mul, x0(), x1()));
+        let outputs = [
+            Node::Binary(Op::Mul, sine(), x1()),
+            Node::Binary(Op::Add, sine(), x1()),
+            Node::Binary(Op::Add, product(), Box::new(Node::Literal(2.0))),
+            *product(),
+            Node::Binary(Op::Div, Box::new(Node::Literal(3.0)), product()),
+            Node::Binary(Op::Div, Box::new(Node::Literal(3.0)), product()),
+        ];
+        let mut builder = TapeBuilder::new(2, &[], &|_| 0.0);
+        for node in &outputs {
+            builder.output(Some(node));
+        }
+        let tape = builder.finish();
+        // x0, x1, sin x0, sin x0 · x1, sin x0 + x1, x0 · x1, x0 · x1 + 2, 3 / (x0 · x1).
+        assert_eq!(tape.len(), 8, "{:?}", tape.instructions);
+        for (a, b) in [(0.3, -1.7), (2.9, 0.0), (-0.0, 4.5)] {
+            let mut got = [0.0; 6];
+            tape.evaluate(&[a, b], |k, v: f64| got[k] = v);
+            let expected = [
+                a.sin() * b,
+                a.sin() + b,
+                a * b + 2.0,
+                a * b,
+                3.0 / (a * b),
+                3.0 / (a * b),
+            ];
+            assert_eq!(
+                got.map(f64::to_bits),
+                expected.map(f64::to_bits),
+                "at ({a}, {b})"
+            );
+        }
     }
 
     /// Six sines, then six cosines of the same six states: only as many pairs fuse as
