@@ -165,10 +165,7 @@ impl ForwardSweeps {
     /// The size class and the longest scratch slice the sweeps need (for the tests).
     #[cfg(test)]
     pub(crate) fn size_class_and_need(&self) -> (usize, usize) {
-        let need = self
-            .value_count
-            .max(2 + self.tangents.len())
-            .max(1 + self.seconds.len());
+        let need = longest_slice(self.value_count, &self.tangents, &self.seconds);
         (self.size_class, need)
     }
 
@@ -294,7 +291,7 @@ impl ForwardSweeps {
                 second_slots.push(output_value(f, c).map_or(ZERO, |o| second_slot[o]));
             }
         }
-        let largest = n.max(2 + tangents.len()).max(1 + seconds.len());
+        let largest = longest_slice(n, &tangents, &seconds);
         let size_class = match largest.next_power_of_two().max(16) {
             16 => 16,
             32 | 64 => 64,
@@ -481,6 +478,13 @@ impl ForwardSweeps {
                 pa * tangents[at(entry.a as usize)] + pb * tangents[at(entry.b as usize)];
         }
     }
+}
+
+/// The longest scratch slice the sweeps of `value_count` values with these tangent and
+/// second entries need: the values (and partials), the tangent slots (2 + entries: 0
+/// and 1 first) or the second slots (1 + entries: 0 first).
+fn longest_slice(value_count: usize, tangents: &[TangentEntry], seconds: &[SecondEntry]) -> usize {
+    value_count.max(2 + tangents.len()).max(1 + seconds.len())
 }
 
 /// The states in a set, ascending.

@@ -185,7 +185,7 @@ pub struct TapeBuilder<'a> {
     defines: &'a [(proc_macro2::Ident, Node)],
     parameter: &'a dyn Fn(&str) -> f64,
     tape: Tape,
-    states: Vec<Option<u32>>,
+    state_count: usize,
     define_values: Vec<Option<Operand>>,
     /// Every instruction pushed, by its operation, operands and constants (bit for
     /// bit): an expression the text writes twice is computed once.
@@ -230,7 +230,7 @@ impl<'a> TapeBuilder<'a> {
             defines,
             parameter,
             tape: Tape::default(),
-            states: vec![None; state_count],
+            state_count,
             define_values: vec![None; defines.len()],
             computed: HashMap::new(),
         }
@@ -248,7 +248,7 @@ impl<'a> TapeBuilder<'a> {
     /// The tape of every output added, a sine and a cosine of the same value fused
     /// into one evaluation.
     pub fn finish(mut self) -> Tape {
-        self.tape.place_states_first(self.states.len());
+        self.tape.place_states_first(self.state_count);
         self.tape.fuse_sines_and_cosines();
         self.tape.flatten();
         self.tape
@@ -282,16 +282,8 @@ impl<'a> TapeBuilder<'a> {
             Node::Literal(v) => Operand::Constant(*v),
             Node::Pi => Operand::Constant(std::f64::consts::PI),
             Node::Parameter(name) => Operand::Constant((self.parameter)(&name.to_string())),
-            Node::State(i) => {
-                if let Some(v) = self.states[*i] {
-                    return Operand::Value(v);
-                }
-                let v = self.push(Instruction::State(*i as u32));
-                if let Operand::Value(index) = v {
-                    self.states[*i] = Some(index);
-                }
-                v
-            }
+            // Read once however often it is written, as every instruction (`push`).
+            Node::State(i) => self.push(Instruction::State(*i as u32)),
             Node::Define(d) => {
                 if let Some(v) = self.define_values[*d] {
                     return v;
@@ -623,11 +615,10 @@ impl Tape {
             }
         };
         debug_assert_eq!(NX, self.state_count);
-        let read = NX;
         for (value, &state) in values[..NX].iter_mut().zip(x) {
             *value = state;
         }
-        for (i, instruction) in (read..).zip(&self.flat) {
+        for (i, instruction) in (NX..).zip(&self.flat) {
             let v = |j: u32| values[at(j as usize)];
             let (value, partial) = match *instruction {
                 Flat::SineAndCosine(argument, cosine) => {
