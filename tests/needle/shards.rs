@@ -170,3 +170,34 @@ fn a_swing_up_refuses_mass_factors_that_are_not_two_positive_finite_numbers() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+/// `runtime_versus_derived` refuses a round count that is not a positive whole number
+/// with a clear error, before it times anything.
+#[test]
+fn the_runtime_comparison_refuses_a_bad_round_count() {
+    for rounds in ["0", "-3", "1.5", "many"] {
+        let output = Command::new(example("runtime_versus_derived"))
+            .args(["--rounds", rounds])
+            .output()
+            .expect("the runtime_versus_derived example runs (cargo test builds it)");
+        let err = String::from_utf8(output.stderr).expect("UTF-8");
+        assert!(!output.status.success(), "--rounds {rounds} was accepted");
+        assert!(
+            err.contains("positive whole number"),
+            "--rounds {rounds}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(
+            output.stdout.is_empty(),
+            "--rounds {rounds} timed something"
+        );
+    }
+    let output = Command::new(example("runtime_versus_derived"))
+        .arg("--rounds")
+        .output()
+        .expect("the example runs");
+    assert!(
+        !output.status.success(),
+        "--rounds without a value was accepted"
+    );
+}
