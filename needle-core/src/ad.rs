@@ -10,6 +10,31 @@ use crate::structure::DerivativeStructure;
 use nalgebra::{Const, SMatrix, SVector, U1};
 use num_dual::{Derivative, DualSVec64, HyperDual64};
 
+/// The unit vectors of `N` directions as a constant table: a seed is then one read of
+/// read-only memory, not a zeroed vector with a one stored into it and read back whole
+/// (a store that the wider read cannot forward from, which stalled every seeded
+/// evaluation).
+struct UnitVectors<const N: usize>;
+
+impl<const N: usize> UnitVectors<N> {
+    const TABLE: [[f64; N]; N] = {
+        let mut table = [[0.0; N]; N];
+        let mut i = 0;
+        while i < N {
+            table[i][i] = 1.0;
+            i += 1;
+        }
+        table
+    };
+}
+
+/// The dual part of a number seeded on direction `i` of `N`: what
+/// `Derivative::derivative_generic(Const::<N>, U1, i)` builds.
+#[inline(always)]
+pub(crate) fn unit_derivative<const N: usize>(i: usize) -> Derivative<f64, Const<N>, U1> {
+    Derivative::some(SVector::from(UnitVectors::<N>::TABLE[i]))
+}
+
 /// x seeded with one dual direction per state, as the Jacobian pass evaluates g and h.
 type Jet<const NX: usize> = SVector<DualSVec64<NX>, NX>;
 
@@ -22,7 +47,7 @@ pub(crate) fn point_derivatives<const NX: usize, const NU: usize>(
     x: &SVector<f64, NX>,
 ) -> PointDerivatives<NX, NU> {
     let seeded: SVector<DualSVec64<NX>, NX> = SVector::from_fn(|k, _| {
-        DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NX>, U1, k))
+        DualSVec64::new(x[k], unit_derivative::<NX>(k))
     });
     let g = drift(&seeded);
     let h = fields(&seeded);

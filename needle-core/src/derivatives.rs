@@ -10,8 +10,8 @@ pub use crate::ad::seeded_pair;
 pub use crate::point::PointDerivatives;
 pub use crate::structure::DerivativeStructure;
 use crate::system::ControlAffine;
-use nalgebra::{Const, SMatrix, SVector, U1};
-use num_dual::{Derivative, Dual2SVec64, DualSVec64, HyperDual64, hessian};
+use nalgebra::{SMatrix, SVector};
+use num_dual::{Dual2SVec64, DualSVec64, HyperDual64, hessian};
 
 /// Exact derivatives of any [`ControlAffine`] model, implemented for all of them.
 ///
@@ -60,11 +60,11 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
         dt: f64,
     ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>, SMatrix<f64, NX, NU>) {
         let xs: SVector<DualSVec64<NX>, NX> = SVector::from_fn(|k, _| {
-            DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NX>, U1, k))
+            DualSVec64::new(x[k], crate::ad::unit_derivative::<NX>(k))
         });
         let next_x = rk4_step(self, &xs, &u.map(DualSVec64::<NX>::from), dt);
         let us: SVector<DualSVec64<NU>, NU> = SVector::from_fn(|k, _| {
-            DualSVec64::new(u[k], Derivative::derivative_generic(Const::<NU>, U1, k))
+            DualSVec64::new(u[k], crate::ad::unit_derivative::<NU>(k))
         });
         let next_u = rk4_step(self, &x.map(DualSVec64::<NU>::from), &us, dt);
         let mut a = SMatrix::<f64, NX, NX>::zeros();
@@ -391,7 +391,7 @@ pub(crate) fn policy_jacobian_by_ad<const NX: usize, const NU: usize>(
     x: &SVector<f64, NX>,
 ) -> (SVector<f64, NU>, SMatrix<f64, NU, NX>) {
     let seeded: SVector<DualSVec64<NX>, NX> = SVector::from_fn(|k, _| {
-        DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NX>, U1, k))
+        DualSVec64::new(x[k], crate::ad::unit_derivative::<NX>(k))
     });
     let u = mu(&seeded);
     let entry = |d: &DualSVec64<NX>, c: usize| d.eps.0.as_ref().map_or(0.0, |eps| eps[c]);
@@ -485,7 +485,7 @@ pub fn colored_seed<const NX: usize, const NC: usize>(
     colors: &[Option<usize>; NX],
 ) -> SVector<DualSVec64<NC>, NX> {
     SVector::from_fn(|k, _| match colors[k] {
-        Some(c) => DualSVec64::new(x[k], Derivative::derivative_generic(Const::<NC>, U1, c)),
+        Some(c) => DualSVec64::new(x[k], crate::ad::unit_derivative::<NC>(c)),
         None => DualSVec64::from(x[k]),
     })
 }
