@@ -46,9 +46,8 @@ pub(crate) fn point_derivatives<const NX: usize, const NU: usize>(
     fields: impl FnOnce(&Jet<NX>) -> SMatrix<DualSVec64<NX>, NX, NU>,
     x: &SVector<f64, NX>,
 ) -> PointDerivatives<NX, NU> {
-    let seeded: SVector<DualSVec64<NX>, NX> = SVector::from_fn(|k, _| {
-        DualSVec64::new(x[k], unit_derivative::<NX>(k))
-    });
+    let seeded: SVector<DualSVec64<NX>, NX> =
+        SVector::from_fn(|k, _| DualSVec64::new(x[k], unit_derivative::<NX>(k)));
     let g = drift(&seeded);
     let h = fields(&seeded);
     // Each Jacobian entry written once, straight from the dual parts (an entry whose
