@@ -117,6 +117,8 @@ where
             let mut controller = balance::balancing_builder(model.clone(), order)?
                 .acceptance(needle.acceptance)
                 .application_time(needle.application_time)
+                .lambda(needle.lambda)
+                .actions_per_sample(needle.actions_per_sample)
                 .build()?;
             closed_loop(model, &mut controller, &score, x0, duration)
         }
@@ -178,9 +180,11 @@ where
         ));
     }
     out.say(format!(
-        "{name} swing-up and balance from hanging, |τ| ≤ 15, {duration} s: needle (T = {} s, λ₀ = 0.01) over an \
+        "{name} swing-up and balance from hanging, |τ| ≤ 15, {duration} s: needle (T = {} s, λ₀ = {}, {} action(s) per sample) over an \
          LQR default policy behind a gate (V₀ = {}) with P₁ = its cost-to-go, acceptance {:?}, τ {:?}; iLQR-MPC (T = {} s, 1 iteration per sample) with P₁ = Q and with P₁ = P",
         balance::HORIZON,
+        needle.lambda,
+        needle.actions_per_sample,
         balance::LQR_GATE,
         needle.acceptance,
         needle.application_time,
@@ -321,6 +325,11 @@ where
             ApplicationTime::Fixed(_) => "now",
             ApplicationTime::MinimizeModel => "minimize",
         }),
+    );
+    report.insert("needle_lambda".to_owned(), json!(needle.lambda));
+    report.insert(
+        "needle_actions_per_sample".to_owned(),
+        json!(needle.actions_per_sample),
     );
     report.insert(
         "balanced_within_rad".to_owned(),
@@ -643,6 +652,12 @@ enum Scenario {
         /// horizon (`minimize`), or at the start of the horizon (`now`)
         #[arg(long, value_enum, default_value_t = ApplicationTimeArg::Minimize)]
         application_time: ApplicationTimeArg,
+        /// needle's λ₀ (the balancing controller's default 0.01)
+        #[arg(long, default_value_t = 0.01)]
+        lambda: f64,
+        /// Actions needle stores per sample (1: the paper's Algorithm 1)
+        #[arg(long, default_value_t = 1)]
+        actions: usize,
         /// The links' masses (and inertias) scaled by FIRST,SECOND: every method
         /// controls and is scored on this model (a held-out parameter set)
         #[arg(
@@ -702,6 +717,10 @@ pub struct NeedleChoices {
     pub acceptance: Acceptance,
     /// Where τ lies.
     pub application_time: ApplicationTime,
+    /// λ₀, the second-order action's regularization (the balancing builder's 0.01).
+    pub lambda: f64,
+    /// Actions stored per sample (1: the paper's Algorithm 1).
+    pub actions_per_sample: usize,
 }
 
 /// The main of the example of `M` (`name` as printed, `slug` its folder name), with
@@ -726,6 +745,8 @@ pub fn main<M: DoublePendulum>(
             animate,
             acceptance,
             application_time,
+            lambda,
+            actions,
             mass_scale,
         } => {
             let [first, second] = mass_scale[..] else {
@@ -736,6 +757,12 @@ pub fn main<M: DoublePendulum>(
                     "--mass-scale: factors must be finite and > 0, got {first},{second}"
                 )
                 .into());
+            }
+            if !(lambda.is_finite() && lambda > 0.0) {
+                return Err(format!("--lambda: λ₀ must be finite and > 0, got {lambda}").into());
+            }
+            if actions == 0 {
+                return Err("--actions: at least one action per sample".into());
             }
             let model = M::default().with_link_masses_scaled(first, second);
             let lengths = links(&model);
@@ -752,6 +779,8 @@ pub fn main<M: DoublePendulum>(
                             ApplicationTimeArg::Minimize => ApplicationTime::MinimizeModel,
                             ApplicationTimeArg::Now => ApplicationTime::Fixed(0.0),
                         },
+                        lambda,
+                        actions_per_sample: actions,
                     },
                     mass_scale: [first, second],
                 },

@@ -171,6 +171,34 @@ fn a_swing_up_refuses_mass_factors_that_are_not_two_positive_finite_numbers() {
     }
 }
 
+/// A swing-up's needle settings are checked before anything runs: no table is started
+/// for a λ₀ or an action count the controller would refuse.
+#[test]
+fn a_swing_up_refuses_a_bad_lambda_or_action_count_before_it_runs() {
+    for (flag, says) in [
+        ("--lambda=0", "--lambda: λ₀ must be finite and > 0"),
+        ("--lambda=-1", "--lambda: λ₀ must be finite and > 0"),
+        ("--lambda=NaN", "--lambda: λ₀ must be finite and > 0"),
+        ("--lambda=inf", "--lambda: λ₀ must be finite and > 0"),
+        ("--actions=0", "--actions: at least one action per sample"),
+        ("--actions=-1", "invalid value"),
+        ("--actions=1.5", "invalid value"),
+    ] {
+        let output = Command::new(example("acrobot"))
+            .args(["swing-up", "--duration", "0.01", flag])
+            .output()
+            .expect("the acrobot example runs (cargo test builds it)");
+        let (out, err) = (
+            String::from_utf8(output.stdout).expect("UTF-8"),
+            String::from_utf8(output.stderr).expect("UTF-8"),
+        );
+        assert!(!output.status.success(), "{flag} was accepted");
+        assert!(err.contains(says), "{flag}: {err}");
+        assert!(out.is_empty(), "{flag}: output before the error: {out}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
+
 /// `runtime_versus_derived` refuses a round count that is not a positive whole number
 /// with a clear error, before it times anything.
 #[test]
