@@ -259,6 +259,7 @@ fn cart_task(config: &FrontConfig) -> FrontTask<CartPendulum, 4, 1> {
         ),
         lqr_gate: Some(config.lqr_gate.unwrap_or(CART_LQR_GATE)),
         lqr_terminal: !config.task_terminal,
+        lqr_terminal_share: config.lqr_terminal_share,
         needle_line_search: None,
         needle_horizon: None,
     }
@@ -331,6 +332,7 @@ fn cart_swing_up_optimum() -> Result<FrontOptimum, needle::Error> {
         methods: None,
         task_terminal: false,
         lqr_gate: None,
+        lqr_terminal_share: 1.0,
     });
     let panoc = support::front::closed_loop_of(&task, FrontMethod::Panoc { iterations: 10 })?;
     let from_panoc = ilqr(&wrapped, paper::DT, Some(&panoc.controls))?;

@@ -201,6 +201,7 @@ fn drive_front(
             lqr: None,
             lqr_gate: None,
             lqr_terminal: true,
+            lqr_terminal_share: 1.0,
             needle_line_search: None,
             needle_horizon: None,
         },

@@ -445,6 +445,7 @@ pub fn front_task<M: DoublePendulum>(
         lqr,
         lqr_gate: Some(config.lqr_gate.unwrap_or(balance::LQR_GATE)),
         lqr_terminal: !config.task_terminal,
+        lqr_terminal_share: config.lqr_terminal_share,
         needle_line_search: Some(LineSearch::Duration {
             initial: 0.3,
             halvings: 12,
@@ -529,6 +530,7 @@ fn optimum<M: DoublePendulum>() -> Result<FrontOptimum, Error> {
         methods: None,
         task_terminal: false,
         lqr_gate: None,
+        lqr_terminal_share: 1.0,
     };
     let task = front_task::<M>(&config, balance::ILQR_HORIZON, balance::HORIZON);
     let settings = needle::core::baselines::IlqrSettings {

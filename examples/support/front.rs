@@ -189,6 +189,9 @@ pub struct FrontTask<M, const NX: usize, const NU: usize> {
     /// Whether the needle points over the LQR plan with its cost-to-go as the terminal
     /// weight P₁ (else with the task's P₁).
     pub lqr_terminal: bool,
+    /// With `lqr_terminal`, the share β of the LQR's cost-to-go P in the terminal weight:
+    /// P₁ = β·P + (1 − β)·(the task's P₁), β in [0, 1] (1: P).
+    pub lqr_terminal_share: f64,
     /// The needle points' line search (`None`: the builder's default).
     pub needle_line_search: Option<LineSearch>,
     /// The needle points' horizon (s; `None`: [`horizon`](Self::horizon), as the peers).
@@ -316,7 +319,19 @@ where
             };
             let cost = match &lqr {
                 Some(lqr) if task.lqr_terminal => {
-                    task.cost.clone().with_terminal_weight(*lqr.cost_to_go())?
+                    let share = task.lqr_terminal_share;
+                    if !(0.0..=1.0).contains(&share) {
+                        return Err(Error::InvalidArgument {
+                            what: "LQR terminal share",
+                            reason: format!("{share} must lie in [0, 1]"),
+                        });
+                    }
+                    let p1 = if share == 1.0 {
+                        *lqr.cost_to_go()
+                    } else {
+                        lqr.cost_to_go() * share + task.cost.p1() * (1.0 - share)
+                    };
+                    task.cost.clone().with_terminal_weight(p1)?
                 }
                 _ => task.cost.clone(),
             };
@@ -487,6 +502,10 @@ pub struct FrontArgs {
     /// The level V₀ of the gate the LQR acts behind [default: the task's]
     #[arg(long)]
     pub lqr_gate: Option<f64>,
+    /// The share β of the LQR's cost-to-go P in the terminal weight of the needle points
+    /// over the LQR: P₁ = β·P + (1 − β)·(the task's P₁), β in [0, 1]
+    #[arg(long, default_value_t = 1.0)]
+    pub lqr_terminal_share: f64,
     #[command(flatten)]
     pub shard: super::shard::ShardArgs,
 }
@@ -509,6 +528,7 @@ impl FrontArgs {
             methods: self.methods,
             task_terminal: self.task_terminal,
             lqr_gate: self.lqr_gate,
+            lqr_terminal_share: self.lqr_terminal_share,
         }
     }
 }
@@ -538,6 +558,16 @@ pub struct FrontConfig {
     /// The gate level of the LQR (`None`: the task's).
     #[serde(default)]
     pub lqr_gate: Option<f64>,
+    /// The share of the LQR's cost-to-go in the terminal weight of the needle points
+    /// over the LQR (1: the cost-to-go itself).
+    #[serde(default = "full_share")]
+    pub lqr_terminal_share: f64,
+}
+
+/// The LQR's cost-to-go as the whole terminal weight: the share a front takes unless
+/// told.
+fn full_share() -> f64 {
+    1.0
 }
 
 /// MPPI's samples per planning step on a front unless given: K = 64, 256, 1024.
@@ -708,6 +738,13 @@ where
         let mut title = self.title.clone();
         if self.task.lqr.is_some() {
             let terminal = if self.task.lqr_terminal {
+                let share = self.task.lqr_terminal_share;
+                if share != 1.0 {
+                    title.push_str(&format!(
+                        "; over the LQR with P₁ = {share}·P + {}·the task's P₁",
+                        1.0 - share
+                    ));
+                }
                 "lqr_cost_to_go"
             } else {
                 title.push_str("; over the LQR with the task's P₁");
@@ -716,6 +753,10 @@ where
             if let serde_json::Value::Object(map) = &mut extra {
                 map.insert("over_lqr_terminal".into(), json!(terminal));
                 map.insert("over_lqr_gate".into(), json!(self.task.lqr_gate));
+                map.insert(
+                    "over_lqr_terminal_share".into(),
+                    json!(self.task.lqr_terminal_share),
+                );
             }
         }
         report_front(

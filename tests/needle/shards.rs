@@ -119,26 +119,40 @@ fn three_shards_of_the_sweep_merge_into_the_unsharded_run_bit_for_bit() {
     let _ = std::fs::remove_dir_all(&scratch);
 }
 
-#[test]
-fn a_front_refuses_a_gate_level_that_is_not_positive_and_finite() {
-    let scratch = std::env::temp_dir().join(format!("needle-bad-gate-{}", std::process::id()));
-    for level in ["0", "-1", "NaN", "inf"] {
+/// The cart's front over the LQR with `--{flag}=value` for each of `values` fails with a
+/// message that `says` accepts, and without a panic.
+fn assert_the_front_refuses(flag: &str, values: &[&str], says: impl Fn(&str, &str) -> bool) {
+    let scratch = std::env::temp_dir().join(format!("needle-bad-{flag}-{}", std::process::id()));
+    for value in values {
         let (ok, _, err) = run(&[
             "front",
             "--methods",
             "needle_second_over_lqr",
-            &format!("--lqr-gate={level}"),
+            &format!("--{flag}={value}"),
             "--out",
             scratch.to_str().unwrap(),
         ]);
-        assert!(!ok, "--lqr-gate {level} was accepted");
-        assert!(
-            err.contains("invalid gate level") && err.contains(level),
-            "--lqr-gate {level}: {err}"
-        );
+        assert!(!ok, "--{flag} {value} was accepted");
+        assert!(says(&err, value), "--{flag} {value}: {err}");
         assert!(!err.contains("panicked"), "{err}");
     }
     let _ = std::fs::remove_dir_all(&scratch);
+}
+
+#[test]
+fn a_front_refuses_a_gate_level_that_is_not_positive_and_finite() {
+    assert_the_front_refuses("lqr-gate", &["0", "-1", "NaN", "inf"], |err, level| {
+        err.contains("invalid gate level") && err.contains(level)
+    });
+}
+
+#[test]
+fn a_front_refuses_a_terminal_share_outside_zero_to_one() {
+    assert_the_front_refuses(
+        "lqr-terminal-share",
+        &["-0.1", "1.5", "NaN", "inf"],
+        |err, _| err.contains("LQR terminal share") && err.contains("must lie in [0, 1]"),
+    );
 }
 
 #[test]
