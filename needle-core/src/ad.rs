@@ -38,6 +38,13 @@ pub(crate) fn unit_derivative<const N: usize>(i: usize) -> Derivative<f64, Const
 /// x seeded with one dual direction per state, as the Jacobian pass evaluates g and h.
 type Jet<const NX: usize> = SVector<DualSVec64<NX>, NX>;
 
+/// `x` as dual numbers, entry k seeded on direction k: the first derivatives of
+/// whatever is evaluated on it, in one pass.
+#[inline(always)]
+pub(crate) fn seeded<const N: usize>(x: &SVector<f64, N>) -> SVector<DualSVec64<N>, N> {
+    SVector::from_fn(|k, _| DualSVec64::new(x[k], unit_derivative::<N>(k)))
+}
+
 /// g, h, Dₓg and every Dₓhᵢ at `x` from one evaluation of `drift` and `fields` on
 /// dual numbers seeded with one direction per state.
 #[inline(always)]
@@ -46,8 +53,7 @@ pub(crate) fn point_derivatives<const NX: usize, const NU: usize>(
     fields: impl FnOnce(&Jet<NX>) -> SMatrix<DualSVec64<NX>, NX, NU>,
     x: &SVector<f64, NX>,
 ) -> PointDerivatives<NX, NU> {
-    let seeded: SVector<DualSVec64<NX>, NX> =
-        SVector::from_fn(|k, _| DualSVec64::new(x[k], unit_derivative::<NX>(k)));
+    let seeded = seeded(x);
     let g = drift(&seeded);
     let h = fields(&seeded);
     // Each Jacobian entry written once, straight from the dual parts (an entry whose

@@ -59,11 +59,9 @@ pub trait Derivatives<const NX: usize, const NU: usize>: ControlAffine<NX, NU> {
         u: &SVector<f64, NU>,
         dt: f64,
     ) -> (SVector<f64, NX>, SMatrix<f64, NX, NX>, SMatrix<f64, NX, NU>) {
-        let xs: SVector<DualSVec64<NX>, NX> =
-            SVector::from_fn(|k, _| DualSVec64::new(x[k], crate::ad::unit_derivative::<NX>(k)));
+        let xs = crate::ad::seeded(x);
         let next_x = rk4_step(self, &xs, &u.map(DualSVec64::<NX>::from), dt);
-        let us: SVector<DualSVec64<NU>, NU> =
-            SVector::from_fn(|k, _| DualSVec64::new(u[k], crate::ad::unit_derivative::<NU>(k)));
+        let us = crate::ad::seeded(u);
         let next_u = rk4_step(self, &x.map(DualSVec64::<NU>::from), &us, dt);
         let mut a = SMatrix::<f64, NX, NX>::zeros();
         let mut b = SMatrix::<f64, NX, NU>::zeros();
@@ -388,8 +386,7 @@ pub(crate) fn policy_jacobian_by_ad<const NX: usize, const NU: usize>(
     mu: impl Fn(&SVector<DualSVec64<NX>, NX>) -> SVector<DualSVec64<NX>, NU>,
     x: &SVector<f64, NX>,
 ) -> (SVector<f64, NU>, SMatrix<f64, NU, NX>) {
-    let seeded: SVector<DualSVec64<NX>, NX> =
-        SVector::from_fn(|k, _| DualSVec64::new(x[k], crate::ad::unit_derivative::<NX>(k)));
+    let seeded = crate::ad::seeded(x);
     let u = mu(&seeded);
     let entry = |d: &DualSVec64<NX>, c: usize| d.eps.0.as_ref().map_or(0.0, |eps| eps[c]);
     (u.map(|d| d.re), SMatrix::from_fn(|i, c| entry(&u[i], c)))
