@@ -258,8 +258,11 @@ fn cart_task(config: &FrontConfig) -> FrontTask<CartPendulum, 4, 1> {
             .expect("the cart pendulum is stabilizable at upright"),
         ),
         lqr_gate: Some(config.lqr_gate.unwrap_or(CART_LQR_GATE)),
-        lqr_terminal: !config.task_terminal,
-        lqr_terminal_share: config.lqr_terminal_share,
+        lqr_terminal_share: if config.task_terminal {
+            0.0
+        } else {
+            config.lqr_terminal_share
+        },
         needle_line_search: None,
         needle_horizon: None,
     }

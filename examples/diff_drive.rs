@@ -200,7 +200,6 @@ fn drive_front(
             // The drive's linearization at rest is not stabilizable (no sideways motion).
             lqr: None,
             lqr_gate: None,
-            lqr_terminal: true,
             lqr_terminal_share: 1.0,
             needle_line_search: None,
             needle_horizon: None,

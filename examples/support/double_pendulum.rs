@@ -444,8 +444,11 @@ pub fn front_task<M: DoublePendulum>(
         },
         lqr,
         lqr_gate: Some(config.lqr_gate.unwrap_or(balance::LQR_GATE)),
-        lqr_terminal: !config.task_terminal,
-        lqr_terminal_share: config.lqr_terminal_share,
+        lqr_terminal_share: if config.task_terminal {
+            0.0
+        } else {
+            config.lqr_terminal_share
+        },
         needle_line_search: Some(LineSearch::Duration {
             initial: 0.3,
             halvings: 12,

@@ -186,11 +186,9 @@ pub struct FrontTask<M, const NX: usize, const NU: usize> {
     pub lqr: Option<Lqr<NX, NU>>,
     /// The level V₀ of the gate the LQR acts behind ([`Lqr::gated`]; `None`: everywhere).
     pub lqr_gate: Option<f64>,
-    /// Whether the needle points over the LQR plan with its cost-to-go as the terminal
-    /// weight P₁ (else with the task's P₁).
-    pub lqr_terminal: bool,
-    /// With `lqr_terminal`, the share β of the LQR's cost-to-go P in the terminal weight:
-    /// P₁ = β·P + (1 − β)·(the task's P₁), β in [0, 1] (1: P).
+    /// The share β of the LQR's cost-to-go P in the terminal weight the needle points over
+    /// the LQR plan with: P₁ = β·P + (1 − β)·(the task's P₁), β in [0, 1] (1: P; 0: the
+    /// task's P₁).
     pub lqr_terminal_share: f64,
     /// The needle points' line search (`None`: the builder's default).
     pub needle_line_search: Option<LineSearch>,
@@ -318,7 +316,7 @@ where
                 None
             };
             let cost = match &lqr {
-                Some(lqr) if task.lqr_terminal => {
+                Some(lqr) => {
                     let share = task.lqr_terminal_share;
                     if !(0.0..=1.0).contains(&share) {
                         return Err(Error::InvalidArgument {
@@ -326,14 +324,16 @@ where
                             reason: format!("{share} must lie in [0, 1]"),
                         });
                     }
-                    let p1 = if share == 1.0 {
-                        *lqr.cost_to_go()
+                    if share == 0.0 {
+                        task.cost.clone()
+                    } else if share == 1.0 {
+                        task.cost.clone().with_terminal_weight(*lqr.cost_to_go())?
                     } else {
-                        lqr.cost_to_go() * share + task.cost.p1() * (1.0 - share)
-                    };
-                    task.cost.clone().with_terminal_weight(p1)?
+                        let p1 = lqr.cost_to_go() * share + task.cost.p1() * (1.0 - share);
+                        task.cost.clone().with_terminal_weight(p1)?
+                    }
                 }
-                _ => task.cost.clone(),
+                None => task.cost.clone(),
             };
             let mut builder = NeedleController::builder(task.model.clone(), cost.clone())
                 .order(order)
@@ -737,8 +737,11 @@ where
         let mut extra = self.extra.clone();
         let mut title = self.title.clone();
         if self.task.lqr.is_some() {
-            let terminal = if self.task.lqr_terminal {
-                let share = self.task.lqr_terminal_share;
+            let share = self.task.lqr_terminal_share;
+            let terminal = if share == 0.0 {
+                title.push_str("; over the LQR with the task's P₁");
+                "task"
+            } else {
                 if share != 1.0 {
                     title.push_str(&format!(
                         "; over the LQR with P₁ = {share}·P + {}·the task's P₁",
@@ -746,9 +749,6 @@ where
                     ));
                 }
                 "lqr_cost_to_go"
-            } else {
-                title.push_str("; over the LQR with the task's P₁");
-                "task"
             };
             if let serde_json::Value::Object(map) = &mut extra {
                 map.insert("over_lqr_terminal".into(), json!(terminal));
