@@ -32,6 +32,10 @@ pub const DT: f64 = 0.01;
 pub const HORIZON: f64 = 1.2;
 /// The iLQR-MPC peer's horizon (s), the task's.
 pub const ILQR_HORIZON: f64 = 2.0;
+/// needle's λ₀ in the balancing controller. Measured on the swing-ups (median cost over
+/// the 25 random starts, second order): the acrobot 325.31 at 0.01 against 326.77 at
+/// 1e-3, the pendubot 103.66 against 114.10.
+pub const LAMBDA: f64 = 0.01;
 /// The torque bound |τ| ≤ 15.
 pub const TORQUE_LIMIT: f64 = 15.0;
 /// The level V₀ of the gate the balancing LQR acts behind: w = exp(−(V/V₀)²) on its
@@ -105,7 +109,7 @@ pub fn balancing_builder_with_gate<M: ControlAffine<4, 1>>(
         .horizon(HORIZON)
         .dt(DT)
         .sample_time(DT)
-        .lambda(0.01)
+        .lambda(LAMBDA)
         .bounds(
             SVector::from([-TORQUE_LIMIT]),
             SVector::from([TORQUE_LIMIT]),

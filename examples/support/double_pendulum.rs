@@ -657,8 +657,8 @@ enum Scenario {
         /// horizon (`minimize`), or at the start of the horizon (`now`)
         #[arg(long, value_enum, default_value_t = ApplicationTimeArg::Minimize)]
         application_time: ApplicationTimeArg,
-        /// needle's λ₀ (the balancing controller's default 0.01)
-        #[arg(long, default_value_t = 0.01)]
+        /// needle's λ₀ (the balancing controller's by default)
+        #[arg(long, default_value_t = balance::LAMBDA)]
         lambda: f64,
         /// Actions needle stores per sample (1: the paper's Algorithm 1)
         #[arg(long, default_value_t = 1)]
@@ -722,7 +722,8 @@ pub struct NeedleChoices {
     pub acceptance: Acceptance,
     /// Where τ lies.
     pub application_time: ApplicationTime,
-    /// λ₀, the second-order action's regularization (the balancing builder's 0.01).
+    /// λ₀, the second-order action's regularization (the balancing builder's
+    /// [`balance::LAMBDA`]).
     pub lambda: f64,
     /// Actions stored per sample (1: the paper's Algorithm 1).
     pub actions_per_sample: usize,
