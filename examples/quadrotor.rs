@@ -296,10 +296,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         (x.fixed_rows::<3>(0) - target(k as f64 * paper::DT).fixed_rows::<3>(0)).norm()
     };
     out.say(format!(
-        "quadrotor {scenario}: T = 1 s, dt = tₛ = 0.01 s, λ₀ = 1e-3, {DURATION} s; one hand-written forward RK4 simulation of the horizon: {forward:.1} µs before the runs (× forward: to the same simulation timed after every step of the run)"
+        "quadrotor {scenario}: T = 1 s, dt = tₛ = 0.01 s, λ₀ = 1e-3, {DURATION} s; one hand-written forward RK4 simulation of the horizon: {forward:.1} µs before the runs (× forward: the median step over the same simulation timed after every step of the run; reaching: over the steps before the run is first within 5 cm)"
     ));
     out.say(format!(
-        "{:<30} {:>14} {:>16} {:>13} {:>14} {:>12} {:>10} {:>10} {:>13}",
+        "{:<30} {:>14} {:>16} {:>13} {:>14} {:>12} {:>10} {:>10} {:>10} {:>13}",
         "method",
         "final dist (m)",
         "within 5 cm (s)",
@@ -308,6 +308,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "median µs",
         "max µs",
         "× forward",
+        "reaching",
         "max/median"
     ));
     let mut report = serde_json::Map::new();
@@ -324,6 +325,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let within = within_5cm_from(&distances);
         let tilt = run.states.iter().map(quadrotor::tilt).fold(0.0, f64::max);
         let rms = (distances.iter().map(|d| d * d).sum::<f64>() / distances.len() as f64).sqrt();
+        // The steps before the run is first within 5 cm (every step if never): what
+        // reaching the goal costs, apart from holding it.
+        let reaching = within.map_or(run.step_us.len(), |t| (t / paper::DT).round() as usize);
+        let mut reaching_times = run.step_us[..reaching.clamp(1, run.step_us.len())].to_vec();
+        let reaching_median = median(&mut reaching_times);
         let mut times = run.step_us.clone();
         let step_median = median(&mut times);
         let step_max = times.iter().copied().fold(0.0, f64::max);
@@ -334,10 +340,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let cpu_max = cpu_times.iter().copied().fold(0.0, f64::max);
         let final_distance = *distances.last().expect("states");
         out.say(format!(
-            "{:<30} {final_distance:>14.4} {:>16} {tilt:>13.3} {rms:>14.4} {step_median:>12.1} {step_max:>10.1} {:>10.1} {:>13}",
+            "{:<30} {final_distance:>14.4} {:>16} {tilt:>13.3} {rms:>14.4} {step_median:>12.1} {step_max:>10.1} {:>10.1} {:>10.1} {:>13}",
             run.name,
             within.map_or("-".to_owned(), |t| format!("{t:.2}")),
             step_median / run_forward,
+            reaching_median / run_forward,
             format!("{:.2} ({:.2} cpu)", step_max / step_median, cpu_max / cpu_median),
         ));
         report.insert(
@@ -350,6 +357,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 "step_us_median": step_median,
                 "step_us_max": step_max,
                 "step_over_forward": step_median / run_forward,
+                "reaching_step_over_forward": reaching_median / run_forward,
                 "forward_us_median": run_forward,
                 "worst_over_median": step_max / step_median,
                 "step_cpu_us_median": cpu_median,

@@ -1075,6 +1075,7 @@ const SETTINGS: &[&str] = &[
     "default_policy",
     "acceptance",
     "negligible_decrease",
+    "skip_omega_when_negligible",
 ];
 
 fn read_settings(kwargs: &Bound<'_, PyDict>, nu: usize) -> PyResult<Settings> {
@@ -1106,6 +1107,7 @@ fn read_settings(kwargs: &Bound<'_, PyDict>, nu: usize) -> PyResult<Settings> {
                 s.default_policy = Some(lqr.get().spec.clone());
             }
             "negligible_decrease" => s.negligible_decrease = Some(v.extract()?),
+            "skip_omega_when_negligible" => s.skip_omega_when_negligible = Some(v.extract()?),
             "acceptance" => {
                 s.acceptance = Some(match v.extract::<String>()?.as_str() {
                     "decrease" => Acceptance::Decrease,

@@ -120,6 +120,7 @@ pub struct Settings {
     pub default_policy: Option<LqrSpec>,
     pub acceptance: Option<Acceptance>,
     pub negligible_decrease: Option<f64>,
+    pub skip_omega_when_negligible: Option<bool>,
 }
 
 /// An LQR law μ = u_goal − K·(x ⊖ x_goal) without dimensions (K and P row-major).
@@ -404,7 +405,8 @@ where
         window => window, clipped_newton => clipped_newton, non_convex => non_convex,
         on_failure => on_failure, tolerance => tolerance,
         actions_per_sample => actions_per_sample, reuse_rollout => reuse_rollout,
-        acceptance => acceptance, negligible_decrease => negligible_decrease);
+        acceptance => acceptance, negligible_decrease => negligible_decrease,
+        skip_omega_when_negligible => skip_omega_when_negligible);
     if let Some((lo, hi)) = &settings.bounds {
         b = b.bounds(
             vector::<NU>(lo, "the lower bound")?,

@@ -107,13 +107,36 @@ def test_the_plant_receives_the_lqr_where_no_action_is_stored_and_the_loop_holds
     assert miss > 10 * np.abs(run.states[-1] - upright).max()
 
 
-def test_a_gated_lqr_is_the_lqr_behind_the_written_out_gate_and_swings_the_pendubot_up():
-    # The swing-up's weights: Q = diag(20, 10, 1, 1), R = 0.1, both angles wrapped.
+def pendubot_swing_up_lqr():
+    """The pendubot, upright, the swing-up's Q = diag(20, 10, 1, 1) (R = 0.1, both angles
+    wrapped) and the LQR at upright for them."""
     model = needle.models.pendubot()
     upright = np.array([np.pi, 0.0, 0.0, 0.0])
     q = np.diag([20.0, 10.0, 1.0, 1.0])
     running = needle.QuadraticCost(q, [[0.1]], np.zeros((4, 4)), target=upright, angles=[0, 1])
-    lqr = needle.Lqr(model, running, upright)
+    return model, upright, q, needle.Lqr(model, running, upright)
+
+
+def test_skipping_omega_on_negligible_steps_leaves_the_closed_loop_as_it_was():
+    # The pendubot held upright over the LQR (second order, tau at the start of the
+    # horizon): the steps that skip Omega report the first-order action, the plant
+    # sees exactly what it sees when every step integrates Omega.
+    model, upright, q, lqr = pendubot_swing_up_lqr()
+    cost = needle.QuadraticCost(q, [[0.1]], lqr.cost_to_go, target=upright, angles=[0, 1])
+    settings = dict(order=2, horizon=1.0, dt=0.01, bounds=([-15.0], [15.0]), application_time=0.0,
+                    default_policy=lqr)
+    x0 = upright + [0.25, -0.2, 0.5, 0.0]
+    skipping = needle.Controller(model, cost, **settings).run(x0, 3.0)
+    always = needle.Controller(model, cost, skip_omega_when_negligible=False, **settings).run(x0, 3.0)
+    np.testing.assert_array_equal(skipping.states, always.states)
+    np.testing.assert_array_equal(skipping.controls, always.controls)
+    skipped = [r for r in skipping.reports if r.kind == "first_order"]
+    assert skipped and all(r.mih == 0.0 and not r.accepted for r in skipped)
+    assert all(r.kind == "second_order" for r in always.reports)
+
+
+def test_a_gated_lqr_is_the_lqr_behind_the_written_out_gate_and_swings_the_pendubot_up():
+    model, upright, q, lqr = pendubot_swing_up_lqr()
     gated = lqr.gated(1.0)
     assert lqr.gate is None and gated.gate == 1.0
     np.testing.assert_array_equal(gated.gain, lqr.gain)

@@ -849,6 +849,65 @@ fn a_negligible_decrease_is_not_searched_for() {
     }
 }
 
+/// A second-order step after a negligible one may integrate ρ alone and stop when no
+/// action can promise a decrease worth searching (every MIG ≥ −½σᵀR⁻¹σ): the closed
+/// loop must be the one the steps that integrate Ω every time give, bit for bit, from
+/// a start that searches first and holds later, under both application-time rules;
+/// the skipped steps report the first-order action (MIH 0), and there must be some.
+#[test]
+fn skipping_omega_on_negligible_steps_changes_no_closed_loop() {
+    let (model, cost, lqr) = pendubot_at_upright(true);
+    let start = *lqr.goal_state() + Vector4::new(0.25, -0.2, 0.5, 0.0);
+    for application_time in [ApplicationTime::MinimizeModel, ApplicationTime::Fixed(0.0)] {
+        let run = |skip: bool| {
+            NeedleController::builder(model.clone(), cost.clone())
+                .horizon(1.0)
+                .application_time(application_time)
+                .bounds(SVector::from([-15.0]), SVector::from([15.0]))
+                .default_policy(lqr.clone())
+                .skip_omega_when_negligible(skip)
+                .build()
+                .unwrap()
+                .run(start, 3.0)
+                .unwrap()
+        };
+        let (skipping, always) = (run(true), run(false));
+        let bits = |v: &[f64]| v.iter().map(|c| c.to_bits()).collect::<Vec<_>>();
+        for (a, b) in skipping.states.iter().zip(&always.states) {
+            assert_eq!(bits(a.as_slice()), bits(b.as_slice()));
+        }
+        for (a, b) in skipping.controls.iter().zip(&always.controls) {
+            assert_eq!(bits(a.as_slice()), bits(b.as_slice()));
+        }
+        assert_eq!(skipping.total_cost.to_bits(), always.total_cost.to_bits());
+        let mut skipped = 0;
+        for (a, b) in skipping.reports.iter().zip(&always.reports) {
+            assert_eq!(
+                (a.accepted, a.line_search_trials, a.duration.to_bits()),
+                (b.accepted, b.line_search_trials, b.duration.to_bits())
+            );
+            assert_eq!(a.cost_after.to_bits(), b.cost_after.to_bits());
+            assert_ne!(b.kind, ActionKind::FirstOrder);
+            if a.kind == ActionKind::FirstOrder {
+                skipped += 1;
+                assert!(!a.accepted && a.mih == 0.0 && a.line_search_trials == 0);
+            } else {
+                assert_eq!(a.mih.to_bits(), b.mih.to_bits());
+            }
+        }
+        let searched = always
+            .reports
+            .iter()
+            .filter(|r| r.line_search_trials > 0)
+            .count();
+        eprintln!("{application_time:?}: {skipped} steps skipped Ω, {searched} searched");
+        assert!(
+            skipped > 0 && searched > 0,
+            "{application_time:?}: {skipped} steps skipped Ω, {searched} searched"
+        );
+    }
+}
+
 #[test]
 fn the_lqr_cost_to_go_as_terminal_weight_replaces_only_p1() {
     let (_, built_with, lqr) = pendubot_at_upright(true);

@@ -355,6 +355,12 @@ pub struct NeedleController<
     /// Under [`Acceptance::Contractive`]: the time and predicted J (`cost_after`) of the
     /// last step.
     last_prediction: Option<(f64, f64)>,
+    /// Whether the last step's action promised a negligible decrease (so that this
+    /// step may try ρ alone first: [`NeedleControllerBuilder::skip_omega_when_negligible`]).
+    last_step_negligible: bool,
+    /// Whether the last step tried ρ alone and its first-order bound did not show the
+    /// decrease negligible (the next step does not try).
+    last_bound_failed: bool,
     /// The bound this step's candidates must not exceed besides J₀ (+∞ under
     /// [`Acceptance::Decrease`] or without a previous step to compare with).
     contractive_bound: f64,
@@ -398,6 +404,7 @@ where
                 actions_per_sample: 1,
                 negligible_decrease: None,
                 acceptance: Acceptance::Decrease,
+                skip_omega_when_negligible: true,
             },
         }
     }
@@ -447,5 +454,7 @@ where
         }
         self.prediction = None;
         self.last_prediction = None;
+        self.last_step_negligible = false;
+        self.last_bound_failed = false;
     }
 }

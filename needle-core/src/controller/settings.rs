@@ -33,6 +33,7 @@ pub(super) struct Options<const NU: usize> {
     /// `None`: the default for the policy, resolved in `build`.
     pub(super) negligible_decrease: Option<f64>,
     pub(super) acceptance: Acceptance,
+    pub(super) skip_omega_when_negligible: bool,
 }
 
 /// The validated settings of a built controller: the builder's options plus the grid.
@@ -202,6 +203,26 @@ where
     /// decrease searches (the paper's Algorithm 1).
     pub fn negligible_decrease(mut self, ratio: f64) -> Self {
         self.options.negligible_decrease = Some(ratio);
+        self
+    }
+    /// Whether a second-order step may first integrate ρ alone and stop there when even
+    /// the first-order bound shows its decrease [negligible](Self::negligible_decrease)
+    /// (default true; it acts only where the negligible decrease is above 0, after a
+    /// step that was negligible, with R positive definite, and where the second-order
+    /// action cannot fail on a non-convex model).
+    ///
+    /// For any u, MIG(u) = σᵀ(u − v) + ½(u − v)ᵀR(u − v) with σ = hᵀρ + R(v − u_ref), so
+    /// no action in the box, the second-order one included, has a MIG below this convex
+    /// quadratic's minimum over the box (−½σᵀR⁻¹σ without one). When that minimum's
+    /// decrease over d₀ is below `negligible_decrease`·J₀ (less 0.1 % for rounding) at
+    /// every candidate node, the step would store nothing whatever Ω is; Ω, the second
+    /// derivatives of the model and the quadratic models are then not computed. The closed loop is the same as
+    /// without the skip; only the step's report differs: it carries the first-order
+    /// action at τ ([`ActionKind::FirstOrder`](super::ActionKind::FirstOrder), MIH 0).
+    /// A step after a non-negligible one integrates ρ and Ω together, as without the
+    /// skip, so that a step that does search pays for ρ once.
+    pub fn skip_omega_when_negligible(mut self, skip: bool) -> Self {
+        self.options.skip_omega_when_negligible = skip;
         self
     }
     /// Which candidates a step may store (default [`Acceptance::Decrease`]: any that
@@ -383,6 +404,8 @@ where
             best_candidate_increments: vec![0.0; n],
             prediction: None,
             last_prediction: None,
+            last_step_negligible: false,
+            last_bound_failed: false,
             contractive_bound: f64::INFINITY,
             adjoint_workspace,
         })

@@ -134,6 +134,7 @@ class Controller:
         default_policy: Optional["Lqr"] = None,
         acceptance: Optional[str] = None,
         negligible_decrease: Optional[float] = None,
+        skip_omega_when_negligible: Optional[bool] = None,
     ) -> None: ...
     def step(self, t: float, x: ArrayLike) -> StepReport: ...
     @property

@@ -48,16 +48,7 @@ where
     ) -> Result<Option<NodeAction<NU>>, Error> {
         let lambda = self.settings.options.lambda;
         match self.settings.options.order {
-            Order::First => {
-                let (action, gradient) = insertion.first_order_action_and_gradient();
-                let u = self.saturate(action);
-                Ok(Some(NodeAction {
-                    u,
-                    kind: ActionKind::FirstOrder,
-                    predicted: insertion.mig(&u),
-                    gradient: gradient * lambda,
-                }))
-            }
+            Order::First => Ok(Some(self.first_order_action_at(insertion).0)),
             Order::Second => {
                 let model = insertion.quadratic_model(lambda);
                 // A feedback default's MIH(v) ≠ 0: the model's value at δ = 0.
@@ -119,6 +110,84 @@ where
         }
     }
 
+    /// Eq. (10) saturated at one node, and ∇ᵤMIG at u = v (σ = hᵀρ + R(v − u_ref)).
+    #[inline(always)]
+    fn first_order_action_at(
+        &self,
+        insertion: &InsertionTerms<'_, StructuredPoint<'_, S, NX, NU>, NX, NU>,
+    ) -> (NodeAction<NU>, SVector<f64, NU>) {
+        let (action, gradient) = insertion.first_order_action_and_gradient();
+        let u = self.saturate(action);
+        let node_action = NodeAction {
+            u,
+            kind: ActionKind::FirstOrder,
+            predicted: insertion.mig(&u),
+            gradient: gradient * self.settings.options.lambda,
+        };
+        (node_action, gradient)
+    }
+
+    /// The nodes τ may be chosen at.
+    fn candidate_nodes(&self) -> std::ops::Range<usize> {
+        let horizon = &self.settings.horizon;
+        match self.settings.options.application_time {
+            ApplicationTime::MinimizeModel => 0..horizon.steps(),
+            ApplicationTime::Fixed(tau) => {
+                let k = horizon.step_at(tau);
+                k..k + 1
+            }
+        }
+    }
+
+    /// From ρ alone: the first-order action at the candidate node where it predicts
+    /// the largest decrease, and the largest decrease any action could promise to first
+    /// order at any candidate node, since MIG(u) = σᵀ(u − v) + ½(u − v)ᵀR(u − v) with
+    /// σ = hᵀρ + R(v − u_ref): the smaller of ½σᵀR⁻¹σ (the unconstrained minimum's
+    /// decrease) and, with an input box, the box's bound with its rounding
+    /// ([`QuadraticModel::lower_bound_in_box`](crate::QuadraticModel::lower_bound_in_box)). `None` without R's factor or where a value is not finite.
+    pub(super) fn first_order_choice(&self, t0: f64) -> Option<(usize, NodeAction<NU>, f64)> {
+        let factor = self.control_weight_factor.as_ref()?;
+        let horizon = &self.settings.horizon;
+        let constant = self
+            .cost
+            .is_time_invariant()
+            .then(|| self.control_reference_at(t0));
+        let mut best: Option<(usize, NodeAction<NU>)> = None;
+        let mut largest_promise = 0.0f64;
+        for k in self.candidate_nodes() {
+            let reference =
+                constant.unwrap_or_else(|| self.control_reference_at(t0 + horizon.time(k)));
+            let insertion = self.insertion_at_node(k, reference);
+            let (action, sigma) = self.first_order_action_at(&insertion);
+            // Each bound holds; the box's is the tighter where the box binds (a
+            // saturated default), the unconstrained one near a goal (its rounding
+            // margin is not scaled to the box).
+            let unconstrained = 0.5 * sigma.dot(&factor.solve(&sigma));
+            let promise = match &self.settings.options.bounds {
+                Some((lo, hi)) => unconstrained.min(
+                    -crate::mode_insertion::QuadraticModel {
+                        v: *insertion.v,
+                        gradient: sigma,
+                        hessian: self.control_weight,
+                    }
+                    .lower_bound_in_box(lo, hi),
+                ),
+                None => unconstrained,
+            };
+            if !(promise.is_finite() && action.predicted.is_finite()) {
+                return None;
+            }
+            largest_promise = largest_promise.max(promise);
+            if best
+                .as_ref()
+                .is_none_or(|(_, b)| action.predicted < b.predicted)
+            {
+                best = Some((k, action));
+            }
+        }
+        best.map(|(k, action)| (k, action, largest_promise))
+    }
+
     /// Step 3: the order's action at every candidate node and the node where its model
     /// predicts the largest decrease (the first such node). A node whose box-constrained
     /// model is bounded below by an earlier node's prediction is not minimized: it could
@@ -129,13 +198,7 @@ where
         t0: f64,
     ) -> Result<(usize, NodeAction<NU>), Error> {
         let horizon = &self.settings.horizon;
-        let nodes = match self.settings.options.application_time {
-            ApplicationTime::MinimizeModel => 0..horizon.steps(),
-            ApplicationTime::Fixed(tau) => {
-                let k = horizon.step_at(tau);
-                k..k + 1
-            }
-        };
+        let nodes = self.candidate_nodes();
         // A time-invariant cost has one u_ref for the whole horizon (and u̇_ref = 0).
         let constant = self
             .cost
@@ -183,7 +246,9 @@ where
         let insertion = self.insertion_at_node(k, self.control_reference_at(t0 + tau));
         let u = action.u;
         let mig = insertion.mig(&u);
-        let mih = if self.settings.options.order == Order::Second {
+        let mih = if self.settings.options.order == Order::Second
+            && action.kind != ActionKind::FirstOrder
+        {
             insertion.mih(&u)
         } else {
             0.0

@@ -16,6 +16,11 @@ use crate::policy::DefaultPolicy;
 use crate::system::ControlAffine;
 use nalgebra::SVector;
 
+/// The share of the negligible decrease that the first-order bound must stay below
+/// for a step to skip Ω: the rest absorbs the rounding of the MIG that the step with Ω
+/// would compute (its terms cancel near a goal).
+const ROUNDING_SHARE: f64 = 0.999;
+
 pub(super) fn check_finite<const N: usize>(
     what: &'static str,
     x: &SVector<f64, N>,
@@ -88,11 +93,18 @@ where
             && (!self.policy.is_feedback() || self.policy.is_time_invariant());
         self.contractive_bound = self.contractive_bound_at(t0);
         let j0 = self.simulate_nominal(t0, x0, predicting)?;
+        if let Some(report) = self.negligible_by_first_order_bound(t0, j0) {
+            self.prediction = predicting.then_some(0);
+            self.apply_policy(t0);
+            self.remember_prediction(t0, &report);
+            return Ok(report);
+        }
         self.integrate_adjoints(t0)?;
         let (k, action) = self.choose_application_time(t0)?;
         let mut report = self.report_at(t0, j0, k, &action)?;
         let ratio = self.settings.negligible_decrease;
         let negligible = ratio > 0.0 && -report.mig * self.longest_duration() < ratio * j0.abs();
+        self.last_step_negligible = negligible;
         if (action.predicted >= 0.0 && report.mig >= 0.0) || negligible {
             self.prediction = predicting.then_some(0);
             self.apply_policy(t0);
@@ -193,7 +205,54 @@ where
     /// Step 2: ρ (and for second order Ω) backward along the nominal trajectory.
     #[inline(always)]
     fn integrate_adjoints(&mut self, t0: f64) -> Result<(), Error> {
-        let with_omega = self.settings.options.order == Order::Second;
+        self.integrate_adjoints_with(t0, self.settings.options.order == Order::Second)
+    }
+
+    /// Under [`skip_omega_when_negligible`](crate::NeedleControllerBuilder::skip_omega_when_negligible),
+    /// after a negligible step: ρ alone, and the report of a step that stores nothing
+    /// if no action can promise a decrease worth searching at any candidate node;
+    /// `None` (ρ to be integrated again, with Ω) otherwise.
+    ///
+    /// No action in the box has a MIG below the first-order bound of
+    /// [`first_order_choice`](Self::first_order_choice), so −MIG·d₀ < ratio·|J₀|, the
+    /// test the step applies to its action, holds for the second-order action whatever
+    /// Ω is when the bound's decrease times d₀ is below [`ROUNDING_SHARE`] of
+    /// ratio·|J₀|. Where
+    /// the second-order action could fail (a non-convex model under
+    /// [`NonConvexPolicy::Error`](super::NonConvexPolicy::Error), outside a box) the
+    /// step is left to find out, and an error in this pass is left to the full one.
+    /// After a step whose bound did not show the decrease negligible, the next step
+    /// does not try (a run of such steps pays for ρ twice only every other step).
+    #[inline(always)]
+    fn negligible_by_first_order_bound(&mut self, t0: f64, j0: f64) -> Option<StepReport<NU>> {
+        let options = &self.settings.options;
+        let ratio = self.settings.negligible_decrease;
+        let second_order_cannot_fail = options.non_convex
+            == super::NonConvexPolicy::FirstOrderFallback
+            || (options.bounds.is_some() && !options.clipped_newton);
+        let retry = !std::mem::take(&mut self.last_bound_failed);
+        if !(options.order == Order::Second
+            && options.skip_omega_when_negligible
+            && self.last_step_negligible
+            && retry
+            && ratio > 0.0
+            && second_order_cannot_fail
+            && self.control_weight_factor.is_some())
+        {
+            return None;
+        }
+        let report = self.integrate_adjoints_with(t0, false).ok().and_then(|()| {
+            let (k, action, promise) = self.first_order_choice(t0)?;
+            (promise * self.longest_duration() < ROUNDING_SHARE * ratio * j0.abs())
+                .then(|| self.report_at(t0, j0, k, &action).ok())?
+        });
+        self.last_bound_failed = report.is_none();
+        report
+    }
+
+    /// ρ (and Ω if `with_omega`) backward along the nominal trajectory.
+    #[inline(always)]
+    fn integrate_adjoints_with(&mut self, t0: f64, with_omega: bool) -> Result<(), Error> {
         let simulator = Simulator {
             model: &self.model,
             cost: &self.cost,
