@@ -164,7 +164,8 @@ pub enum FailurePolicy {
 /// Which formula produced an action.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ActionKind {
-    /// Eq. (10), saturated.
+    /// Eq. (10), saturated. A second-order controller reports it for a step that
+    /// [skipped Ω](NeedleControllerBuilder::skip_omega_when_negligible) (nothing stored).
     FirstOrder,
     /// The minimizer of the quadratic model (7) (eq. 9), over the bounds box if any.
     SecondOrder,
@@ -187,7 +188,8 @@ pub struct StepReport<const NU: usize> {
     pub duration: f64,
     /// MIG(u) at τ.
     pub mig: f64,
-    /// MIH(u) at τ (0 for first order, which does not compute Ω).
+    /// MIH(u) at τ (0 for first order, which does not compute Ω, and for a step that
+    /// [skipped Ω](NeedleControllerBuilder::skip_omega_when_negligible)).
     pub mih: f64,
     /// ‖∇ᵤJ̃‖ at u = v(τ) for the order's model, with λ = λ₀.
     pub gradient_norm: f64,
