@@ -295,6 +295,32 @@ fn a_step_with_a_default_policy_does_not_allocate() {
             "cart, {order:?}: the steps did real work ({accepted})"
         );
     }
+    // Holding upright over the LQR with its cost-to-go as P₁, second-order steps skip Ω
+    // (they report the first-order action): that path allocates nothing either.
+    let holding_cost = cost.with_terminal_weight(*lqr.cost_to_go()).unwrap();
+    let mut holding = NeedleController::builder(Pendubot::default(), holding_cost)
+        .horizon(1.0)
+        .bounds(SVector::from([-15.0]), SVector::from([15.0]))
+        .default_policy(lqr.clone())
+        .build()
+        .unwrap();
+    let mut skipped = 0;
+    let (allocations, _) = count_steps(
+        |t, x| {
+            let report = holding.step(t, x).unwrap();
+            skipped += usize::from(report.kind == ActionKind::FirstOrder);
+            let u = holding.controls()[0];
+            holding.advance();
+            (report.accepted, u)
+        },
+        &Pendubot::default(),
+        upright + Vector4::new(0.05, -0.05, 0.0, 0.0),
+    );
+    assert_eq!(
+        allocations, 0,
+        "pendubot holding: {allocations} allocations in 200 steps"
+    );
+    assert!(skipped > 100, "pendubot holding: {skipped} steps skipped Ω");
 }
 
 /// A model and a cost read from text at run time step without allocating either: the
