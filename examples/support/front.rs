@@ -479,6 +479,8 @@ pub struct FrontPoint {
     pub noise_successes: usize,
     /// The noisy trials.
     pub noise_trials: usize,
+    /// The noisy trials that failed, as (mass scale, length scale, delay in samples).
+    pub noise_failures: Vec<(f64, f64, usize)>,
 }
 
 /// The flags every front takes beside its task's own (λ₀ values and MPPI's tuning,
@@ -697,7 +699,7 @@ where
             Err(Error::Diverged { .. }) => false,
             Err(e) => return Err(e.into()),
         };
-        Ok(json!({"method": m, "success": success}))
+        Ok(json!({"method": m, "success": success, "cell": [a, b, delay]}))
     }
 
     fn assemble(
@@ -725,13 +727,23 @@ where
                 time_to_invert_s: r["time_to_invert_s"].as_f64(),
                 noise_successes: 0,
                 noise_trials: 0,
+                noise_failures: Vec::new(),
             })
             .collect();
         let per_method = noisy_cells().len();
         for (j, r) in results[n..].iter().enumerate() {
             let p = &mut points[j / per_method];
             p.noise_trials += 1;
-            p.noise_successes += usize::from(r["success"].as_bool() == Some(true));
+            if r["success"].as_bool() == Some(true) {
+                p.noise_successes += 1;
+            } else {
+                let cell = &r["cell"];
+                p.noise_failures.push((
+                    cell[0].as_f64().unwrap_or(f64::NAN),
+                    cell[1].as_f64().unwrap_or(f64::NAN),
+                    cell[2].as_u64().unwrap_or(0) as usize,
+                ));
+            }
         }
         let optimum = (self.optimum)()?;
         let mut extra = self.extra.clone();
@@ -865,6 +877,11 @@ pub fn report_front(
             "time_to_invert_s": p.time_to_invert_s,
             "noise_success_rate": rate,
             "noise_trials": p.noise_trials,
+            "noise_failures": p
+                .noise_failures
+                .iter()
+                .map(|&(mass, length, delay)| json!({"mass_scale": mass, "length_scale": length, "delay_samples": delay}))
+                .collect::<Vec<_>>(),
             "on_pareto_front": on_front,
         }));
         rows.push(vec![
