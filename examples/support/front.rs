@@ -699,7 +699,7 @@ where
             Err(Error::Diverged { .. }) => false,
             Err(e) => return Err(e.into()),
         };
-        Ok(json!({"method": m, "success": success, "cell": [a, b, delay]}))
+        Ok(json!({"method": m, "success": success}))
     }
 
     fn assemble(
@@ -730,19 +730,16 @@ where
                 noise_failures: Vec::new(),
             })
             .collect();
-        let per_method = noisy_cells().len();
+        let cells = noisy_cells();
+        let per_method = cells.len();
         for (j, r) in results[n..].iter().enumerate() {
             let p = &mut points[j / per_method];
             p.noise_trials += 1;
             if r["success"].as_bool() == Some(true) {
                 p.noise_successes += 1;
             } else {
-                let cell = &r["cell"];
-                p.noise_failures.push((
-                    cell[0].as_f64().unwrap_or(f64::NAN),
-                    cell[1].as_f64().unwrap_or(f64::NAN),
-                    cell[2].as_u64().unwrap_or(0) as usize,
-                ));
+                let (mass, length, delay, _) = cells[j % per_method];
+                p.noise_failures.push((mass, length, delay));
             }
         }
         let optimum = (self.optimum)()?;

@@ -94,10 +94,7 @@ where
         self.contractive_bound = self.contractive_bound_at(t0);
         let j0 = self.simulate_nominal(t0, x0, predicting)?;
         if let Some(report) = self.negligible_by_first_order_bound(t0, j0) {
-            self.prediction = predicting.then_some(0);
-            self.apply_policy(t0);
-            self.remember_prediction(t0, &report);
-            return Ok(report);
+            return Ok(self.finish(t0, predicting, report));
         }
         self.integrate_adjoints(t0)?;
         let (k, action) = self.choose_application_time(t0)?;
@@ -106,17 +103,21 @@ where
         let negligible = ratio > 0.0 && -report.mig * self.longest_duration() < ratio * j0.abs();
         self.last_step_negligible = negligible;
         if (action.predicted >= 0.0 && report.mig >= 0.0) || negligible {
-            self.prediction = predicting.then_some(0);
-            self.apply_policy(t0);
-            self.remember_prediction(t0, &report);
-            return Ok(report);
+            return Ok(self.finish(t0, predicting, report));
         }
         let best = self.search_duration(t0, k, &action.u, predicting, deadline, &mut report);
         self.store(best, predicting, &mut report);
+        Ok(self.finish(t0, predicting, report))
+    }
+
+    /// The end of every step: the prediction kept for the next one (from node 0), the
+    /// plant's controls along the new default, and the step's prediction remembered.
+    #[inline(always)]
+    fn finish(&mut self, t0: f64, predicting: bool, report: StepReport<NU>) -> StepReport<NU> {
         self.prediction = predicting.then_some(0);
         self.apply_policy(t0);
         self.remember_prediction(t0, &report);
-        Ok(report)
+        report
     }
 
     /// Under [`Acceptance::Contractive`]: the previous step's predicted J if that step
