@@ -9,6 +9,7 @@ mod support;
 use clap::{Parser, Subcommand};
 use needle::core::ClosedLoop;
 use needle::core::cost::wrap_angle;
+use needle::core::policy::Catch;
 use needle::models::CartPendulum;
 use needle::nalgebra::{SVector, Vector4};
 use needle::paper;
@@ -201,6 +202,17 @@ const MPPI_TEMPERATURE: f64 = 1.0;
 /// λ₀ = 1e-2): everywhere 1460 / 840, V₀ = 0.1 128.7 / 109.6, 1 112.5 / 109.5, 10
 /// 115.3 / 114.2, 100 135.0 / 123.5.
 const CART_LQR_GATE: f64 = 1.0;
+/// The latch on that gate: from a step that starts at V ≤ 10 the gate's level is 50,
+/// never released. Measured on the front's needle point over the LQR (second order,
+/// λ₀ = 1e-2, two actions per sample), noisy trials that succeed of the 18 (σ = 0.05
+/// rad): without a latch 1; engaging at V ≤ 1 (the gate's own level), 1 to 7 for hold
+/// levels 10 to 1000, since under the noise the swing-up's first pass is not caught;
+/// engaging at V ≤ 10 with hold 10, 7; hold 20, 14; hold 30, 50 and 100, 18 — and 18
+/// again on three more sets of noise seeds (the front's seeds + 1000, 2000, 3000),
+/// where engaging at V ≤ 5 with hold 30 gave 16 or 17. Releasing at V > 100 or 150
+/// instead of never changed none of these. The noise-free closed loop moves in the
+/// sixth digit (105.919829 against 105.919817 without the latch).
+const CART_LQR_CATCH: (f64, f64) = (10.0, 50.0);
 
 /// The front on the Fig. 8 swing-up.
 fn cart_front(
@@ -214,7 +226,7 @@ fn cart_front(
     }
     Ok(FrontSweep {
         methods: FrontSweep::<CartPendulum, 4, 1>::methods_of(&config, true),
-        task: cart_task(&config),
+        task: cart_task(&config)?,
         forward_us: cart_forward_us,
         optimum: cart_swing_up_optimum,
         title: "cart pendulum swing-up (T = 1.2 s, tₛ = dt = 0.01 s, |u| ≤ 20, 10 s): compute per sample against closed-loop cost".into(),
@@ -228,8 +240,12 @@ fn cart_front(
 }
 
 /// The Fig. 8 swing-up as a task of the front (MPPI as `config` sets it).
-fn cart_task(config: &FrontConfig) -> FrontTask<CartPendulum, 4, 1> {
-    FrontTask {
+///
+/// # Errors
+/// As [`FrontConfig::lqr_catch_or`].
+fn cart_task(config: &FrontConfig) -> Result<FrontTask<CartPendulum, 4, 1>, needle::Error> {
+    let (engage, hold) = CART_LQR_CATCH;
+    Ok(FrontTask {
         model: CartPendulum::default(),
         cost: paper::cart_pendulum_swing_up_cost(0.3),
         bounds: (SVector::from([-20.0]), SVector::from([20.0])),
@@ -258,6 +274,7 @@ fn cart_task(config: &FrontConfig) -> FrontTask<CartPendulum, 4, 1> {
             .expect("the cart pendulum is stabilizable at upright"),
         ),
         lqr_gate: Some(config.lqr_gate.unwrap_or(CART_LQR_GATE)),
+        lqr_catch: config.lqr_catch_or(Some(Catch::new(engage, hold, f64::INFINITY)?))?,
         lqr_terminal_share: if config.task_terminal {
             0.0
         } else {
@@ -265,7 +282,7 @@ fn cart_task(config: &FrontConfig) -> FrontTask<CartPendulum, 4, 1> {
         },
         needle_line_search: None,
         needle_horizon: None,
-    }
+    })
 }
 
 /// One hand-written forward RK4 simulation of the 1.2 s horizon (µs), on the
@@ -335,8 +352,10 @@ fn cart_swing_up_optimum() -> Result<FrontOptimum, needle::Error> {
         methods: None,
         task_terminal: false,
         lqr_gate: None,
+        lqr_catch: None,
+        no_lqr_catch: false,
         lqr_terminal_share: 1.0,
-    });
+    })?;
     let panoc = support::front::closed_loop_of(&task, FrontMethod::Panoc { iterations: 10 })?;
     let from_panoc = ilqr(&wrapped, paper::DT, Some(&panoc.controls))?;
     Ok(FrontOptimum {

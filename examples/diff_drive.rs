@@ -200,6 +200,7 @@ fn drive_front(
             // The drive's linearization at rest is not stabilizable (no sideways motion).
             lqr: None,
             lqr_gate: None,
+            lqr_catch: None,
             lqr_terminal_share: 1.0,
             needle_line_search: None,
             needle_horizon: None,

@@ -200,7 +200,7 @@ fn an_mppi_plan_and_a_single_shooting_gradient_do_not_allocate() {
 /// time-varying law (its Hessian by num-dual), both orders.
 #[test]
 fn a_step_with_a_default_policy_does_not_allocate() {
-    use needle::core::policy::{DefaultPolicy, Lqr};
+    use needle::core::policy::{Catch, DefaultPolicy, Lqr};
     use needle::models::Pendubot;
 
     struct Swing;
@@ -295,32 +295,82 @@ fn a_step_with_a_default_policy_does_not_allocate() {
             "cart, {order:?}: the steps did real work ({accepted})"
         );
     }
+    /// The pendubot's controller that holds upright over `policy` (second order, T = 1 s).
+    fn holding_over<P: DefaultPolicy<4, 1>>(
+        cost: QuadraticCost<4, 1>,
+        policy: P,
+    ) -> NeedleController<Pendubot, 4, 1, QuadraticCost<4, 1>, P> {
+        NeedleController::builder(Pendubot::default(), cost)
+            .horizon(1.0)
+            .bounds(SVector::from([-15.0]), SVector::from([15.0]))
+            .default_policy(policy)
+            .build()
+            .unwrap()
+    }
+    /// One step from `x`, its report and the plant's control, and the horizon advanced.
+    fn step_and_advance<P: DefaultPolicy<4, 1>>(
+        controller: &mut NeedleController<Pendubot, 4, 1, QuadraticCost<4, 1>, P>,
+        t: f64,
+        x: &Vector4<f64>,
+    ) -> (StepReport<1>, SVector<f64, 1>) {
+        let report = controller.step(t, x).unwrap();
+        let u = controller.controls()[0];
+        controller.advance();
+        (report, u)
+    }
+    let near_upright = upright + Vector4::new(0.05, -0.05, 0.0, 0.0);
     // Holding upright over the LQR with its cost-to-go as P₁, second-order steps skip Ω
     // (they report the first-order action): that path allocates nothing either.
-    let holding_cost = cost.with_terminal_weight(*lqr.cost_to_go()).unwrap();
-    let mut holding = NeedleController::builder(Pendubot::default(), holding_cost)
-        .horizon(1.0)
-        .bounds(SVector::from([-15.0]), SVector::from([15.0]))
-        .default_policy(lqr.clone())
-        .build()
+    let holding_cost = cost
+        .clone()
+        .with_terminal_weight(*lqr.cost_to_go())
         .unwrap();
+    let mut holding = holding_over(holding_cost, lqr.clone());
     let mut skipped = 0;
     let (allocations, _) = count_steps(
         |t, x| {
-            let report = holding.step(t, x).unwrap();
+            let (report, u) = step_and_advance(&mut holding, t, x);
             skipped += usize::from(report.kind == ActionKind::FirstOrder);
-            let u = holding.controls()[0];
-            holding.advance();
             (report.accepted, u)
         },
         &Pendubot::default(),
-        upright + Vector4::new(0.05, -0.05, 0.0, 0.0),
+        near_upright,
     );
     assert_eq!(
         allocations, 0,
         "pendubot holding: {allocations} allocations in 200 steps"
     );
     assert!(skipped > 100, "pendubot holding: {skipped} steps skipped Ω");
+
+    // A latched gate engages and releases between steps (one measurement far off, at
+    // the 100th step, releases it): neither allocates.
+    let catch = Catch::new(10.0, 50.0, 1e3).unwrap();
+    let latched = lqr.clone().gated(1.0).unwrap().with_catch(catch);
+    let mut holding = holding_over(cost, latched);
+    let (mut switches, mut caught, mut steps) = (0, false, 0);
+    let far = upright + Vector4::new(1.5, 1.0, 2.0, 0.0);
+    let (allocations, _) = count_steps(
+        |t, x| {
+            steps += 1;
+            let measured = if steps == 100 { far } else { *x };
+            let (report, u) = step_and_advance(&mut holding, t, &measured);
+            if holding.policy().is_caught() != caught {
+                caught = !caught;
+                switches += usize::from(steps > 10);
+            }
+            (report.accepted, u)
+        },
+        &Pendubot::default(),
+        near_upright,
+    );
+    assert_eq!(
+        allocations, 0,
+        "pendubot, latched gate: {allocations} allocations in 200 steps"
+    );
+    assert!(
+        switches >= 2 && caught,
+        "the latch switched {switches} times"
+    );
 }
 
 /// A model and a cost read from text at run time step without allocating either: the

@@ -412,14 +412,17 @@ pub const FRONT_MPPI_SAMPLES: [usize; 2] = [64, 256];
 /// dt = tₛ = 0.01 s, |τ| ≤ 15, 15 s from hanging; needle with the swing-up's line
 /// search (durations from 0.3 s) and over the LQR at upright as extra points; noise
 /// on the measured θ₁, plants with the links' masses scaled.
+///
+/// # Errors
+/// As [`FrontConfig::lqr_catch_or`].
 pub fn front_task<M: DoublePendulum>(
     config: &FrontConfig,
     horizon: f64,
     needle_horizon: f64,
-) -> FrontTask<M, 4, 1> {
+) -> Result<FrontTask<M, 4, 1>, Error> {
     let model = M::default();
     let lqr = balance::lqr(&model).ok();
-    FrontTask {
+    Ok(FrontTask {
         cost: balance::cost(SMatrix::from_diagonal(&Vector4::new(20.0, 10.0, 1.0, 1.0))),
         bounds: (
             SVector::from([-balance::TORQUE_LIMIT]),
@@ -444,6 +447,7 @@ pub fn front_task<M: DoublePendulum>(
         },
         lqr,
         lqr_gate: Some(config.lqr_gate.unwrap_or(balance::LQR_GATE)),
+        lqr_catch: config.lqr_catch_or(None)?,
         lqr_terminal_share: if config.task_terminal {
             0.0
         } else {
@@ -456,7 +460,7 @@ pub fn front_task<M: DoublePendulum>(
         }),
         needle_horizon: Some(needle_horizon),
         model,
-    }
+    })
 }
 
 /// The front of `M`'s swing-up (`config`'s points; the peers plan over `horizon`,
@@ -478,7 +482,7 @@ pub fn front_sweep<M: DoublePendulum>(
     );
     Ok(FrontSweep {
         methods: FrontSweep::<M, 4, 1>::methods_of(&config, true),
-        task: front_task::<M>(&config, horizon, needle_horizon),
+        task: front_task::<M>(&config, horizon, needle_horizon)?,
         forward_us: forward_us::<M>,
         optimum: optimum::<M>,
         title,
@@ -533,9 +537,11 @@ fn optimum<M: DoublePendulum>() -> Result<FrontOptimum, Error> {
         methods: None,
         task_terminal: false,
         lqr_gate: None,
+        lqr_catch: None,
+        no_lqr_catch: false,
         lqr_terminal_share: 1.0,
     };
-    let task = front_task::<M>(&config, balance::ILQR_HORIZON, balance::HORIZON);
+    let task = front_task::<M>(&config, balance::ILQR_HORIZON, balance::HORIZON)?;
     let settings = needle::core::baselines::IlqrSettings {
         max_iterations: 800,
         ..Default::default()

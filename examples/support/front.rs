@@ -15,6 +15,7 @@ use super::panoc::PanocMpc;
 use super::{Output, colour, median, plot_error};
 use nalgebra::SVector;
 use needle::core::baselines::{Ilqr, IlqrSettings, Mppi, MppiSettings};
+use needle::core::policy::Catch;
 use needle::core::{ClosedLoop, FailurePolicy, RecedingHorizon, run_receding_horizon};
 use needle::prelude::*;
 use plotters::prelude::*;
@@ -186,6 +187,8 @@ pub struct FrontTask<M, const NX: usize, const NU: usize> {
     pub lqr: Option<Lqr<NX, NU>>,
     /// The level V₀ of the gate the LQR acts behind ([`Lqr::gated`]; `None`: everywhere).
     pub lqr_gate: Option<f64>,
+    /// The gate's latch ([`GatedLqr::with_catch`]; `None`: none, or no gate).
+    pub lqr_catch: Option<Catch>,
     /// The share β of the LQR's cost-to-go P in the terminal weight the needle points over
     /// the LQR plan with: P₁ = β·P + (1 − β)·(the task's P₁), β in [0, 1] (1: P; 0: the
     /// task's P₁).
@@ -349,7 +352,11 @@ where
             }
             let run = match (lqr, task.lqr_gate) {
                 (Some(lqr), Some(level)) => {
-                    let mut controller = builder.default_policy(lqr.gated(level)?).build()?;
+                    let mut gated = lqr.gated(level)?;
+                    if let Some(catch) = task.lqr_catch {
+                        gated = gated.with_catch(catch);
+                    }
+                    let mut controller = builder.default_policy(gated).build()?;
                     drive(&mut controller, plant, task, measure, delay, step_us)?
                 }
                 (Some(lqr), None) => {
@@ -504,6 +511,14 @@ pub struct FrontArgs {
     /// The level V₀ of the gate the LQR acts behind [default: the task's]
     #[arg(long)]
     pub lqr_gate: Option<f64>,
+    /// The gate's latch as ENGAGE,HOLD[,RELEASE]: from a step that starts at V ≤ ENGAGE
+    /// the gate's level is HOLD, until one starts at V > RELEASE (default never)
+    /// [default: the task's]
+    #[arg(long, value_delimiter = ',', num_args = 2..=3, conflicts_with = "no_lqr_catch")]
+    pub lqr_catch: Option<Vec<f64>>,
+    /// The gate without a latch, whatever the task's default
+    #[arg(long)]
+    pub no_lqr_catch: bool,
     /// The share β of the LQR's cost-to-go P in the terminal weight of the needle points
     /// over the LQR: P₁ = β·P + (1 − β)·(the task's P₁), β in [0, 1]
     #[arg(long, default_value_t = 1.0)]
@@ -530,6 +545,8 @@ impl FrontArgs {
             methods: self.methods,
             task_terminal: self.task_terminal,
             lqr_gate: self.lqr_gate,
+            lqr_catch: self.lqr_catch,
+            no_lqr_catch: self.no_lqr_catch,
             lqr_terminal_share: self.lqr_terminal_share,
         }
     }
@@ -560,10 +577,38 @@ pub struct FrontConfig {
     /// The gate level of the LQR (`None`: the task's).
     #[serde(default)]
     pub lqr_gate: Option<f64>,
+    /// The gate's latch as engage, hold[, release] levels (`None`: the task's).
+    #[serde(default)]
+    pub lqr_catch: Option<Vec<f64>>,
+    /// Whether the gate has no latch, whatever the task's default.
+    #[serde(default)]
+    pub no_lqr_catch: bool,
     /// The share of the LQR's cost-to-go in the terminal weight of the needle points
     /// over the LQR (1: the cost-to-go itself).
     #[serde(default = "full_share")]
     pub lqr_terminal_share: f64,
+}
+
+impl FrontConfig {
+    /// The gate's latch: `lqr_catch` if given, none under `no_lqr_catch`, else the
+    /// task's `default`.
+    ///
+    /// # Errors
+    /// As [`Catch::new`], for levels given that are not a valid latch.
+    pub fn lqr_catch_or(&self, default: Option<Catch>) -> Result<Option<Catch>, Error> {
+        if self.no_lqr_catch {
+            return Ok(None);
+        }
+        match self.lqr_catch.as_deref() {
+            None => Ok(default),
+            Some(&[engage, hold]) => Catch::new(engage, hold, f64::INFINITY).map(Some),
+            Some(&[engage, hold, release]) => Catch::new(engage, hold, release).map(Some),
+            Some(levels) => Err(Error::InvalidArgument {
+                what: "--lqr-catch",
+                reason: format!("{levels:?}: give ENGAGE,HOLD or ENGAGE,HOLD,RELEASE"),
+            }),
+        }
+    }
 }
 
 /// The LQR's cost-to-go as the whole terminal weight: the share a front takes unless
@@ -762,6 +807,18 @@ where
             if let serde_json::Value::Object(map) = &mut extra {
                 map.insert("over_lqr_terminal".into(), json!(terminal));
                 map.insert("over_lqr_gate".into(), json!(self.task.lqr_gate));
+                map.insert(
+                    "over_lqr_catch".into(),
+                    json!(self.task.lqr_catch.map(|c| json!({
+                        "engage_below": c.engage_below,
+                        "hold_level": c.hold_level,
+                        "release_above": if c.release_above.is_finite() {
+                            json!(c.release_above)
+                        } else {
+                            json!("never")
+                        },
+                    }))),
+                );
                 map.insert(
                     "over_lqr_terminal_share".into(),
                     json!(self.task.lqr_terminal_share),

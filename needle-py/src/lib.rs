@@ -893,9 +893,11 @@ impl Lqr {
     /// The law with a gain K of shape (NU, NX) designed elsewhere (a discrete-time LQR
     /// for a sampled plant, a pole placement); `angles` are the indices of the states
     /// whose error is wrapped; `cost_to_go` (NX, NX) is reported back and, with `gate`,
-    /// is the V of the gate (see `gated`).
+    /// is the V of the gate (see `gated`); `catch` is the gate's latch as
+    /// (engage_below, hold_level, release_above) (see `with_catch`).
     #[staticmethod]
-    #[pyo3(signature = (gain, x_goal, u_goal = None, angles = None, cost_to_go = None, gate = None))]
+    #[pyo3(signature = (gain, x_goal, u_goal = None, angles = None, cost_to_go = None, gate = None, catch = None))]
+    #[allow(clippy::too_many_arguments)]
     fn from_gain(
         py: Python<'_>,
         gain: &Bound<'_, PyAny>,
@@ -904,6 +906,7 @@ impl Lqr {
         angles: Option<Vec<usize>>,
         cost_to_go: Option<&Bound<'_, PyAny>>,
         gate: Option<f64>,
+        catch: Option<(f64, f64, f64)>,
     ) -> PyResult<Self> {
         let np = py.import("numpy")?;
         let shape: Vec<usize> = np
@@ -940,6 +943,7 @@ impl Lqr {
             u_goal,
             angles: wrapped,
             gate,
+            catch,
         };
         solvers::check_lqr(&spec).or_raise(py)?;
         Ok(Lqr { spec })
@@ -961,10 +965,39 @@ impl Lqr {
         Ok(Lqr { spec })
     }
 
+    /// This gated law with a latch (a "catch" with hysteresis): once a control step
+    /// starts where V ≤ `engage_below`, the gate's level becomes `hold_level`, until a
+    /// step starts where V > `release_above` (default never). A narrow gate lets needle
+    /// place the swing-up's last actions; under measurement noise the latch keeps the
+    /// catch once made. The mode lives in each controller built with the law, and
+    /// `Controller.reset()` releases it. Raises NeedleError (kind `InvalidArgument`)
+    /// on an ungated law, or unless 0 < engage_below ≤ release_above and hold_level > 0.
+    #[pyo3(signature = (engage_below, hold_level, release_above = f64::INFINITY))]
+    fn with_catch(
+        &self,
+        py: Python<'_>,
+        engage_below: f64,
+        hold_level: f64,
+        release_above: f64,
+    ) -> PyResult<Self> {
+        let spec = LqrSpec {
+            catch: Some((engage_below, hold_level, release_above)),
+            ..self.spec.clone()
+        };
+        solvers::check_lqr(&spec).or_raise(py)?;
+        Ok(Lqr { spec })
+    }
+
     /// The gate's level V₀ (None for the LQR everywhere).
     #[getter]
     fn gate(&self) -> Option<f64> {
         self.spec.gate
+    }
+
+    /// The gate's latch as (engage_below, hold_level, release_above), or None.
+    #[getter]
+    fn catch(&self) -> Option<(f64, f64, f64)> {
+        self.spec.catch
     }
 
     /// K, (NU, NX).
@@ -1013,8 +1046,14 @@ impl Lqr {
             .spec
             .gate
             .map_or(String::new(), |level| format!(", gated at V = {level}"));
+        let catch = self
+            .spec
+            .catch
+            .map_or(String::new(), |(engage, hold, release)| {
+                format!(", caught at V <= {engage} (held at {hold}, released above {release})")
+            });
         format!(
-            "needle.Lqr({} states, {} inputs, goal {:?}{gate})",
+            "needle.Lqr({} states, {} inputs, goal {:?}{gate}{catch})",
             self.spec.nx, self.spec.nu, self.spec.x_goal
         )
     }
@@ -1033,6 +1072,7 @@ impl Lqr {
                 self.angles(),
                 self.cost_to_go(py)?,
                 self.gate(),
+                self.catch(),
             ),
         )
             .into_pyobject(py)
@@ -1280,7 +1320,7 @@ impl Controller {
         self.lock().advance();
     }
 
-    /// Forgets the stored actions.
+    /// Forgets the stored actions and lets go of a latched gate (`Lqr.with_catch`).
     fn reset(&self) {
         self.lock().reset();
     }

@@ -9,7 +9,7 @@ use needle_core::baselines::{Ilqr, IlqrSettings};
 use needle_core::controller::{
     Acceptance, ApplicationTime, FailurePolicy, LineSearch, NonConvexPolicy, Observer, Window,
 };
-use needle_core::policy::{DefaultPolicy, GatedLqr, Lqr, PolicyCurvature};
+use needle_core::policy::{Catch, DefaultPolicy, GatedLqr, Lqr, PolicyCurvature};
 use needle_core::{ControlAffine, Cost, Horizon, NeedleController, Order, Scalar, StepReport};
 use needle_runtime::RuntimeModel;
 
@@ -135,6 +135,8 @@ pub struct LqrSpec {
     pub angles: Vec<bool>,
     /// The level V₀ of [`Lqr::gated`]'s gate, if the law is gated.
     pub gate: Option<f64>,
+    /// The gate's latch ([`GatedLqr::with_catch`]): engage, hold and release levels.
+    pub catch: Option<(f64, f64, f64)>,
 }
 
 impl LqrSpec {
@@ -148,6 +150,7 @@ impl LqrSpec {
             u_goal: lqr.goal_control().as_slice().to_vec(),
             angles: lqr.angles().to_vec(),
             gate: None,
+            catch: None,
         }
     }
 
@@ -157,9 +160,20 @@ impl LqrSpec {
         &self,
     ) -> Result<RunTimePolicy<NX, NU>, Failure> {
         let lqr = self.typed::<NX, NU>()?;
-        Ok(match self.gate {
-            None => RunTimePolicy::Lqr(lqr),
-            Some(level) => RunTimePolicy::GatedLqr(lqr.gated(level)?),
+        Ok(match (self.gate, self.catch) {
+            (None, None) => RunTimePolicy::Lqr(lqr),
+            (None, Some(_)) => {
+                return Err(needle_core::Error::InvalidArgument {
+                    what: "catch",
+                    reason: "a latch needs a gated law (gated(level) first)".into(),
+                }
+                .into());
+            }
+            (Some(level), None) => RunTimePolicy::GatedLqr(lqr.gated(level)?),
+            (Some(level), Some((engage, hold, release))) => RunTimePolicy::GatedLqr(
+                lqr.gated(level)?
+                    .with_catch(Catch::new(engage, hold, release)?),
+            ),
         })
     }
 
@@ -257,6 +271,17 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for RunTimePolicy<N
     }
     fn is_feedback(&self) -> bool {
         !matches!(self, RunTimePolicy::OpenLoop)
+    }
+    fn observe(&mut self, t: f64, x: &SVector<f64, NX>) -> bool {
+        match self {
+            RunTimePolicy::GatedLqr(g) => g.observe(t, x),
+            _ => false,
+        }
+    }
+    fn reset_mode(&mut self) {
+        if let RunTimePolicy::GatedLqr(g) = self {
+            g.reset_mode();
+        }
     }
 }
 

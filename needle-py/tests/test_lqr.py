@@ -155,12 +155,51 @@ def test_a_gated_lqr_is_the_lqr_behind_the_written_out_gate_and_swings_the_pendu
         with pytest.raises(needle.NeedleError) as e:
             lqr.gated(level)
         assert e.value.kind == "InvalidArgument"
-    # The swing-up from hanging over each law (needle second order, T = 1.2 s, the
-    # LQR's cost-to-go as P1): behind the gate it swings up and holds upright.
-    cost = needle.QuadraticCost(q, [[0.1]], p, target=upright, angles=[0, 1])
+    # The swing-up from hanging behind the gate swings up and holds upright.
+    run = pendubot_swing_up_over(gated).run([0.1, 0.0, 0.0, 0.0], 15.0)
+    assert upright_miss(run.states[-1], upright) < 0.05
+
+
+def pendubot_swing_up_over(policy):
+    """A controller of the pendubot's swing-up from hanging over `policy` (needle second
+    order, T = 1.2 s, the LQR's cost-to-go as P1)."""
+    model, upright, q, lqr = pendubot_swing_up_lqr()
+    cost = needle.QuadraticCost(q, [[0.1]], lqr.cost_to_go, target=upright, angles=[0, 1])
     settings = dict(order=2, horizon=1.2, dt=0.01, lam=0.01, bounds=([-15.0], [15.0]),
                     line_search={"kind": "duration", "initial": 0.3, "halvings": 12, "armijo": 1e-3})
-    run = needle.Controller(model, cost, default_policy=gated, **settings).run([0.1, 0.0, 0.0, 0.0], 15.0)
-    error = run.states[-1] - upright
-    error[:2] = np.remainder(error[:2] + np.pi, 2 * np.pi) - np.pi
-    assert np.abs(error[:2]).max() < 0.05, error
+    return needle.Controller(model, cost, default_policy=policy, **settings)
+
+
+def upright_miss(x, upright):
+    """The larger of the two wrapped angle errors from upright."""
+    error = np.remainder(x[:2] - upright[:2] + np.pi, 2 * np.pi) - np.pi
+    return np.abs(error).max()
+
+
+def test_a_latched_gate_keeps_its_catch_and_a_reset_lets_go():
+    model, upright, q, lqr = pendubot_swing_up_lqr()
+    latched = lqr.gated(1.0).with_catch(10.0, 50.0)
+    assert latched.catch == (10.0, 50.0, float("inf")) and latched.gate == 1.0
+    assert lqr.gated(1.0).catch is None
+    again = pickle.loads(pickle.dumps(latched))
+    assert again.catch == latched.catch and "caught at V <= 10" in repr(again)
+    # The law itself is the built gate's until a controller's step engages the latch.
+    x = upright + [0.2, 0.1, -0.3, 0.2]
+    np.testing.assert_array_equal(latched.control(x), lqr.gated(1.0).control(x))
+    for bad in [(0.0, 1.0), (1.0, 0.0), (float("nan"), 1.0), (2.0, 1.0, 1.0), (1.0, 1.0, float("nan"))]:
+        with pytest.raises(needle.NeedleError) as e:
+            lqr.gated(1.0).with_catch(*bad)
+        assert e.value.kind == "InvalidArgument", bad
+    with pytest.raises(needle.NeedleError) as e:
+        lqr.with_catch(10.0, 50.0)
+    assert e.value.kind == "InvalidArgument"
+    # Over the latched gate the swing-up holds upright, and its closed loop is not the
+    # plain gate's (the latch engaged); after reset() the same run is the same loop.
+    controller = pendubot_swing_up_over(latched)
+    first = controller.run([0.1, 0.0, 0.0, 0.0], 15.0)
+    assert upright_miss(first.states[-1], upright) < 0.05
+    controller.reset()
+    second = controller.run([0.1, 0.0, 0.0, 0.0], 15.0)
+    np.testing.assert_array_equal(first.states, second.states)
+    plain = pendubot_swing_up_over(lqr.gated(1.0)).run([0.1, 0.0, 0.0, 0.0], 15.0)
+    assert not np.array_equal(plain.states, first.states)

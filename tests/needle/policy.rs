@@ -4,7 +4,7 @@
 //! controller's closed loop against a hand-written one; bad input.
 
 use needle::balance;
-use needle::core::policy::{DefaultPolicy, Lqr};
+use needle::core::policy::{Catch, DefaultPolicy, GatedLqr, Lqr};
 use needle::models::{Acrobot, CartPendulum, DiffDrive, Pendubot};
 use needle::nalgebra::{Matrix2, SMatrix, SVector, Vector2, Vector4};
 use needle::prelude::*;
@@ -1037,4 +1037,142 @@ fn the_gated_lqr_is_the_lqr_at_the_goal_its_feedforward_far_away_and_smooth_betw
             Err(needle::Error::InvalidArgument { .. })
         ));
     }
+}
+
+#[test]
+fn a_latched_gate_widens_once_caught_and_lets_go_only_past_its_release() {
+    let (_, _, lqr) = pendubot_at_upright(false);
+    let built = 1.0;
+    let mut gate = lqr
+        .clone()
+        .gated(built)
+        .unwrap()
+        .with_catch(Catch::new(10.0, 50.0, 200.0).unwrap());
+    let upright = *lqr.goal_state();
+    let direction = Vector4::new(1.0, -0.5, 0.3, 0.2);
+    // The state on `direction` where V = ½eᵀPe is `v` (V grows as the scale squared).
+    let at = |v: f64| {
+        let e = lqr.error(&(upright + direction));
+        let unit = 0.5 * (e.transpose() * lqr.cost_to_go() * e)[(0, 0)];
+        upright + direction * (v / unit).sqrt()
+    };
+    assert!((gate.cost_to_go_at(&at(30.0)) - 30.0).abs() < 1e-10);
+    // Built released: at V = 30 the law is the LQR's times exp(−(30/1)²), i.e. 0.
+    assert!(!gate.is_caught() && gate.level() == built);
+    assert!(gate.control(0.0, &at(30.0))[0].abs() < 1e-300);
+    // Above the engage level nothing changes; at V = 5 the latch engages.
+    assert!(!gate.observe(0.0, &at(20.0)) && !gate.is_caught());
+    assert!(gate.observe(0.0, &at(5.0)) && gate.is_caught() && gate.level() == 50.0);
+    // Now the law at V = 30 is the LQR's times exp(−(30/50)²), by hand.
+    let lqr_u = lqr.control(0.0, &at(30.0))[0];
+    let by_hand = lqr_u * (-(30.0_f64 / 50.0).powi(2)).exp();
+    assert!((gate.control(0.0, &at(30.0))[0] - by_hand).abs() < 1e-12 * by_hand.abs());
+    // Past the engage level but not the release one: it holds; past the release, it
+    // lets go and the built level returns.
+    assert!(!gate.observe(0.0, &at(150.0)) && gate.is_caught());
+    assert!(gate.observe(0.0, &at(250.0)) && !gate.is_caught() && gate.level() == built);
+    assert!(!gate.observe(0.0, &at(150.0)) && !gate.is_caught());
+    // reset_mode lets go too; with_catch again starts released at the built level.
+    assert!(gate.observe(0.0, &at(1.0)));
+    gate.reset_mode();
+    assert!(!gate.is_caught() && gate.level() == built);
+    assert!(gate.observe(0.0, &at(1.0)));
+    let again = gate.with_catch(Catch::new(3.0, 7.0, f64::INFINITY).unwrap());
+    assert!(!again.is_caught() && again.level() == built);
+    // A gate without a latch never changes.
+    let mut plain = lqr.clone().gated(built).unwrap();
+    assert!(!plain.observe(0.0, &at(1e-3)) && plain.level() == built && plain.catch().is_none());
+    for (engage, hold, release) in [
+        (0.0, 1.0, 2.0),
+        (-1.0, 1.0, 2.0),
+        (f64::NAN, 1.0, 2.0),
+        (f64::INFINITY, 1.0, f64::INFINITY),
+        (1.0, 0.0, 2.0),
+        (1.0, f64::NAN, 2.0),
+        (1.0, f64::INFINITY, 2.0),
+        (2.0, 1.0, 1.0),
+        (1.0, 1.0, f64::NAN),
+    ] {
+        assert!(
+            matches!(
+                Catch::new(engage, hold, release),
+                Err(needle::Error::InvalidArgument { .. })
+            ),
+            "({engage}, {hold}, {release})"
+        );
+    }
+}
+
+/// The cart front's needle point over the LQR: second order, λ₀ = 1e-2, two actions
+/// per sample, the LQR's cost-to-go as P₁, behind the gate at V₀ = 1, with `catch`.
+fn cart_over_gated_lqr(
+    catch: Option<Catch>,
+    reuse_rollout: bool,
+) -> NeedleController<CartPendulum, 4, 1, QuadraticCost<4, 1>, GatedLqr<4, 1>> {
+    let model = CartPendulum::default();
+    let cost = needle::paper::cart_pendulum_swing_up_cost(0.3);
+    let lqr = Lqr::at_equilibrium(&model, &cost, Vector4::zeros(), SVector::zeros()).unwrap();
+    let mut gate = lqr.clone().gated(1.0).unwrap();
+    if let Some(catch) = catch {
+        gate = gate.with_catch(catch);
+    }
+    NeedleController::builder(model, cost.with_terminal_weight(*lqr.cost_to_go()).unwrap())
+        .horizon(1.2)
+        .dt(0.01)
+        .lambda(1e-2)
+        .bounds(SVector::from([-20.0]), SVector::from([20.0]))
+        .actions_per_sample(2)
+        .reuse_rollout(reuse_rollout)
+        .default_policy(gate)
+        .build()
+        .unwrap()
+}
+
+#[test]
+fn a_step_after_the_latch_engages_predicts_under_the_new_law() {
+    // Reusing the last prediction is exact only while the law is the same: if the step
+    // where the latch engages reused the trajectory of the narrow gate, the closed loop
+    // with reuse would differ from the one without.
+    let catch = Catch::new(10.0, 50.0, f64::INFINITY).unwrap();
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let mut reusing = cart_over_gated_lqr(Some(catch), true);
+    let mut fresh = cart_over_gated_lqr(Some(catch), false);
+    let (a, b) = (reusing.run(x0, 4.0).unwrap(), fresh.run(x0, 4.0).unwrap());
+    assert!(reusing.policy().is_caught() && fresh.policy().is_caught());
+    let bits = |v: &[f64]| v.iter().map(|c| c.to_bits()).collect::<Vec<_>>();
+    for (p, q) in a.states.iter().zip(&b.states) {
+        assert_eq!(bits(p.as_slice()), bits(q.as_slice()));
+    }
+    assert_eq!(a.total_cost.to_bits(), b.total_cost.to_bits());
+    // reset lets go of the latch: the same run again is the same closed loop.
+    reusing.reset();
+    assert!(!reusing.policy().is_caught());
+    let again = reusing.run(x0, 4.0).unwrap();
+    assert_eq!(again.total_cost.to_bits(), a.total_cost.to_bits());
+}
+
+#[test]
+fn under_measurement_noise_the_latch_keeps_the_cart_swing_up_caught() {
+    // σ = 0.05 rad on the measured angle, the nominal plant, three noise seeds: with
+    // the latch every swing-up ends within 0.3 rad of upright for its last 3 s; with
+    // the narrow gate alone the noise throws it out of the catch.
+    let catch = Catch::new(10.0, 50.0, f64::INFINITY).unwrap();
+    let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
+    let held = |catch: Option<Catch>, seed: u64| {
+        let mut measure = needle::robustness::noisy_measurement(0.05, 0, seed).unwrap();
+        let mut controller = cart_over_gated_lqr(catch, true);
+        let plant = controller.model().clone();
+        let run = controller
+            .run_measured(&plant, x0, 10.0, &mut measure, 0, &mut ())
+            .unwrap();
+        let last = run.states.len() - 300;
+        run.states[last..]
+            .iter()
+            .all(|x| needle::core::cost::wrap_angle(x[0]).abs() <= 0.3)
+    };
+    let seeds = [1, 2, 3];
+    let latched: Vec<bool> = seeds.iter().map(|&s| held(Some(catch), s)).collect();
+    let narrow: Vec<bool> = seeds.iter().map(|&s| held(None, s)).collect();
+    assert_eq!(latched, [true; 3], "with the latch: {latched:?}");
+    assert!(narrow.contains(&false), "without it: {narrow:?}");
 }

@@ -447,13 +447,16 @@ where
         }
     }
     /// Forgets every stored action (the default control becomes the policy's, 0 for
-    /// the open-loop default).
+    /// the open-loop default) and returns the policy to the mode it was built in
+    /// ([`DefaultPolicy::reset_mode`]: a [latched catch](crate::policy::GatedLqr::with_catch)
+    /// lets go).
     pub fn reset(&mut self) {
         self.controls.fill(SVector::zeros());
         if self.policy.is_feedback() {
             self.shares.fill(1.0);
             self.applied.fill(SVector::zeros());
         }
+        self.policy.reset_mode();
         self.prediction = None;
         self.last_prediction = None;
         self.last_step_negligible = false;

@@ -44,7 +44,71 @@ use nalgebra::{SMatrix, SVector};
 #[derive(Clone, Debug, PartialEq)]
 pub struct GatedLqr<const NX: usize, const NU: usize> {
     lqr: Lqr<NX, NU>,
+    /// The level the gate has now: the built one, or the catch's hold level while
+    /// caught.
     level: f64,
+    /// The latch, if any, with the level the gate was built with.
+    catch: Option<(Catch, f64)>,
+    /// Whether the latch holds now.
+    caught: bool,
+}
+
+/// A latch on a [`GatedLqr`] (the literature's "catch" with hysteresis), built by
+/// [`GatedLqr::with_catch`]: once a control step starts where the cost-to-go V is at
+/// most [`engage_below`](Self::engage_below), the gate's level becomes
+/// [`hold_level`](Self::hold_level), until a step starts where V is above
+/// [`release_above`](Self::release_above); then the built level returns.
+///
+/// What it is for: a narrow gate lets needle place the swing-up's last actions where
+/// the plan says (the LQR stays out of the way until the very end), but under
+/// measurement noise a state near the goal is measured in and out of so narrow a gate
+/// from sample to sample, and each plan predicts a law that lets go. The latch keeps
+/// the catch once made: the hold level is wide enough that noise does not close the
+/// gate. The mode changes only between steps (at
+/// [`observe`](DefaultPolicy::observe)), so each horizon's prediction sees one smooth
+/// law and the mode insertion terms stay exact.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Catch {
+    /// V at or below which a step's start engages the latch.
+    pub engage_below: f64,
+    /// The gate's level V₀ while the latch holds.
+    pub hold_level: f64,
+    /// V above which a step's start releases it.
+    pub release_above: f64,
+}
+
+impl Catch {
+    /// A latch that engages at V ≤ `engage_below`, holds with the gate at `hold_level`,
+    /// and releases at V > `release_above`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] unless 0 < `engage_below` ≤ `release_above` and
+    /// `hold_level` > 0, all finite (`release_above` may be +∞: never released).
+    pub fn new(engage_below: f64, hold_level: f64, release_above: f64) -> Result<Self, Error> {
+        let positive = |what: &'static str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(Error::InvalidArgument {
+                    what,
+                    reason: format!("{v} must be finite and > 0"),
+                })
+            }
+        };
+        positive("catch engage level", engage_below)?;
+        positive("catch hold level", hold_level)?;
+        if release_above.is_nan() || release_above < engage_below {
+            return Err(Error::InvalidArgument {
+                what: "catch release level",
+                reason: format!("{release_above} must be at least the engage level {engage_below}"),
+            });
+        }
+        Ok(Catch {
+            engage_below,
+            hold_level,
+            release_above,
+        })
+    }
 }
 
 impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
@@ -60,7 +124,12 @@ impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
                 reason: format!("{level} must be finite and > 0"),
             });
         }
-        Ok(GatedLqr { lqr: self, level })
+        Ok(GatedLqr {
+            lqr: self,
+            level,
+            catch: None,
+            caught: false,
+        })
     }
 }
 
@@ -69,9 +138,34 @@ impl<const NX: usize, const NU: usize> GatedLqr<NX, NU> {
     pub fn lqr(&self) -> &Lqr<NX, NU> {
         &self.lqr
     }
-    /// V₀, the cost-to-go at which the gate is 1/e.
+    /// V₀, the cost-to-go at which the gate is 1/e: the level it was built with, or
+    /// the [catch](Self::with_catch)'s hold level while the latch holds.
     pub fn level(&self) -> f64 {
         self.level
+    }
+    /// This gate with a latch ([`Catch`]); the latch starts released.
+    pub fn with_catch(self, catch: Catch) -> Self {
+        let built = self.catch.map_or(self.level, |(_, built)| built);
+        GatedLqr {
+            level: built,
+            catch: Some((catch, built)),
+            caught: false,
+            ..self
+        }
+    }
+    /// The latch, if any.
+    pub fn catch(&self) -> Option<&Catch> {
+        self.catch.as_ref().map(|(catch, _)| catch)
+    }
+    /// Whether the latch holds now (false without one).
+    pub fn is_caught(&self) -> bool {
+        self.caught
+    }
+    /// The LQR's cost-to-go V = ½eᵀPe at `x`, e = x ⊖ x_goal: what the gate and the
+    /// latch look at.
+    pub fn cost_to_go_at(&self, x: &SVector<f64, NX>) -> f64 {
+        let e = self.lqr.error(x);
+        0.5 * e.dot(&(self.lqr.cost_to_go() * e))
     }
     /// w(e) at `x`: 1 at the goal, towards 0 far from it.
     pub fn gate<S: Scalar>(&self, x: &SVector<S, NX>) -> S {
@@ -145,6 +239,30 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for GatedLqr<NX, NU
     }
     fn is_time_invariant(&self) -> bool {
         true
+    }
+    /// The latch ([`with_catch`](Self::with_catch)): engages or releases on V at `x`.
+    fn observe(&mut self, _t: f64, x: &SVector<f64, NX>) -> bool {
+        let Some((catch, built)) = self.catch else {
+            return false;
+        };
+        let v = self.cost_to_go_at(x);
+        let caught = if self.caught {
+            v <= catch.release_above
+        } else {
+            v <= catch.engage_below
+        };
+        if caught == self.caught {
+            return false;
+        }
+        self.caught = caught;
+        self.level = if caught { catch.hold_level } else { built };
+        true
+    }
+    fn reset_mode(&mut self) {
+        if let Some((_, built)) = self.catch {
+            self.caught = false;
+            self.level = built;
+        }
     }
     /// The closed form: Dₓμ = −w·K − (K·e)(∇w)ᵀ, ∇w = −2s·w·∇s (P symmetric; the
     /// angle wrap has derivative 1).

@@ -56,7 +56,7 @@ mod riccati;
 mod sampled;
 
 pub use curvature::PolicyCurvature;
-pub use gated::GatedLqr;
+pub use gated::{Catch, GatedLqr};
 pub use lqr::{EQUILIBRIUM_TOLERANCE, Lqr};
 pub use riccati::solve_continuous_riccati;
 pub use sampled::{solve_discrete_riccati, zero_order_hold};
@@ -155,6 +155,22 @@ pub trait DefaultPolicy<const NX: usize, const NU: usize> {
             PolicyCurvature::Evaluate
         }
     }
+
+    /// Called by the controller at the start of every control step with the step's
+    /// time and state, before anything of the horizon is simulated: a policy with a
+    /// discrete mode (a [latched catch](GatedLqr::with_catch)) switches it here, so
+    /// that every prediction of the step sees one smooth law. Returns whether the law
+    /// changed; the controller then simulates the horizon afresh instead of reusing its
+    /// previous prediction, and under [`Acceptance::Contractive`](crate::Acceptance)
+    /// tests the step as under `Decrease` (the previous prediction was of another
+    /// law). The default: a law without modes, which never changes.
+    fn observe(&mut self, _t: f64, _x: &SVector<f64, NX>) -> bool {
+        false
+    }
+
+    /// Returns the policy to the mode it was built in (the controller's
+    /// [`reset`](crate::NeedleController::reset) calls it). The default: nothing.
+    fn reset_mode(&mut self) {}
 
     /// Whether this is a feedback law the rollout must simulate (every policy but
     /// [`OpenLoop`]). A controller without one runs the paper's open-loop default.

@@ -87,6 +87,11 @@ where
         if !t0.is_finite() {
             return Err(Error::NonFinite { what: "time" });
         }
+        if self.policy.observe(t0, x0) {
+            // A new law: the last prediction and its J are of the old one.
+            self.prediction = None;
+            self.last_prediction = None;
+        }
         // Whether this step keeps its trajectory for the next one to reuse.
         let predicting = self.settings.options.reuse_rollout
             && self.cost.is_time_invariant()
