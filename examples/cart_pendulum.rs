@@ -204,14 +204,13 @@ const MPPI_TEMPERATURE: f64 = 1.0;
 const CART_LQR_GATE: f64 = 1.0;
 /// The latch on that gate: from a step that starts at V ≤ 10 the gate's level is 50,
 /// never released. Measured on the front's needle point over the LQR (second order,
-/// λ₀ = 1e-2, two actions per sample), noisy trials that succeed of the 18 (σ = 0.05
-/// rad): without a latch 1; engaging at V ≤ 1 (the gate's own level), 1 to 7 for hold
-/// levels 10 to 1000, since under the noise the swing-up's first pass is not caught;
-/// engaging at V ≤ 10 with hold 10, 7; hold 20, 14; hold 30, 50 and 100, 18 — and 18
-/// again on three more sets of noise seeds (the front's seeds + 1000, 2000, 3000),
-/// where engaging at V ≤ 5 with hold 30 gave 16 or 17. Releasing at V > 100 or 150
-/// instead of never changed none of these. The noise-free closed loop moves in the
-/// sixth digit (105.919829 against 105.919817 without the latch).
+/// λ₀ = 1e-2, two actions per sample), noisy trials held of 18 (σ = 0.05 rad) on the
+/// front's noise seeds and three more sets: no latch 0–3; engaging at V ≤ 1 (the gate's
+/// own level) 4–8 for hold levels 10 to 1000, since under the noise the swing-up's
+/// first pass is not caught; at V ≤ 10 with hold 10, 7–9; hold 20, 13–16; hold 30,
+/// 17–18; hold 50 or 100, 18 on every set (at V ≤ 5 with hold 50, 18 too). Releasing
+/// at V > 100 or 150 instead of never changed nothing. The noise-free closed loop
+/// moves in the sixth digit (105.919829 against 105.919817 without the latch).
 const CART_LQR_CATCH: (f64, f64) = (10.0, 50.0);
 
 /// The front on the Fig. 8 swing-up.

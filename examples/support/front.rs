@@ -514,7 +514,12 @@ pub struct FrontArgs {
     /// The gate's latch as ENGAGE,HOLD[,RELEASE]: from a step that starts at V ≤ ENGAGE
     /// the gate's level is HOLD, until one starts at V > RELEASE (default never)
     /// [default: the task's]
-    #[arg(long, value_delimiter = ',', num_args = 2..=3, conflicts_with = "no_lqr_catch")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "ENGAGE,HOLD[,RELEASE]",
+        conflicts_with = "no_lqr_catch"
+    )]
     pub lqr_catch: Option<Vec<f64>>,
     /// The gate without a latch, whatever the task's default
     #[arg(long)]

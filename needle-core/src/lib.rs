@@ -63,7 +63,7 @@ pub mod prelude {
     pub use crate::error::Error;
     pub use crate::horizon::{Horizon, Nominal};
     pub use crate::mode_insertion::{ModeInsertion, QuadraticModel};
-    pub use crate::policy::{DefaultPolicy, GatedLqr, Lqr, OpenLoop};
+    pub use crate::policy::{Catch, DefaultPolicy, GatedLqr, Lqr, OpenLoop};
     pub use crate::rollout::Rollout;
     pub use crate::system::{ControlAffine, Scalar};
 }
