@@ -545,33 +545,62 @@ fn policy_overhead(c: &mut Criterion) {
         c.clone().step(t, x).unwrap().line_search_trials
     }
     /// Both controllers warmed alike from `x0` for 1 s, their candidates printed, and
-    /// one step of each benchmarked from the same state.
+    /// one step of each benchmarked from the same state: as built, and again with the
+    /// same work — one line-search candidate of the same duration each, no negligible
+    /// test — so that the pair differs by the policy alone (the rollouts' μ, the
+    /// closed-loop adjoint terms), not by how many durations each line search tries.
     fn side_by_side<S, C, P, const NX: usize, const NU: usize>(
         group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
         model: &str,
         order: Order,
-        open: NeedleController<S, NX, NU, C>,
-        policy: NeedleController<S, NX, NU, C, P>,
+        open: NeedleControllerBuilder<S, NX, NU, C>,
+        policy: NeedleControllerBuilder<S, NX, NU, C, P>,
         x0: SVector<f64, NX>,
     ) where
         S: ControlAffine<NX, NU> + Clone,
         C: Cost<NX, NU> + Clone,
         P: DefaultPolicy<NX, NU> + Clone,
     {
-        let (open, policy, x) = warmed_alike(open, policy, x0, 1.0);
-        eprintln!(
-            "{model} {order:?}: durations simulated, open-loop default {}, LQR default {}",
-            trials(&open, 1.0, &x),
-            trials(&policy, 1.0, &x)
-        );
-        bench_step(
-            group,
-            format!("{order:?}_open_loop_default"),
-            &open,
-            1.0,
-            &x,
-        );
-        bench_step(group, format!("{order:?}_lqr_default"), &policy, 1.0, &x);
+        let one_candidate = LineSearch::Duration {
+            initial: 0.05,
+            halvings: 0,
+            armijo: 0.0,
+        };
+        let pairs = [
+            ("", open.clone().build(), policy.clone().build()),
+            (
+                "_one_candidate",
+                open.line_search(one_candidate)
+                    .negligible_decrease(0.0)
+                    .build(),
+                policy
+                    .line_search(one_candidate)
+                    .negligible_decrease(0.0)
+                    .build(),
+            ),
+        ];
+        for (suffix, open, policy) in pairs {
+            let (open, policy, x) = warmed_alike(open.unwrap(), policy.unwrap(), x0, 1.0);
+            eprintln!(
+                "{model} {order:?}{suffix}: durations simulated, open-loop default {}, LQR default {}",
+                trials(&open, 1.0, &x),
+                trials(&policy, 1.0, &x)
+            );
+            bench_step(
+                group,
+                format!("{order:?}_open_loop_default{suffix}"),
+                &open,
+                1.0,
+                &x,
+            );
+            bench_step(
+                group,
+                format!("{order:?}_lqr_default{suffix}"),
+                &policy,
+                1.0,
+                &x,
+            );
+        }
     }
     let mut group = c.benchmark_group("policy_overhead_quadrotor_T1_dt0.01");
     let model = Quadrotor::default();
@@ -588,14 +617,10 @@ fn policy_overhead(c: &mut Criterion) {
             needle::quadrotor::quadrotor_cost(&model, None),
         )
         .application_time(needle::quadrotor::HOVER_APPLICATION_TIME)
-        .reuse_rollout(false)
-        .build()
-        .unwrap();
+        .reuse_rollout(false);
         let policy = needle::quadrotor::hovering_builder(order)
             .unwrap()
-            .reuse_rollout(false)
-            .build()
-            .unwrap();
+            .reuse_rollout(false);
         side_by_side(&mut group, "quadrotor", order, open, policy, start);
     }
     group.finish();
@@ -623,9 +648,8 @@ fn policy_overhead(c: &mut Criterion) {
                 .bounds(SVector::from([-20.0]), SVector::from([20.0]))
                 .reuse_rollout(false)
         };
-        let open = builder().build().unwrap();
-        let policy = builder().default_policy(lqr.clone()).build().unwrap();
-        side_by_side(&mut group, "cart pendulum", order, open, policy, x0);
+        let policy = builder().default_policy(lqr.clone());
+        side_by_side(&mut group, "cart pendulum", order, builder(), policy, x0);
     }
     group.finish();
 }
