@@ -1,4 +1,4 @@
-//! An LQR that acts only near its goal: a smooth "catch".
+//! An LQR that acts only near its goal: a smooth "catch", optionally latched.
 
 use super::{DefaultPolicy, Lqr, PolicyCurvature};
 use crate::error::Error;
@@ -17,7 +17,8 @@ use nalgebra::{SMatrix, SVector};
 /// swing-up, the needle actions work on the feedforward alone (for a goal at rest with
 /// u_goal = 0: the open-loop default); near it the LQR catches and holds.
 ///
-/// Built by [`Lqr::gated`].
+/// Built by [`Lqr::gated`]; [`with_catch`](GatedLqr::with_catch) adds a latch that
+/// widens the gate once the catch is made ([`Catch`]), for a goal measured with noise.
 ///
 /// # Example
 /// ```
@@ -67,6 +68,31 @@ pub struct GatedLqr<const NX: usize, const NU: usize> {
 /// gate. The mode changes only between steps (at
 /// [`observe`](DefaultPolicy::observe)), so each horizon's prediction sees one smooth
 /// law and the mode insertion terms stay exact.
+///
+/// # Example
+/// ```
+/// use needle_core::policy::{Catch, DefaultPolicy, Lqr};
+/// # use needle_core::{ControlAffine, QuadraticCost, Scalar};
+/// # use nalgebra::{SMatrix, SVector};
+/// # #[derive(Clone)] struct DoubleIntegrator;
+/// # impl ControlAffine<2, 1> for DoubleIntegrator {
+/// #     const STATE_NAMES: [&'static str; 2] = ["q", "v"];
+/// #     const INPUT_NAMES: [&'static str; 1] = ["a"];
+/// #     fn drift<S: Scalar>(&self, x: &SVector<S, 2>) -> SVector<S, 2> { SVector::from([x[1], S::from(0.0)]) }
+/// #     fn fields<S: Scalar>(&self, _x: &SVector<S, 2>) -> SMatrix<S, 2, 1> { SMatrix::from([[S::from(0.0), S::from(1.0)]]) }
+/// # }
+/// let cost = QuadraticCost::new(SMatrix::identity(), SMatrix::identity(), SMatrix::zeros(), SVector::zeros())?;
+/// let lqr = Lqr::at_equilibrium(&DoubleIntegrator, &cost, SVector::zeros(), SVector::zeros())?;
+/// let mut latched = lqr.gated(1.0)?.with_catch(Catch::new(2.0, 20.0, f64::INFINITY)?);
+/// let near: SVector<f64, 2> = SVector::from([0.5, 0.0]);
+/// assert!(latched.cost_to_go_at(&near) <= 2.0);
+/// // A controller's step calls observe with its state: the latch engages.
+/// assert!(latched.observe(0.0, &near) && latched.is_caught());
+/// assert_eq!(latched.level(), 20.0);
+/// latched.reset_mode();
+/// assert_eq!(latched.level(), 1.0);
+/// # Ok::<(), needle_core::Error>(())
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Catch {
     /// V at or below which a step's start engages the latch.
