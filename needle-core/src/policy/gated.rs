@@ -45,11 +45,13 @@ use nalgebra::{SMatrix, SVector};
 #[derive(Clone, Debug, PartialEq)]
 pub struct GatedLqr<const NX: usize, const NU: usize> {
     lqr: Lqr<NX, NU>,
-    /// The level the gate has now: the built one, or the catch's hold level while
-    /// caught.
+    /// The level the gate has now: `built_level`, or the catch's hold level while
+    /// caught (kept rather than derived, since every evaluation of the law reads it).
     level: f64,
-    /// The latch, if any, with the level the gate was built with.
-    catch: Option<(Catch, f64)>,
+    /// The level the gate was built with.
+    built_level: f64,
+    /// The latch, if any.
+    catch: Option<Catch>,
     /// Whether the latch holds now.
     caught: bool,
 }
@@ -153,6 +155,7 @@ impl<const NX: usize, const NU: usize> Lqr<NX, NU> {
         Ok(GatedLqr {
             lqr: self,
             level,
+            built_level: level,
             catch: None,
             caught: false,
         })
@@ -171,17 +174,16 @@ impl<const NX: usize, const NU: usize> GatedLqr<NX, NU> {
     }
     /// This gate with a latch ([`Catch`]); the latch starts released.
     pub fn with_catch(self, catch: Catch) -> Self {
-        let built = self.catch.map_or(self.level, |(_, built)| built);
         GatedLqr {
-            level: built,
-            catch: Some((catch, built)),
+            level: self.built_level,
+            catch: Some(catch),
             caught: false,
             ..self
         }
     }
     /// The latch, if any.
     pub fn catch(&self) -> Option<&Catch> {
-        self.catch.as_ref().map(|(catch, _)| catch)
+        self.catch.as_ref()
     }
     /// Whether the latch holds now (false without one).
     pub fn is_caught(&self) -> bool {
@@ -268,7 +270,7 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for GatedLqr<NX, NU
     }
     /// The latch ([`with_catch`](Self::with_catch)): engages or releases on V at `x`.
     fn observe(&mut self, _t: f64, x: &SVector<f64, NX>) -> bool {
-        let Some((catch, built)) = self.catch else {
+        let Some(catch) = self.catch else {
             return false;
         };
         let v = self.cost_to_go_at(x);
@@ -281,14 +283,16 @@ impl<const NX: usize, const NU: usize> DefaultPolicy<NX, NU> for GatedLqr<NX, NU
             return false;
         }
         self.caught = caught;
-        self.level = if caught { catch.hold_level } else { built };
+        self.level = if caught {
+            catch.hold_level
+        } else {
+            self.built_level
+        };
         true
     }
     fn reset_mode(&mut self) {
-        if let Some((_, built)) = self.catch {
-            self.caught = false;
-            self.level = built;
-        }
+        self.caught = false;
+        self.level = self.built_level;
     }
     /// The closed form: Dₓμ = −w·K − (K·e)(∇w)ᵀ, ∇w = −2s·w·∇s (P symmetric; the
     /// angle wrap has derivative 1).
