@@ -19,6 +19,12 @@
 //! actions at the start of the horizon (`needle::quadrotor::HOVER_APPLICATION_TIME`,
 //! which the hover's controller over the LQR uses: `--quadrotor --now` is the open-loop
 //! twin of `--quadrotor --policy` in the `policy_overhead` benchmark).
+//! `--one-candidate` gives the line search one candidate of 0.05 s and no negligible
+//! test (the `policy_overhead` benchmark's `_one_candidate` pairs, so that `--policy`
+//! and its open-loop twin do the same work).
+//! `--alike` (with `--quadrotor --policy --bench-state`) warms the policy's controller
+//! as the `policy_overhead` benchmark does: stepped along the states of its open-loop
+//! twin's closed loop, so that both step from the same state.
 //! `--steps N` runs N steps instead of 3000.
 use needle::core::policy::Lqr;
 use needle::core::{ControlAffine, NeedleControllerBuilder};
@@ -46,6 +52,12 @@ fn main() -> Result<(), needle::Error> {
         (x0[0], x0[1], x0[2], x0[5]) = (1.0, 1.0, -0.5, 0.5);
         if args.iter().any(|a| a == "--policy") {
             let builder = needle::quadrotor::hovering_builder(order)?;
+            if args.iter().any(|a| a == "--alike") {
+                let twin = needle::quadrotor::quadrotor_builder(q, bounds, order, cost)
+                    .application_time(needle::quadrotor::HOVER_APPLICATION_TIME);
+                let warm_up = configured(twin, &args).build()?.run(x0, 1.0)?;
+                return profile_from(builder, x0, Some(&warm_up), &args);
+            }
             return profile(builder, x0, &args);
         }
         if !text {
@@ -138,29 +150,43 @@ where
     C: Cost<NX, NU> + Clone,
     P: DefaultPolicy<NX, NU> + Clone,
 {
-    let reuse = !args.iter().any(|a| a == "--no-reuse");
+    profile_from(builder, x0, None, args)
+}
+
+/// [`profile`], with `--bench-state`'s warm-up stepped along the states of `warm_up` (a
+/// closed loop of 1 s from `x0`) if given, instead of the controller's own closed loop.
+fn profile_from<M, C, P, const NX: usize, const NU: usize>(
+    builder: NeedleControllerBuilder<M, NX, NU, C, P>,
+    x0: SVector<f64, NX>,
+    warm_up: Option<&needle::core::ClosedLoop<NX, NU>>,
+    args: &[String],
+) -> Result<(), needle::Error>
+where
+    M: ControlAffine<NX, NU> + Clone,
+    C: Cost<NX, NU> + Clone,
+    P: DefaultPolicy<NX, NU> + Clone,
+{
     let steps = args
         .iter()
         .position(|a| a == "--steps")
         .and_then(|i| args.get(i + 1)?.parse().ok())
         .unwrap_or(STEPS);
-    let negligible = args
-        .iter()
-        .position(|a| a == "--negligible")
-        .and_then(|i| args.get(i + 1)?.parse().ok());
-    let builder = match negligible {
-        Some(ratio) => builder.negligible_decrease(ratio),
-        None => builder,
-    };
-    let builder = if args.iter().any(|a| a == "--now") {
-        builder.application_time(needle::quadrotor::HOVER_APPLICATION_TIME)
-    } else {
-        builder
-    };
-    let mut controller = builder.reuse_rollout(reuse).build()?;
+    let mut controller = configured(builder, args).build()?;
     if args.iter().any(|a| a == "--bench-state") {
-        let warm_up = controller.run(x0, 1.0)?;
-        let x = *warm_up.states.last().expect("a run has states");
+        let x = match warm_up {
+            Some(run) => {
+                for (k, x) in run.states[..run.states.len() - 1].iter().enumerate() {
+                    controller.step(run.times[k], x)?;
+                    controller.advance();
+                }
+                *run.states.last().expect("a run has states")
+            }
+            None => *controller
+                .run(x0, 1.0)?
+                .states
+                .last()
+                .expect("a run has states"),
+        };
         let mut trials = 0;
         for _ in 0..steps {
             let mut step = controller.clone();
@@ -182,4 +208,43 @@ where
         f64::from(trials) / steps
     );
     Ok(())
+}
+
+/// `builder` with the settings the arguments ask for: `--no-reuse`, `--negligible R`,
+/// `--one-candidate`, `--now`.
+fn configured<M, C, P, const NX: usize, const NU: usize>(
+    builder: NeedleControllerBuilder<M, NX, NU, C, P>,
+    args: &[String],
+) -> NeedleControllerBuilder<M, NX, NU, C, P>
+where
+    M: ControlAffine<NX, NU>,
+    C: Cost<NX, NU>,
+    P: DefaultPolicy<NX, NU>,
+{
+    let reuse = !args.iter().any(|a| a == "--no-reuse");
+    let negligible = args
+        .iter()
+        .position(|a| a == "--negligible")
+        .and_then(|i| args.get(i + 1)?.parse().ok());
+    let builder = match negligible {
+        Some(ratio) => builder.negligible_decrease(ratio),
+        None => builder,
+    };
+    let builder = if args.iter().any(|a| a == "--one-candidate") {
+        builder
+            .line_search(LineSearch::Duration {
+                initial: 0.05,
+                halvings: 0,
+                armijo: 0.0,
+            })
+            .negligible_decrease(0.0)
+    } else {
+        builder
+    };
+    let builder = if args.iter().any(|a| a == "--now") {
+        builder.application_time(needle::quadrotor::HOVER_APPLICATION_TIME)
+    } else {
+        builder
+    };
+    builder.reuse_rollout(reuse)
 }
