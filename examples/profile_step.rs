@@ -188,13 +188,17 @@ where
                 .expect("a run has states"),
         };
         let mut trials = 0;
+        let mut seconds = 0.0;
         for _ in 0..steps {
             let mut step = controller.clone();
+            let start = std::time::Instant::now();
             trials += step.step(1.0, std::hint::black_box(&x))?.line_search_trials;
+            seconds += start.elapsed().as_secs_f64();
         }
         println!(
-            "{steps} repetitions of the benchmarked step, {:.2} line-search trials each",
-            f64::from(trials) / steps as f64
+            "{steps} repetitions of the benchmarked step, {:.2} line-search trials each, {:.1} µs a step (the clone untimed)",
+            f64::from(trials) / steps as f64,
+            seconds * 1e6 / steps as f64
         );
         return Ok(());
     }
