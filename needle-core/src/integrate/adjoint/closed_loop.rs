@@ -41,8 +41,6 @@ struct ClosedLoopPoint<const NX: usize, const NU: usize> {
     law: LawPoint<NX, NU>,
     /// A₀ = Dₓf at the point's control, on the layout's entries (dense or listed).
     a: SMatrix<f64, NX, NX>,
-    /// h at the point.
-    fields: SMatrix<f64, NX, NU>,
     /// ∇ℓ₁.
     gradient: SVector<f64, NX>,
     /// ∇²ℓ of a cost whose state Hessian is not constant (zeros otherwise, or without
@@ -65,7 +63,6 @@ impl<const NX: usize, const NU: usize> ClosedLoopPoint<NX, NU> {
             x: SVector::zeros(),
             law: LawPoint::constant(SVector::zeros()),
             a: SMatrix::zeros(),
-            fields: SMatrix::zeros(),
             gradient: SVector::zeros(),
             hessian: SMatrix::zeros(),
             half_weighted: SMatrix::zeros(),
@@ -87,7 +84,6 @@ impl<M, C> Simulator<'_, M, C> {
         k: usize,
         t: f64,
         x: &SVector<f64, NX>,
-        values: &DriftAndFields<NX, NU>,
         jacobian: &[f64],
         layout: &DerivativeLayout,
         with_hessian: bool,
@@ -127,7 +123,6 @@ impl<M, C> Simulator<'_, M, C> {
         }
         out.t = t;
         out.x = *x;
-        out.fields = values.fields;
     }
 
     /// Integrates ρ (and, if `out.omega` is given, Ω) backward along the closed loop of
@@ -215,28 +210,20 @@ impl<M, C> Simulator<'_, M, C> {
                 node_jacobians[k * entries..(k + 2) * entries].split_at_mut(entries);
             node_points[k] =
                 layout.evaluate_with_second(model, x_k, jacobians_k, second_here, with_omega);
-            let (values_k, values_next) = (node_points[k], node_points[k + 1]);
+            let (values_k, values_next) = (&node_points[k], &node_points[k + 1]);
             // Macros rather than closures here and below, so that everything is
             // inlined (and compiled for AVX2 with the step that calls it).
             macro_rules! point {
-                ($t:expr, $x:expr, $values:expr, $jacobian:expr, $out:expr) => {
-                    self.closed_loop_point(
-                        law, k, $t, $x, $values, $jacobian, layout, with_omega, $out,
-                    )
+                ($t:expr, $x:expr, $jacobian:expr, $out:expr) => {
+                    self.closed_loop_point(law, k, $t, $x, $jacobian, layout, with_omega, $out)
                 };
             }
             let (here_slot, next_slot) = (k % 2, (k + 1) % 2);
-            point!(t_k, x_k, &values_k, jacobians_k, &mut slots[here_slot]);
+            point!(t_k, x_k, jacobians_k, &mut slots[here_slot]);
             // Cell k's point at node k + 1 is cell k + 1's there when the two cells hold
             // the same law (every cell without an action).
             if !(later && k + 1 < n && law.same_cells(k, k + 1)) {
-                point!(
-                    t_next,
-                    x_next,
-                    &values_next,
-                    jacobians_next,
-                    &mut slots[next_slot]
-                );
+                point!(t_next, x_next, jacobians_next, &mut slots[next_slot]);
             }
             let x_mid = hermite_midpoint(
                 x_k,
@@ -247,7 +234,7 @@ impl<M, C> Simulator<'_, M, C> {
             );
             let values_mid =
                 layout.evaluate_with_second(model, &x_mid, jacobian_mid, second_mid, with_omega);
-            point!(t_mid, &x_mid, &values_mid, jacobian_mid, &mut slots[2]);
+            point!(t_mid, &x_mid, jacobian_mid, &mut slots[2]);
             let [even, odd, mid] = &slots;
             let (here, next) = if here_slot == 0 {
                 (even, odd)
@@ -280,18 +267,22 @@ impl<M, C> Simulator<'_, M, C> {
                 },
             );
             let a_entries = dynamics_entries::<M, NX, NU>(layout);
-            // ρ̇ = −∇ℓ₁ − A₀ᵀρ − Dₓcᵀ(hᵀρ).
+            // ρ̇ = −∇ℓ₁ − A₀ᵀρ − Dₓcᵀ(hᵀρ), h from the point's values.
             macro_rules! rho_rate {
-                ($p:expr, $s:expr, $r:expr) => {{
-                    let (p, r): (&ClosedLoopPoint<NX, NU>, &SVector<f64, NX>) = ($p, $r);
-                    rho_rate($s, a_entries, r) - p.law.jacobian.tr_mul(&p.fields.tr_mul(r))
+                ($p:expr, $s:expr, $values:expr, $r:expr) => {{
+                    let (p, values, r): (
+                        &ClosedLoopPoint<NX, NU>,
+                        &DriftAndFields<NX, NU>,
+                        &SVector<f64, NX>,
+                    ) = ($p, $values, $r);
+                    rho_rate($s, a_entries, r) - p.law.jacobian.tr_mul(&values.fields.tr_mul(r))
                 }};
             }
             let rho1 = rho[k + 1];
-            let r1 = rho_rate!(&next, &s_next, &rho1);
-            let r2 = rho_rate!(&mid, &s_mid, &(rho1 - r1 * (dt / 2.0)));
-            let r3 = rho_rate!(&mid, &s_mid, &(rho1 - r2 * (dt / 2.0)));
-            let r4 = rho_rate!(&here, &s_here, &(rho1 - r3 * dt));
+            let r1 = rho_rate!(&next, &s_next, values_next, &rho1);
+            let r2 = rho_rate!(&mid, &s_mid, &values_mid, &(rho1 - r1 * (dt / 2.0)));
+            let r3 = rho_rate!(&mid, &s_mid, &values_mid, &(rho1 - r2 * (dt / 2.0)));
+            let r4 = rho_rate!(&here, &s_here, values_k, &(rho1 - r3 * dt));
             let rho_k = rho1 - (r1 + (r2 + r3) * 2.0 + r4) * (dt / 6.0);
             if !all_finite(&rho_k) {
                 return Err(Error::Diverged {
@@ -306,7 +297,7 @@ impl<M, C> Simulator<'_, M, C> {
                 let (v_next, v_mid, v_here) = (
                     StructuredPoint {
                         model,
-                        values: &values_next,
+                        values: values_next,
                         jacobian: jacobians_next,
                         layout,
                     },
@@ -318,7 +309,7 @@ impl<M, C> Simulator<'_, M, C> {
                     },
                     StructuredPoint {
                         model,
-                        values: &values_k,
+                        values: values_k,
                         jacobian: jacobians_k,
                         layout,
                     },
@@ -441,7 +432,7 @@ fn add_policy_product<M, const NX: usize, const NU: usize>(
         for (w_r, half) in w.iter_mut().zip(&point.half_weighted.data.0[j]) {
             *w_r += half;
         }
-        for (k, &h_kj) in point.fields.data.0[j].iter().enumerate() {
+        for (k, &h_kj) in values.fields().data.0[j].iter().enumerate() {
             if h_kj != 0.0 {
                 let omega_k = &omega.data.0[k];
                 for r in 0..NX {
