@@ -84,7 +84,12 @@ enum Scenario {
     Obstacle,
 }
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
+fn main() -> std::process::ExitCode {
+    support::exit_with(run())
+}
+
+/// The scenario the command line asks for.
+fn run() -> Result<(), Box<dyn std::error::Error>> {
     let cli = Cli::parse();
     match cli.scenario {
         Scenario::NearEquilibrium { iterations } => near_equilibrium(

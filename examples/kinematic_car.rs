@@ -31,7 +31,12 @@ enum Scenario {
     },
 }
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
+fn main() -> std::process::ExitCode {
+    support::exit_with(run())
+}
+
+/// The scenario the command line asks for.
+fn run() -> Result<(), Box<dyn std::error::Error>> {
     let cli = Cli::parse();
     let Scenario::Parking { duration } = cli.scenario;
     let out = Output::new("kinematic_car", "parking", &cli.output)?;

@@ -7,7 +7,12 @@ mod support;
 
 use needle::models::Pendubot;
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
+fn main() -> std::process::ExitCode {
+    support::exit_with(run())
+}
+
+/// The scenario the command line asks for.
+fn run() -> Result<(), Box<dyn std::error::Error>> {
     support::double_pendulum::main::<Pendubot>("Pendubot", "pendubot", |model| {
         (model.l1, 2.0 * model.lc2)
     })

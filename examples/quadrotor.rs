@@ -231,7 +231,12 @@ fn forward_simulation_us() -> f64 {
     })
 }
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
+fn main() -> std::process::ExitCode {
+    support::exit_with(run())
+}
+
+/// The scenario the command line asks for.
+fn run() -> Result<(), Box<dyn std::error::Error>> {
     let cli = Cli::parse();
     let (animate, random_starts, seed, acceptance) = match cli.scenario {
         Scenario::Hover {

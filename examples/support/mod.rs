@@ -15,7 +15,25 @@ use plotters::prelude::*;
 use std::fs;
 use std::io::{self, IsTerminal, Write};
 use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 use std::time::Instant;
+
+/// An example's exit: on an error, its message and each of its causes on stderr (as
+/// `error: …` lines, rather than Rust's `Debug` dump of the value) and exit code 1.
+pub fn exit_with(result: Result<(), Box<dyn std::error::Error>>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            eprintln!("error: {error}");
+            let mut cause = error.source();
+            while let Some(inner) = cause {
+                eprintln!("caused by: {inner}");
+                cause = inner.source();
+            }
+            ExitCode::FAILURE
+        }
+    }
+}
 
 /// [`Acceptance`](needle::core::Acceptance) on the command line.
 #[derive(Clone, Copy, clap::ValueEnum)]

@@ -7,7 +7,6 @@ mod cost_dsl;
 mod derivatives_by_finite_differences;
 mod derivatives_by_hand;
 mod dsl;
-mod front_flags;
 mod general_cost;
 mod ilqr;
 mod mode_insertion;

@@ -156,6 +156,20 @@ fn a_front_refuses_a_terminal_share_outside_zero_to_one() {
 }
 
 #[test]
+fn a_front_refuses_catch_levels_that_are_not_a_latch() {
+    for (levels, named) in [
+        ("1", "--lqr-catch"),
+        ("1,2,3,4", "--lqr-catch"),
+        ("10,5,1", "catch release level"),
+        ("nan,5", "catch engage level"),
+        ("-1,5", "catch engage level"),
+        ("10,0", "catch hold level"),
+    ] {
+        assert_the_front_refuses("lqr-catch", &[levels], |err, _| err.contains(named));
+    }
+}
+
+#[test]
 fn a_swing_up_refuses_mass_factors_that_are_not_two_positive_finite_numbers() {
     for (factors, says) in [
         ("1", "takes two factors"),
