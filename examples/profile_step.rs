@@ -56,13 +56,13 @@ fn main() -> Result<(), needle::Error> {
                 let twin = needle::quadrotor::quadrotor_builder(q, bounds, order, cost)
                     .application_time(needle::quadrotor::HOVER_APPLICATION_TIME);
                 let warm_up = configured(twin, &args).build()?.run(x0, 1.0)?;
-                return profile_from(builder, x0, Some(&warm_up), &args);
+                return profile(builder, x0, Some(&warm_up), &args);
             }
-            return profile(builder, x0, &args);
+            return profile(builder, x0, None, &args);
         }
         if !text {
             let builder = needle::quadrotor::quadrotor_builder(q, bounds, order, cost);
-            return profile(builder, x0, &args);
+            return profile(builder, x0, None, &args);
         }
         let parameters = q.text_parameters();
         let model: RuntimeModel<12, 4> = RuntimeModel::parse(
@@ -74,7 +74,7 @@ fn main() -> Result<(), needle::Error> {
             reason: e.to_string(),
         })?;
         let builder = needle::quadrotor::quadrotor_builder(model, bounds, order, cost);
-        return profile(builder, x0, &args);
+        return profile(builder, x0, None, &args);
     }
     let x0 = Vector4::new(std::f64::consts::PI, 0.0, 0.0, 0.0);
     let policy = args.iter().any(|a| a == "--policy");
@@ -107,12 +107,12 @@ fn main() -> Result<(), needle::Error> {
             None => None,
         };
         if let (true, Some(level)) = (policy, gate) {
-            return profile(builder.default_policy(lqr.gated(level)?), x0, &args);
+            return profile(builder.default_policy(lqr.gated(level)?), x0, None, &args);
         }
         if policy {
-            return profile(builder.default_policy(lqr), x0, &args);
+            return profile(builder.default_policy(lqr), x0, None, &args);
         }
-        return profile(builder, x0, &args);
+        return profile(builder, x0, None, &args);
     }
     if text {
         let text = needle::models::derive_text("CartPendulum").expect("a bundled model");
@@ -130,32 +130,20 @@ fn main() -> Result<(), needle::Error> {
             .sample_time(paper::DT)
             .lambda(1e-3)
             .bounds(SVector::from([-20.0]), SVector::from([20.0]));
-        return profile(builder, x0, &args);
+        return profile(builder, x0, None, &args);
     }
     profile(
         paper::cart_pendulum_builder(order, 1.2, 0.3, 1e-3),
         x0,
+        None,
         &args,
     )
 }
 
-/// The steps the arguments ask for, with the controller `builder` builds.
+/// The steps the arguments ask for, with the controller `builder` builds;
+/// `--bench-state`'s warm-up stepped along the states of `warm_up` (a closed loop of 1 s
+/// from `x0`) if given, else along the controller's own closed loop.
 fn profile<M, C, P, const NX: usize, const NU: usize>(
-    builder: NeedleControllerBuilder<M, NX, NU, C, P>,
-    x0: SVector<f64, NX>,
-    args: &[String],
-) -> Result<(), needle::Error>
-where
-    M: ControlAffine<NX, NU> + Clone,
-    C: Cost<NX, NU> + Clone,
-    P: DefaultPolicy<NX, NU> + Clone,
-{
-    profile_from(builder, x0, None, args)
-}
-
-/// [`profile`], with `--bench-state`'s warm-up stepped along the states of `warm_up` (a
-/// closed loop of 1 s from `x0`) if given, instead of the controller's own closed loop.
-fn profile_from<M, C, P, const NX: usize, const NU: usize>(
     builder: NeedleControllerBuilder<M, NX, NU, C, P>,
     x0: SVector<f64, NX>,
     warm_up: Option<&needle::core::ClosedLoop<NX, NU>>,
