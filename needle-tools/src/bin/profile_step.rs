@@ -1,5 +1,5 @@
-//! Runs 3000 control steps for profilers:
-//! `valgrind --tool=callgrind target/release/examples/profile_step`.
+//! Runs 3000 control steps for profilers: `cargo build --release -p needle-tools`, then
+//! `valgrind --tool=callgrind target/release/profile_step [options]`.
 //!
 //! By default the steps are those of the cart-pendulum swing-up (second order, or first
 //! with `--first`). With `--bench-state` they are 3000 repetitions of the step that
