@@ -17,9 +17,16 @@ use needle::nalgebra::{SVector, Vector4};
 use needle::prelude::*;
 use needle::runtime::RuntimeModel;
 use std::hint::black_box;
+use std::process::ExitCode;
 use std::time::Instant;
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
+mod support;
+
+fn main() -> ExitCode {
+    support::exit_with(run())
+}
+
+fn run() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
     let rounds = match args.iter().position(|a| a == "--rounds") {
         Some(i) => args

@@ -239,7 +239,7 @@ fn the_runtime_comparison_refuses_a_bad_round_count() {
         let err = String::from_utf8(output.stderr).expect("UTF-8");
         assert!(!output.status.success(), "--rounds {rounds} was accepted");
         assert!(
-            err.contains("positive whole number"),
+            err.starts_with("error: ") && err.contains("positive whole number"),
             "--rounds {rounds}: {err}"
         );
         assert!(!err.contains("panicked"), "{err}");
