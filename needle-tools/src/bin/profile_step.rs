@@ -64,15 +64,7 @@ fn main() -> Result<(), needle::Error> {
             let builder = needle::quadrotor::quadrotor_builder(q, bounds, order, cost);
             return profile(builder, x0, None, &args);
         }
-        let parameters = q.text_parameters();
-        let model: RuntimeModel<12, 4> = RuntimeModel::parse(
-            needle::models::derive_text("Quadrotor").expect("a bundled model"),
-            &parameters,
-        )
-        .map_err(|e| needle::Error::InvalidArgument {
-            what: "model text",
-            reason: e.to_string(),
-        })?;
+        let model: RuntimeModel<12, 4> = bundled_text("Quadrotor", &q.text_parameters())?;
         let builder = needle::quadrotor::quadrotor_builder(model, bounds, order, cost);
         return profile(builder, x0, None, &args);
     }
@@ -115,14 +107,8 @@ fn main() -> Result<(), needle::Error> {
         return profile(builder, x0, None, &args);
     }
     if text {
-        let text = needle::models::derive_text("CartPendulum").expect("a bundled model");
-        let p = CartPendulum::default();
-        let parameters = p.text_parameters();
         let model: RuntimeModel<4, 1> =
-            RuntimeModel::parse(text, &parameters).map_err(|e| needle::Error::InvalidArgument {
-                what: "model text",
-                reason: e.to_string(),
-            })?;
+            bundled_text("CartPendulum", &CartPendulum::default().text_parameters())?;
         let builder = NeedleController::builder(model, paper::cart_pendulum_swing_up_cost(0.3))
             .order(order)
             .horizon(1.2)
@@ -138,6 +124,18 @@ fn main() -> Result<(), needle::Error> {
         None,
         &args,
     )
+}
+
+/// The bundled model `name` read at run time from its derive text, with `parameters`.
+fn bundled_text<const NX: usize, const NU: usize>(
+    name: &str,
+    parameters: &[(&str, f64)],
+) -> Result<RuntimeModel<NX, NU>, needle::Error> {
+    let text = needle::models::derive_text(name).expect("a bundled model");
+    RuntimeModel::parse(text, parameters).map_err(|e| needle::Error::InvalidArgument {
+        what: "model text",
+        reason: e.to_string(),
+    })
 }
 
 /// The steps the arguments ask for, with the controller `builder` builds;
